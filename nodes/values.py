@@ -1,0 +1,103 @@
+"""Value types of the node library: curves, skin bindings, skeletons and poses.
+
+All are frozen, with read-only arrays; build new ones with ``with_points(...)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rigraph.values import readonly
+
+
+@dataclass(frozen=True, eq=False)
+class Curve:
+    """A curve given by control points.
+
+    - ``points``: #P by 3 control points (world space unless a node says otherwise).
+    - ``degree``: 1 (a polyline through the points) or 3 (a cubic B-spline with clamped,
+      uniform knots: it starts at the first point and ends at the last). Parameter ``u`` in [0, 1].
+    """
+
+    points: np.ndarray
+    degree: int = 3
+
+    def __post_init__(self):
+        points = readonly(self.points, np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"curve points must be #P by 3, got shape {points.shape}")
+        if self.degree not in (1, 3):
+            raise ValueError(f"curve degree must be 1 or 3, got {self.degree}")
+        if len(points) < self.degree + 1:
+            raise ValueError(f"a degree-{self.degree} curve needs at least {self.degree + 1} points, got {len(points)}")
+        object.__setattr__(self, "points", points)
+
+    def with_points(self, points) -> "Curve":
+        points = np.asarray(points, dtype=np.float64)
+        if points.shape != self.points.shape:
+            raise ValueError(f"new curve points have shape {points.shape}, expected {self.points.shape}")
+        return Curve(points, self.degree)
+
+    def __repr__(self):
+        return f"Curve(degree {self.degree}, {len(self.points)} points)"
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """A joint hierarchy in its rest pose.
+
+    - ``names``: #J joint names; ``parents``: #J parent indices (-1 for a root), parents first.
+    - ``rest_local``: #J by 4 by 4 rest transforms relative to the parent (column vectors:
+      ``p_world = M @ p``).
+    """
+
+    names: tuple
+    parents: np.ndarray
+    rest_local: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "parents", readonly(self.parents, np.int64))
+        object.__setattr__(self, "rest_local", readonly(self.rest_local, np.float64))
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """World transforms of every node of a skeleton or scene at one time.
+
+    - ``names``: #N node names; ``matrices``: #N by 4 by 4 world matrices (column vectors).
+    """
+
+    names: tuple
+    matrices: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "matrices", readonly(self.matrices, np.float64))
+
+
+@dataclass(frozen=True, eq=False)
+class Binding:
+    """How a mesh is bound to joints (a skin).
+
+    - ``joint_names``: #J names; ``joint_nodes``: #J indices into ``Pose.matrices``.
+    - ``inverse_bind``: #J by 4 by 4 inverse bind matrices (world to joint space at bind time).
+    - ``indices``: #V by N joint indices (into the #J joints); ``weights``: #V by N weights
+      summing to 1 per vertex.
+    - ``mesh_name``: the bound mesh, for messages.
+    """
+
+    joint_names: tuple
+    joint_nodes: np.ndarray
+    inverse_bind: np.ndarray
+    indices: np.ndarray
+    weights: np.ndarray
+    mesh_name: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        object.__setattr__(self, "joint_nodes", readonly(self.joint_nodes, np.int64))
+        object.__setattr__(self, "inverse_bind", readonly(self.inverse_bind, np.float64))
+        object.__setattr__(self, "indices", readonly(self.indices, np.int64))
+        object.__setattr__(self, "weights", readonly(self.weights, np.float64))
