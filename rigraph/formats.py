@@ -87,12 +87,20 @@ def _write_obj_frames(path, frames, fps, outputs):
     if not meshes:
         raise ValueError("the rig has no mesh output to write as OBJ")
     pattern = str(path)
-    for name, values in meshes.items():
-        target = pattern if len(meshes) == 1 else _with_output_name(pattern, name)
-        for frame, mesh in zip(frames, values):
-            if "#" not in target and len(frames) > 1:
-                raise ValueError(f"{pattern!r} names one file for {len(frames)} frames: put #### in it for the frame number")
-            write_obj(frame_path(target, frame), mesh)
+    if "#" not in pattern and len(frames) > 1:
+        raise ValueError(f"{pattern!r} names one file for {len(frames)} frames: put #### in it for the frame number")
+    written = []
+    try:
+        for name, values in meshes.items():
+            target = pattern if len(meshes) == 1 else _with_output_name(pattern, name)
+            for frame, mesh in zip(frames, values):
+                written.append(frame_path(target, frame))
+                write_obj(written[-1], mesh)
+    except BaseException:
+        for done in written:  # a sequence is whole or absent
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(done)
+        raise
 
 
 def _with_output_name(pattern: str, name: str) -> str:

@@ -53,7 +53,8 @@ class Node:
       animation reader). Nodes downstream of it, or with keyframed params, follow automatically.
     - ``stateful``: its output at frame ``f`` depends on its own state at ``f - 1`` (dynamics).
       Such a node defines ``compute(self, i, previous)`` returning ``(outputs, state)``;
-      ``previous`` is None at or before ``start_frame(i)``. The engine re-simulates from the
+      ``previous`` is None at or before its start frame: the ``start_frame`` input when the
+      node declares one, else ``simulation_start(i)`` (frame 1 by default). The engine re-simulates from the
       start frame whenever a state is missing, so results never depend on evaluation order.
     """
 
@@ -88,9 +89,9 @@ class Node:
     def compute(self, i: Inputs) -> dict:
         raise NotImplementedError(f"{type(self).__name__} does not define compute")
 
-    def start_frame(self, i: Inputs) -> float:
-        """For stateful nodes: the frame where the state starts at rest."""
-        return float(i.get("start_frame", 1.0))
+    def simulation_start(self, i: Inputs) -> float:
+        """For stateful nodes without a ``start_frame`` input: the frame where the state starts."""
+        return 1.0
 
     @classmethod
     def check(cls, values: dict) -> list[tuple[str, str]]:

@@ -33,6 +33,10 @@ _SCALARS = (int, float, bool, str)
 
 def type_name(tp) -> str:
     """A short readable name of a plug type, for messages and docs."""
+    if is_file_path(tp):
+        return "path"
+    if typing.get_origin(tp) is Annotated:
+        return type_name(typing.get_args(tp)[0])
     if tp is Any:
         return "any"
     origin = typing.get_origin(tp)
@@ -206,3 +210,19 @@ def _pydantic_message(error: pydantic.ValidationError) -> str:
                 text = f"must be {symbol} {ctx[key]}"
         messages.append(f"{where}: {text}" if where else text)
     return "; ".join(messages)
+
+
+class _FilePathTag:
+    """Marks a string plug as a file path: rig files resolve it against the rig file's folder,
+    and ``validate`` checks that the file exists."""
+
+    def __repr__(self):
+        return "FilePath"
+
+
+#: The type of a plug holding a file path (``path = In(FilePath, doc=...)``).
+FilePath = Annotated[str, _FilePathTag()]
+
+
+def is_file_path(tp) -> bool:
+    return typing.get_origin(tp) is Annotated and any(isinstance(m, _FilePathTag) for m in tp.__metadata__)

@@ -1,0 +1,302 @@
+"""The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
+
+Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
+A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
+traceback, and a failed ``run`` or ``render`` leaves no partial output file.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+from .errors import ComputeError, GraphError, RigError, RigFileError
+from .formats import writer_for
+from .plugs import type_name
+from .registry import composite_types, load_plugins, node_types
+
+
+class UsageError(Exception):
+    """A bad command-line argument (exit status 2)."""
+
+
+def parse_frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
+    """``"1-48"`` -> (1, 48); ``"12"`` -> (12, 12); None -> ``default``."""
+    if text is None:
+        return default
+    match = re.fullmatch(r"\s*(-?\d+)\s*(?:(?:-|:|\.\.)\s*(-?\d+)\s*)?", text)
+    if not match:
+        raise UsageError(f"--frames {text!r}: write A-B (for example 1-48) or a single frame")
+    start = int(match.group(1))
+    end = int(match.group(2)) if match.group(2) is not None else start
+    if end < start:
+        raise UsageError(f"--frames {text!r} is inverted: the first frame must not come after the last")
+    return start, end
+
+
+class Progress:
+    """A one-line progress bar on a terminal (stderr), silent otherwise."""
+
+    def __init__(self, total: int, label: str):
+        self.total = max(total, 1)
+        self.label = label
+        self.enabled = sys.stderr.isatty()
+        self.started = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        if not self.enabled:
+            return
+        width = 30
+        filled = int(width * done / self.total)
+        elapsed = time.perf_counter() - self.started
+        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {elapsed:.1f}s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _load(path):
+    from .rig import load
+
+    return load(path)
+
+
+def command_run(args) -> int:
+    rig = _load(args.rig)
+    start, end = parse_frames(args.frames, rig.frame_range)
+    writer = writer_for(args.out) if args.out else None
+    frames = list(range(start, end + 1))
+    collected = {name: [] for name in rig.outputs}
+    progress = Progress(len(frames), "run")
+    started = time.perf_counter()
+    for index, frame in enumerate(frames):
+        outputs = rig.evaluate(frame)
+        for name, value in outputs.items():
+            collected[name].append(value)
+        progress.update(index + 1)
+    progress.close()
+    elapsed = time.perf_counter() - started
+    if writer is not None:
+        writer(Path(args.out), frames, rig.fps, collected)
+        print(f"wrote {args.out} ({len(frames)} frames, {elapsed:.2f}s to evaluate)")
+    else:
+        print(f"evaluated {len(frames)} frames in {elapsed:.2f}s ({1000 * elapsed / len(frames):.2f} ms a frame)")
+    if args.profile:
+        print_profile(rig)
+    return 0
+
+
+def print_profile(rig) -> None:
+    counts = rig.graph.compute_counts()
+    seconds = rig.graph.compute_seconds()
+    rows = sorted(counts, key=lambda name: -seconds[name])
+    width = max((len(n) for n in rows), default=4)
+    print(f"{'node':<{width}}  {'computes':>8}  {'seconds':>9}  {'ms each':>8}")
+    for name in rows:
+        each = 1000 * seconds[name] / counts[name] if counts[name] else 0.0
+        print(f"{name:<{width}}  {counts[name]:>8}  {seconds[name]:>9.4f}  {each:>8.3f}")
+
+
+def command_render(args) -> int:
+    from .render import render_rig
+
+    rig = _load(args.rig)
+    if args.frame is not None and args.frames is not None:
+        raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
+    if args.frames is not None:
+        start, end = parse_frames(args.frames, rig.frame_range)
+    else:
+        frame = args.frame if args.frame is not None else rig.frame_range[1]
+        start = end = frame
+    suffix = Path(args.out).suffix.lower()
+    if start != end and suffix != ".gif":
+        raise UsageError(f"--out {args.out}: an animation (--frames) is written as .gif")
+    if suffix not in (".png", ".gif"):
+        raise UsageError(f"--out {args.out}: render writes .png (one frame) or .gif (frames)")
+    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def command_graph(args) -> int:
+    rig = _load(args.rig)
+    print(graph_dot(rig) if args.dot else graph_text(rig))
+    return 0
+
+
+def graph_text(rig) -> str:
+    graph = rig.graph
+    lines = [f"rig {rig.name!r} ({graph.fps:g} fps), {len(graph.node_names)} nodes"]
+    for name in graph.topological_order():
+        node = graph.node(name)
+        flag = "varies with time" if graph.is_varying(name) else "static"
+        lines.append(f"  {name}  [{node.type_name} v{node.version}, {flag}]")
+        values = graph.set_values(name)
+        for plug in type(node).inputs:
+            source = graph.source(f"{name}.{plug}")
+            if source:
+                lines.append(f"      {plug} <- {source}")
+            elif plug in values:
+                lines.append(f"      {plug} = {_short(values[plug])}")
+    for stack, info in rig.stacks.items():
+        chain = " -> ".join([info["source"] or "?", *info["entries"], "out"])
+        lines.append(f"stack {stack}: {chain}")
+        for entry in info["entries"]:
+            members = rig.composites.get(entry)
+            if members:
+                lines.append(f"  {entry} expands to: {', '.join(members)}")
+    lines.append("outputs: " + ", ".join(f"{name} = {plug}" for name, plug in rig.outputs.items()))
+    return "\n".join(lines)
+
+
+def graph_dot(rig) -> str:
+    graph = rig.graph
+    lines = ["digraph rig {", "  rankdir=LR;", "  node [shape=box, fontname=Helvetica];"]
+    groups = rig.composites
+    grouped = {member for members in groups.values() for member in members}
+    for name in graph.topological_order():
+        if name in grouped:
+            continue
+        lines.append(f'  "{name}" [label="{name}\\n{graph.node(name).type_name}"];')
+    for entry, members in groups.items():
+        lines.append(f'  subgraph "cluster_{entry}" {{ label="{entry}";')
+        for member in members:
+            lines.append(f'    "{member}" [label="{member.split("/", 1)[-1]}\\n{graph.node(member).type_name}"];')
+        lines.append("  }")
+    for source, target in graph.connections():
+        (s, sp), (t, tp) = source.rsplit(".", 1), target.rsplit(".", 1)
+        lines.append(f'  "{s}" -> "{t}" [label="{sp} -> {tp}", fontsize=9];')
+    lines.append("}")
+    return "\n".join(lines)
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 70 else text[:67] + "..."
+
+
+def command_validate(args) -> int:
+    from .rig import load
+
+    status = 0
+    for path in args.rigs:
+        try:
+            load(path)
+        except RigFileError as error:
+            for problem in error.problems:
+                print(problem, file=sys.stderr)
+            status = 2
+        else:
+            print(f"{path}: ok")
+    return status
+
+
+def command_schema(args) -> int:
+    from .rigfile import json_schema
+
+    print(json.dumps(json_schema(), indent=2))
+    return 0
+
+
+def command_nodes(args) -> int:
+    types = node_types()
+    for name, cls in types.items():
+        if args.names and name not in args.names:
+            continue
+        doc = (cls.__doc__ or "").strip()
+        flags = [f"v{cls.version}"] + (["time-dependent"] if cls.time_dependent else []) + (
+            ["stateful"] if cls.stateful else [])
+        print(f"{name}  ({', '.join(flags)})  {cls.__module__}")
+        for line in doc.splitlines():
+            print(f"    {line.strip()}")
+        for plug, declaration in cls.inputs.items():
+            print(f"  in  {plug}: {declaration.describe()}\n        {declaration.doc}")
+        for plug, declaration in cls.outputs.items():
+            print(f"  out {plug}: {type_name(declaration.tp)}\n        {declaration.doc}")
+        print()
+    for name, composite in composite_types().items():
+        if args.names and name not in args.names:
+            continue
+        print(f"{name}  (stack entry, expands into nodes)")
+        for line in (composite.doc or "").strip().splitlines():
+            print(f"    {line.strip()}")
+        for plug, declaration in composite.inputs.items():
+            print(f"  in    {plug}: {declaration.describe()}\n          {declaration.doc}")
+        for plug, declaration in composite.params.items():
+            print(f"  param {plug}: {declaration.describe()}\n          {declaration.doc}")
+        print()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rigraph", description="Evaluate character rigs written as node graphs.")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    run = verbs.add_parser("run", help="evaluate frames and write the outputs")
+    run.add_argument("rig")
+    run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
+    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
+    run.add_argument("--profile", action="store_true", help="print time and compute count per node")
+    run.set_defaults(handler=command_run)
+
+    render = verbs.add_parser("render", help="draw reference, kinematic and resculpted meshes side by side")
+    render.add_argument("rig")
+    render.add_argument("--frame", type=int, help="frame of a .png picture (default: the rig's last frame)")
+    render.add_argument("--frames", help="A-B: frames of a .gif animation")
+    render.add_argument("--out", required=True, help="x.png or x.gif")
+    render.add_argument("--stack", help="the stack to draw (default: the first)")
+    render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
+    render.set_defaults(handler=command_render)
+
+    graph = verbs.add_parser("graph", help="print the graph the rig file builds")
+    graph.add_argument("rig")
+    graph.add_argument("--dot", action="store_true", help="Graphviz dot instead of text")
+    graph.set_defaults(handler=command_graph)
+
+    validate = verbs.add_parser("validate", help="check rig files without computing (exit 2 on problems)")
+    validate.add_argument("rigs", nargs="+")
+    validate.set_defaults(handler=command_validate)
+
+    schema = verbs.add_parser("schema", help="print the JSON Schema of rig files")
+    schema.set_defaults(handler=command_schema)
+
+    nodes = verbs.add_parser("nodes", help="list node types with their plugs and docs")
+    nodes.add_argument("names", nargs="*", help="only these types")
+    nodes.set_defaults(handler=command_nodes)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    load_plugins()
+    try:
+        return args.handler(args)
+    except RigFileError as error:
+        for problem in error.problems:
+            print(problem, file=sys.stderr)
+        return 2
+    except UsageError as error:
+        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
+        return 2
+    except ComputeError as error:
+        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
+        return 1
+    except (GraphError, RigError) as error:
+        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
+        return 2
+    except ValueError as error:
+        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
