@@ -1,0 +1,100 @@
+"""Tiny node types for engine tests (registered on import, names start with test_)."""
+from __future__ import annotations
+
+import numpy as np
+
+from rigraph import Deformer, FilePath, In, Mesh, Node, Out, register_node
+
+
+@register_node("test_grid")
+class TestGrid(Node):
+    """A flat n by n grid of points in the xy plane."""
+
+    size = In(int, default=3, ge=2, doc="Points along each side.")
+    mesh = Out(Mesh, doc="The grid.")
+
+    def compute(self, i):
+        n = i.size
+        x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+        faces = [[r * n + c, r * n + c + 1, (r + 1) * n + c] for r in range(n - 1) for c in range(n - 1)]
+        return {"mesh": Mesh(np.c_[x.ravel(), y.ravel(), np.zeros(n * n)], faces)}
+
+
+@register_node("test_lift")
+class TestLift(Deformer):
+    """Moves every point up by ``amount``."""
+
+    amount = In(float, default=0.0, doc="Distance along +z.")
+
+    def deform(self, i):
+        return {"out": i.mesh.with_points(i.mesh.points + [0.0, 0.0, i.amount])}
+
+
+@register_node("test_scale")
+class TestScale(Deformer):
+    """Scales every point about the origin by ``factor``."""
+
+    factor = In(float, default=1.0, doc="Scale factor.")
+
+    def deform(self, i):
+        return {"out": i.mesh.with_points(i.mesh.points * i.factor)}
+
+
+@register_node("test_add")
+class TestAdd(Node):
+    """a + b."""
+
+    a = In(float, default=0.0, doc="First term.")
+    b = In(float, default=0.0, doc="Second term.")
+    out = Out(float, doc="The sum.")
+
+    def compute(self, i):
+        return {"out": i.a + i.b}
+
+
+@register_node("test_clock")
+class TestClock(Node):
+    """The current frame, as a float."""
+
+    time_dependent = True
+    out = Out(float, doc="The frame.")
+
+    def compute(self, i):
+        return {"out": float(i.context.frame)}
+
+
+@register_node("test_accumulate")
+class TestAccumulate(Node):
+    """Sums its input over frames from start_frame (a stateful node)."""
+
+    stateful = True
+    x = In(float, default=0.0, doc="Value added each frame.")
+    start_frame = In(float, default=1.0, doc="Frame where the sum starts at x.")
+    out = Out(float, doc="The running sum.")
+
+    def compute(self, i, previous):
+        total = (0.0 if previous is None else previous) + i.x
+        return {"out": total}, total
+
+
+@register_node("test_fail")
+class TestFail(Node):
+    """Always fails, to test error reporting."""
+
+    x = In(float, default=0.0, doc="Ignored.")
+    out = Out(float, doc="Never produced.")
+
+    def compute(self, i):
+        raise RuntimeError("Eeek!")
+
+
+@register_node("test_file")
+class TestFile(Node):
+    """Reads the first number of a text file."""
+
+    path = In(FilePath, doc="A text file holding a number.")
+    out = Out(float, doc="The number.")
+
+    def compute(self, i):
+        with open(i.path) as stream:
+            return {"out": float(stream.read().split()[0])}
