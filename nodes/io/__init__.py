@@ -1,0 +1,1 @@
+"""Readers and writers of character files: glTF, USD (UsdSkel) and OBJ."""

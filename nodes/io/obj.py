@@ -1,0 +1,60 @@
+"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`).
+
+Positions (``v``) and faces (``f``) only: polygons are fan-triangulated; corners may be written
+``i``, ``i/t``, ``i//n`` or ``i/t/n`` and indices may be negative (relative to the last vertex
+read). Texture coordinates, normals, groups and materials are ignored.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rigraph.values import Mesh
+
+
+class ObjError(ValueError):
+    """An OBJ file that cannot be read; the message names the file and line."""
+
+
+def read_obj(path) -> Mesh:
+    """The triangle mesh in the OBJ file at ``path`` (named after the file)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as error:
+        raise ObjError(f"{path}: cannot read OBJ file: {error.strerror or error}") from None
+    points: list[list[float]] = []
+    faces: list[tuple[int, int, int]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        fields = line.split("#", 1)[0].split()
+        if not fields:
+            continue
+        where = f"{path}:{number}"
+        if fields[0] == "v":
+            try:
+                point = [float(x) for x in fields[1:4]]
+            except ValueError:
+                raise ObjError(f"{where}: bad vertex {line.strip()!r}") from None
+            if len(point) != 3:
+                raise ObjError(f"{where}: a vertex needs 3 coordinates: {line.strip()!r}")
+            if not all(np.isfinite(point)):
+                raise ObjError(f"{where}: non-finite vertex {line.strip()!r}")
+            points.append(point)
+        elif fields[0] == "f":
+            corners = []
+            for corner in fields[1:]:
+                try:
+                    index = int(corner.split("/", 1)[0])
+                except ValueError:
+                    raise ObjError(f"{where}: bad face corner {corner!r}") from None
+                resolved = index - 1 if index > 0 else len(points) + index
+                if index == 0 or not 0 <= resolved < len(points):
+                    raise ObjError(f"{where}: face index {index} out of range ({len(points)} vertices so far)")
+                corners.append(resolved)
+            if len(corners) < 3:
+                raise ObjError(f"{where}: a face needs at least 3 corners")
+            faces.extend((corners[0], corners[k], corners[k + 1]) for k in range(1, len(corners) - 1))
+    if not points:
+        raise ObjError(f"{path}: no vertices")
+    return Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64).reshape(-1, 3), name=path.stem)

@@ -1,0 +1,252 @@
+"""Kinematic nodes: characters from glTF, USD and OBJ files, poses, and skinning.
+
+Loading is bind-time work: the mesh nodes are not time-dependent, and files are parsed once per
+(resolved path, modification time) in module-level caches (:mod:`nodes.io.gltf`,
+:mod:`nodes.io.usd`), so the animation nodes only sample their clip each frame.
+Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from rigraph.node import Deformer, Node, unknown_name_message
+from rigraph.plugs import In, Out
+from rigraph.registry import register_node
+from rigraph.values import Mesh
+
+from .algo.keyframes import interpolate_keys, world_matrices
+from .algo.skinning import SkinningError, skin_points_dqs, skin_points_lbs, skinning_matrices
+from .algo.transforms import euler_to_quat, quat_to_matrix
+from .io import usd as _usd  # noqa: F401  (registers the USD writer)
+from .io.gltf import load_gltf
+from .io.obj import read_obj
+from .io.usd import load_usd_skel, read_usd_mesh
+from .values import Binding, Pose, Skeleton
+
+Method = Literal["linear", "dual_quaternion"]
+
+
+@register_node("gltf_mesh", version=1)
+class GltfMesh(Node):
+    """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
+
+    path = In(str, doc="The .glb or .gltf file (relative to the rig file).")
+    name = In(str | int, default="", doc="The mesh's name or index in the file; empty for the first skinned mesh.")
+    skin = In(int, default=0, ge=0, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
+    mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
+    binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights (up to 8 per vertex).")
+    skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
+
+    def compute(self, i):
+        document = load_gltf(i.path)
+        index = document.find_mesh(i.name)
+        return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
+                "skeleton": document.skeleton()}
+
+
+@register_node("gltf_animation", version=1)
+class GltfAnimation(Node):
+    """World matrices of all the nodes of a glTF file at the current time of one clip."""
+
+    time_dependent = True
+
+    path = In(str, doc="The .glb or .gltf file (relative to the rig file).")
+    clip = In(str | int, default=0, doc="The animation's name or index.")
+    offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (the clip is clamped to its keys).")
+    pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
+
+    def compute(self, i):
+        document = load_gltf(i.path)
+        return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+
+
+@register_node("usd_mesh", version=1)
+class UsdMesh(Node):
+    """A skinned mesh of a UsdSkel character at its bind pose, with its binding."""
+
+    path = In(str, doc="The .usd/.usda/.usdc file (relative to the rig file).")
+    name = In(str | int, default="", doc="The mesh prim's name, path or index; empty for the first skinned mesh.")
+    mesh = Out(Mesh, doc="The mesh at its bind pose in world space (geomBindTransform and the skeleton's transform applied).")
+    binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights.")
+    skeleton = Out(Skeleton, doc="The bound Skeleton's joints (joint paths as names) at rest.")
+    method = Out(Method, doc="The mesh's skel:skinningMethod, connectable to skin.method.")
+
+    def compute(self, i):
+        document = load_usd_skel(i.path)
+        mesh, binding, method = document.mesh_and_binding(i.name)
+        return {"mesh": mesh, "binding": binding, "method": method,
+                "skeleton": document.skeleton(document.skeleton_path(i.name))}
+
+
+@register_node("usd_animation", version=1)
+class UsdAnimation(Node):
+    """World matrices of a UsdSkel skeleton's joints at the current time (its SkelAnimation)."""
+
+    time_dependent = True
+
+    path = In(str, doc="The .usd/.usda/.usdc file (relative to the rig file).")
+    name = In(str | int, default="", doc="The skinned mesh whose skeleton to pose (as usd_mesh.name).")
+    offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (clamped to the stage's range).")
+    pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
+
+    def compute(self, i):
+        document = load_usd_skel(i.path)
+        return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
+
+
+@register_node("mesh_file", version=1)
+class MeshFile(Node):
+    """A static mesh from a file: OBJ, glTF (its first mesh, placed by its node) or USD (its first Mesh)."""
+
+    path = In(str, doc="The .obj, .glb/.gltf or .usd/.usda/.usdc file (relative to the rig file).")
+    mesh = Out(Mesh, doc="The mesh, in world space.")
+
+    def compute(self, i):
+        suffix = Path(i.path).suffix.lower()
+        if suffix == ".obj":
+            return {"mesh": read_obj(i.path)}
+        if suffix in (".glb", ".gltf"):
+            document = load_gltf(i.path)
+            index = document.find_mesh(None)
+            mesh = document.mesh(index)
+            nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == index]
+            if nodes and not document.instances_of(index):
+                world = document.rest_world[document.order_of[nodes[0]]]
+                mesh = mesh.with_points(mesh.points @ world[:3, :3].T + world[:3, 3])
+            return {"mesh": mesh}
+        if suffix in (".usd", ".usda", ".usdc"):
+            return {"mesh": read_usd_mesh(i.path)}
+        raise ValueError(f"{i.path}: unknown mesh format {suffix!r} (known: .obj, .glb, .gltf, .usd, .usda, .usdc)")
+
+
+def _check_keys(keys) -> str | None:
+    for joint, channels in keys.items():
+        if not isinstance(channels, dict):
+            return f"{joint}: expected {{rotate: [[frame, [x, y, z]], ...], translate: [...]}}"
+        for channel, entries in channels.items():
+            if channel not in ("rotate", "translate"):
+                return f"{joint}.{channel}: unknown channel (use rotate or translate)"
+            if not entries:
+                return f"{joint}.{channel}: needs at least one key"
+            frames = []
+            for entry in entries:
+                if (not isinstance(entry, (list, tuple)) or len(entry) != 2
+                        or not isinstance(entry[1], (list, tuple)) or len(entry[1]) != 3):
+                    return f"{joint}.{channel}: each key is [frame, [x, y, z]], got {entry!r}"
+                try:
+                    frames.append(float(entry[0]))
+                    values = [float(v) for v in entry[1]]
+                except (TypeError, ValueError):
+                    return f"{joint}.{channel}: key {entry!r} is not numbers"
+                if not np.all(np.isfinite(values + frames[-1:])):
+                    return f"{joint}.{channel}: key {entry!r} is not finite"
+            if any(b <= a for a, b in zip(frames, frames[1:])):
+                return f"{joint}.{channel}: key frames must increase, got {frames}"
+    return None
+
+
+def _check_vectors(values) -> str | None:
+    for joint, vector in values.items():
+        if len(vector) != 3:
+            return f"{joint}: expected [x, y, z], got {vector!r}"
+    return None
+
+
+@register_node("pose", version=1)
+class PoseNode(Node):
+    """A hand-made pose of a skeleton: per-joint Euler rotations and translations, keyframed.
+
+    A joint's local transform is ``Translate(t) @ rest_local @ Rotate(r)``: the rotation turns
+    the joint about its own rest axes at its pivot, the translation moves it in its parent's
+    space. ``t`` and ``r`` are the static ``translations``/``rotations`` plus the keyed values.
+    """
+
+    time_dependent = True
+
+    skeleton = In(Skeleton, doc="The skeleton to pose (from gltf_mesh.skeleton, usd_mesh.skeleton or a procedural rig).")
+    rotations = In(dict[str, list[float]], default={}, check=_check_vectors,
+                   doc="Joint name -> [x, y, z] Euler degrees, held at every frame.")
+    translations = In(dict[str, list[float]], default={}, check=_check_vectors,
+                      doc="Joint name -> [x, y, z] offset in the parent's space, held at every frame.")
+    keyframes = In(dict[str, dict[str, list]], default={}, check=_check_keys,
+              doc="Joint name -> {rotate: [[frame, [x, y, z]], ...], translate: [[frame, [x, y, z]], ...]}, "
+                  "added to the static values.")
+    interpolation = In(Literal["linear", "smooth", "step"], default="smooth",
+                       doc="Between keys: linear, smooth (C1 cubic, easing in and out at the ends) or step.")
+    rotate_order = In(Literal["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"], default="xyz",
+                      doc="Order the Euler axes apply in (xyz: about X first).")
+    pose = Out(Pose, doc="World matrices of every joint of the skeleton.")
+
+    def compute(self, i):
+        skeleton = i.skeleton
+        count = len(skeleton.names)
+        lookup = {name: k for k, name in enumerate(skeleton.names)}
+        euler = np.zeros((count, 3))
+        offset = np.zeros((count, 3))
+        for values, target in ((i.rotations, euler), (i.translations, offset)):
+            for joint, vector in values.items():
+                target[self._joint(lookup, joint)] += vector
+        for joint, channels in i.keyframes.items():
+            k = self._joint(lookup, joint)
+            for channel, entries in channels.items():
+                frames = [float(e[0]) for e in entries]
+                values = [[float(v) for v in e[1]] for e in entries]
+                value = interpolate_keys(frames, values, i.context.frame, i.interpolation)
+                (euler if channel == "rotate" else offset)[k] += value
+        rotate = np.tile(np.eye(4), (count, 1, 1))
+        rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))
+        local = skeleton.rest_local @ rotate
+        local[:, :3, 3] += offset
+        return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents))}
+
+    def _joint(self, lookup, joint):
+        try:
+            return lookup[joint]
+        except KeyError:
+            raise ValueError(unknown_name_message(f"{self.name}: the skeleton has no joint", joint, lookup)) from None
+
+    @classmethod
+    def check(cls, values):
+        problems = []
+        for plug in ("rotations", "translations"):
+            message = _check_vectors(values.get(plug) or {})
+            if message:
+                problems.append((plug, message))
+        message = _check_keys(values.get("keyframes") or {})
+        if message:
+            problems.append(("keyframes", message))
+        return problems
+
+
+@register_node("skin", version=1)
+class Skin(Deformer):
+    """Skin a mesh by its binding to a pose: linear blend or dual quaternion skinning.
+
+    Dual quaternions follow UsdSkel: each joint's skinning matrix is split ``A = R S`` (right
+    polar decomposition); the stretches ``S`` (scale, shear) blend linearly and apply first, the
+    rigid parts blend as dual quaternions flipped to the hemisphere of the vertex's
+    largest-weight joint.
+    """
+
+    binding = In(Binding, doc="How the mesh is bound (gltf_mesh.binding, usd_mesh.binding).")
+    pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
+    method = In(Method, default="linear",
+                doc="linear (LBS) or dual_quaternion (DQS: no candy-wrapper collapse under twist).")
+
+    def deform(self, i):
+        mesh, binding = i.mesh, i.binding
+        if len(binding.weights) != mesh.vertex_count:
+            raise ValueError(
+                f"{self.name}: the binding of {binding.mesh_name!r} has weights for {len(binding.weights)} "
+                f"vertices but mesh {mesh.name!r} has {mesh.vertex_count}: connect the binding of the same mesh"
+            )
+        try:
+            matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
+            skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
+            points = skin(mesh.points, matrices, binding.indices, binding.weights)
+        except SkinningError as error:
+            raise ValueError(f"{self.name}: {error}") from None
+        return {"out": mesh.with_points(points)}
