@@ -39,6 +39,12 @@ class Curve:
             raise ValueError(f"new curve points have shape {points.shape}, expected {self.points.shape}")
         return Curve(points, self.degree)
 
+    def sample(self, count: int = 64):
+        """#count by 3 points of the curve at evenly spaced parameters (for drawing and export)."""
+        from .algo.curve import evaluate
+
+        return evaluate(self, np.linspace(0.0, 1.0, int(count)))
+
     def __repr__(self):
         return f"Curve(degree {self.degree}, {len(self.points)} points)"
 

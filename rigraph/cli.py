@@ -103,7 +103,7 @@ def print_profile(rig) -> None:
 
 
 def command_render(args) -> int:
-    from .render import render_rig
+    from .viewer import render_rig
 
     rig = _load(args.rig)
     if args.frame is not None and args.frames is not None:

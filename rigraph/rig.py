@@ -201,29 +201,8 @@ class Rig:
 
     def _default_home(self, name, plug):
         """Where in the rig-file document a node's params live, for a plug not set in the file."""
-        spec = self._built.spec
-        if name in (spec.get("nodes") or {}):
-            return ("nodes", name, "params"), plug
-        for stack_name, stack in (spec.get("stacks") or {}).items():
-            for index, item in enumerate(stack.get("deformers") or []):
-                if name in item:
-                    return ("stacks", stack_name, "deformers", index, name, "params"), plug
-        for entry, members in self._built.groups.items():
-            if name in members:
-                return self._method_home(entry, name, plug)
-        return None
-
-    def _method_home(self, entry, name, plug):
-        for stack_name, stack in (self._built.spec.get("stacks") or {}).items():
-            for index, item in enumerate(stack.get("deformers") or []):
-                if entry in item:
-                    methods = item[entry].get("methods") or []
-                    method_names = self._built.views.get(entry, {}).get("_methods", [])
-                    if name in method_names:
-                        position = method_names.index(name)
-                        if position < len(methods):
-                            return ("stacks", stack_name, "deformers", index, entry, "methods", position, "params"), plug
-        return None
+        path = self._built.node_paths.get(name)
+        return (tuple(path) + ("params",), plug) if path is not None else None
 
     def _spec_at(self, path, create: bool = False):
         node = self._built.spec

@@ -111,6 +111,7 @@ class Built:
         self.homes: dict[str, tuple] = {}  # graph plug -> (spec path of the params dict, key)
         self.groups: dict[str, list[str]] = {}  # composite entry -> its inner nodes
         self.views: dict[str, dict] = {}  # composite entry -> viewer plugs
+        self.node_paths: dict[str, tuple] = {}  # graph node -> its mapping in the document
         self.stacks: dict[str, dict] = {}  # stack -> {source, kinematic, entries, out}
         self.frames: tuple[int, int] | None = None
 
@@ -295,6 +296,7 @@ class _Builder:
                 continue
             graph.add_node(node.name, cls)
             added.add(node.name)
+            built.node_paths[node.name] = tuple(node.path)
             for plug in set(node.params) & set(node.inputs):
                 self.problem(node.params[plug][1], f"{plug!r} is given both as a connection (inputs) and a value (params)")
             values = {}
