@@ -1,0 +1,197 @@
+"""Geodesic distance and accumulated curvature from a curve's footprint, on analytic meshes.
+
+The mesh generators here are shared by the resculptor's bind and apply tests.
+"""
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+from nodes.algo.curvature import accumulated_curvature
+from nodes.algo.geodesic import GeodesicSolver, geodesic_distance
+
+
+# ---------------------------------------------------------------------------------------------
+# Meshes
+
+
+def sphere(count=20000, radius=1.0):
+    """A near-uniform triangulated sphere (Fibonacci points, convex hull), outward faces."""
+    i = np.arange(count) + 0.5
+    phi = np.arccos(1 - 2 * i / count)
+    theta = np.pi * (1 + 5**0.5) * i
+    points = radius * np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    faces = ConvexHull(points).simplices.copy()
+    normal = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+    flip = np.einsum("ij,ij->i", normal, points[faces].mean(axis=1)) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return points, faces
+
+
+def grid(n, m, h, jitter=0.0, seed=0):
+    """An n by m vertex sheet in the z = 0 plane, spacing h, optionally jittered in-plane."""
+    x, y = np.meshgrid(np.arange(n) * h, np.arange(m) * h, indexing="ij")
+    points = np.c_[x.ravel(), y.ravel(), np.zeros(n * m)]
+    if jitter:
+        points[:, :2] += np.random.default_rng(seed).uniform(-jitter, jitter, (n * m, 2)) * h
+    return points, grid_faces(n, m)
+
+
+def grid_faces(n, m):
+    idx = np.arange(n * m).reshape(n, m)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+
+
+def strip_mesh(path_xz, width, count_y):
+    """A sheet swept along y from a polyline in the xz plane (#K by 2): folds and creases."""
+    path_xz = np.asarray(path_xz, dtype=float)
+    y = np.linspace(0.0, width, count_y)
+    points = np.array([[x, yy, z] for (x, z) in path_xz for yy in y])
+    return points, grid_faces(len(path_xz), count_y)
+
+
+def crease(h=0.05, size=1.0):
+    """Horizontal half-sheet (x <= 0, z = 0) meeting a vertical one (x = 0, z >= 0) at a sharp
+    90-degree crease along the y axis."""
+    k = int(round(size / h))
+    path = [(-size + j * h, 0.0) for j in range(k)] + [(0.0, j * h) for j in range(k + 1)]
+    return strip_mesh(path, size, k + 1)
+
+
+def fold(h=0.05, length=2.0, gap=0.1):
+    """A sheet folded back over itself: lower sheet z = 0, a half-turn of diameter ``gap`` at
+    x = length, upper sheet z = gap above it."""
+    k = int(round(length / h))
+    turn = [(length + gap / 2 * np.sin(a), gap / 2 - gap / 2 * np.cos(a)) for a in np.linspace(0, np.pi, 7)[1:-1]]
+    path = [(j * h, 0.0) for j in range(k + 1)] + turn + [(length - j * h, gap) for j in range(k + 1)]
+    return strip_mesh(path, 1.0, int(round(1.0 / h)) + 1)
+
+
+def great_circle_arc(lon0, lon1, count=2000):
+    lon = np.linspace(lon0, lon1, count)
+    return np.c_[np.cos(lon), np.sin(lon), np.zeros(count)]
+
+
+def distance_to_equator_arc(points, lon0, lon1):
+    """Exact great-circle distance on the unit sphere to the equator arc [lon0, lon1]."""
+    lat = np.arcsin(np.clip(points[:, 2], -1, 1))
+    lon = np.arctan2(points[:, 1], points[:, 0])
+    ends = [np.array([np.cos(a), np.sin(a), 0.0]) for a in (lon0, lon1)]
+    to_ends = np.minimum(*(np.arccos(np.clip(points @ e, -1, 1)) for e in ends))
+    return np.where((lon >= lon0) & (lon <= lon1), np.abs(lat), to_ends)
+
+
+@pytest.fixture(scope="module")
+def sphere_solver():
+    points, faces = sphere()
+    return GeodesicSolver(points, faces)
+
+
+# ---------------------------------------------------------------------------------------------
+# Accuracy
+
+
+def mean_relative_error(found, exact, floor):
+    mask = np.isfinite(found) & (exact > floor)
+    return np.mean(np.abs(found[mask] - exact[mask]) / exact[mask]), mask.sum()
+
+
+def test_sphere_point_source_within_2_percent(sphere_solver):
+    source = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
+    field = sphere_solver.solve(np.array([source, source]), max_distance=2.0)
+    exact = np.arccos(np.clip(sphere_solver.points @ source, -1, 1))
+    error, count = mean_relative_error(field.distance, exact, 1e-9)
+    assert count > 0.3 * sphere_solver.vertex_count
+    assert error < 0.02
+    # and the plain edge graph would not do (the design page's reason for unfolding)
+    import scipy.sparse.csgraph as csgraph
+    import scipy.sparse as sp
+    f = sphere_solver.faces
+    e = np.r_[f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]
+    w = np.linalg.norm(sphere_solver.points[e[:, 0]] - sphere_solver.points[e[:, 1]], axis=1)
+    graph = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(sphere_solver.points),) * 2).tocsr()
+    seed = int(np.argmax(sphere_solver.points @ source))
+    dijkstra = csgraph.dijkstra(graph, directed=False, indices=seed) + np.linalg.norm(sphere_solver.points[seed] - source)
+    assert mean_relative_error(dijkstra, exact, 0.2)[0] > 2 * mean_relative_error(field.distance, exact, 0.2)[0]
+
+
+def test_sphere_arc_source_within_2_percent(sphere_solver):
+    field = sphere_solver.solve(great_circle_arc(-np.pi / 2, np.pi / 2), max_distance=1.0)
+    exact = distance_to_equator_arc(sphere_solver.points, -np.pi / 2, np.pi / 2)
+    error, count = mean_relative_error(field.distance, exact, 1e-9)
+    assert count > 1000
+    assert error < 0.02
+    assert np.all(np.isinf(field.distance[exact > 1.0 + 0.05]))  # stops at max_distance
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.25])
+def test_coarse_sheet_line_source(jitter):
+    points, faces = grid(41, 41, 0.1, jitter=jitter)
+    a, b = np.array([0.53, 0.71, 0.05]), np.array([3.2, 2.9, 0.05])
+    samples = a + np.linspace(0, 1, 2000)[:, None] * (b - a)
+    distance = geodesic_distance(points, faces, samples, max_distance=1.0)
+    t = np.clip(((points - a) @ (b - a)) / ((b - a) @ (b - a)), 0, 1)
+    exact = np.linalg.norm(points[:, :2] - (a + t[:, None] * (b - a))[:, :2], axis=1)
+    error, count = mean_relative_error(distance, exact, 0.05)
+    assert count > 500
+    assert error < 0.02
+
+
+def test_fold_and_separate_shell_do_not_leak():
+    points, faces = fold(gap=0.1)
+    # a separate shell hovering 0.05 above the lower sheet's curve
+    extra_points, extra_faces = grid(5, 5, 0.05)
+    extra_points = extra_points + [0.9, 0.4, 0.05]
+    all_points = np.r_[points, extra_points]
+    all_faces = np.r_[faces, extra_faces + len(points)]
+    samples = np.c_[np.full(100, 1.0), np.linspace(0, 1, 100), np.zeros(100)]
+    field = GeodesicSolver(all_points, all_faces).solve(samples, max_distance=5.0)
+    d = field.distance
+    upper = np.flatnonzero(points[:, 2] > 0.09)
+    # the upper sheet's surface distance: around the fold at x = 2
+    x = points[upper, 0]
+    exact_upper = (2.0 - 1.0) + np.pi * 0.05 + (2.0 - x)
+    assert np.all(np.abs(d[upper] - exact_upper) < 0.05 * exact_upper + 0.02)
+    assert np.all(np.isinf(d[len(points):]))
+    lower = np.flatnonzero(points[:, 2] == 0.0)
+    assert np.allclose(d[lower], np.abs(points[lower, 0] - 1.0), atol=1e-9 + 0.01)
+
+
+def test_parents_come_first_and_lie_on_an_adjacent_face(sphere_solver):
+    field = sphere_solver.solve(great_circle_arc(0, 1), max_distance=0.5)
+    rank = np.full(sphere_solver.vertex_count, -1)
+    rank[field.order] = np.arange(len(field.order))
+    inner = np.setdiff1d(field.order, field.seeds)
+    assert np.all(rank[field.parent_a[inner]] < rank[inner])
+    assert np.all(rank[field.parent_b[inner]] < rank[inner])
+    assert np.all(field.distance[field.order][1:] >= field.distance[field.order][:-1] - 1e-12)
+    assert np.all(field.parent_a[field.seeds] == -1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Accumulated curvature
+
+
+def test_curvature_on_sphere_is_distance_over_radius():
+    points, faces = sphere(8000, radius=2.0)
+    solver = GeodesicSolver(points, faces)
+    field = solver.solve(2.0 * great_circle_arc(-1, 1), max_distance=2.0)
+    c = accumulated_curvature(field, solver.vertex_normals)
+    reached = field.order
+    far = reached[field.distance[reached] > 0.5]
+    assert np.allclose(c[far], field.distance[far] / 2.0, rtol=0.1)
+    assert np.all(np.isinf(c[np.isinf(field.distance)]))
+
+
+def test_curvature_over_a_crease_adds_its_angle():
+    points, faces = crease()
+    solver = GeodesicSolver(points, faces)
+    samples = np.c_[np.full(200, -0.2), np.linspace(0, 1, 200), np.zeros(200)]
+    field = solver.solve(samples, max_distance=1.0)
+    c = accumulated_curvature(field, solver.vertex_normals)
+    flat = (points[:, 0] < -0.06) & np.isfinite(field.distance)
+    wall = (points[:, 2] > 0.06) & np.isfinite(field.distance)
+    assert wall.sum() > 50
+    assert np.all(c[flat] < 1e-9)
+    assert np.allclose(c[wall], np.pi / 2, atol=0.01)  # boundary corners: normals not quite halfway
+    assert np.allclose(field.distance[wall], 0.2 + points[wall, 2], rtol=0.01)
