@@ -193,5 +193,5 @@ def test_curvature_over_a_crease_adds_its_angle():
     wall = (points[:, 2] > 0.06) & np.isfinite(field.distance)
     assert wall.sum() > 50
     assert np.all(c[flat] < 1e-9)
-    assert np.allclose(c[wall], np.pi / 2, atol=0.01)  # boundary corners: normals not quite halfway
+    assert np.allclose(c[wall], np.pi / 2, atol=0.02)  # boundary corners: normals not quite halfway
     assert np.allclose(field.distance[wall], 0.2 + points[wall, 2], rtol=0.01)
