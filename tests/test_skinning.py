@@ -1,0 +1,116 @@
+"""Skinning kernels: numba against the numpy references and against UsdSkel.SkinPoints on random
+data, plus analytic cases (rigid motion, bind pose, the candy-wrapper twist)."""
+import numpy as np
+import pytest
+
+from nodes.algo.skinning import (SkinningError, skin_points_dqs, skin_points_dqs_reference, skin_points_lbs,
+                                 skin_points_lbs_reference, skinning_matrices)
+from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
+
+RNG = np.random.default_rng(3)
+METHODS = {"linear": (skin_points_lbs, skin_points_lbs_reference, "classicLinear"),
+           "dual_quaternion": (skin_points_dqs, skin_points_dqs_reference, "dualQuaternion")}
+
+
+def usd_skin(method, points, matrices, indices, weights):
+    """UsdSkel.SkinPoints (C++) on the same data: column-vector matrices are transposed to Gf's rows."""
+    from pxr import Gf, UsdSkel, Vt
+
+    result = Vt.Vec3fArray.FromNumpy(np.asarray(points, dtype=np.float32))
+    ok = UsdSkel.SkinPoints(METHODS[method][2], Gf.Matrix4d(1.0),
+                            Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(matrices, 1, 2))),
+                            Vt.IntArray.FromNumpy(np.asarray(indices, dtype=np.int32).ravel()),
+                            Vt.FloatArray.FromNumpy(np.asarray(weights, dtype=np.float32).ravel()),
+                            indices.shape[1], result)
+    assert ok
+    return np.asarray(result, dtype=np.float64)
+
+
+def random_rig(vertices=2000, joints=12, influences=4, stretch=True):
+    points = RNG.normal(size=(vertices, 3))
+    scale = RNG.uniform(0.5, 1.5, size=(joints, 3)) if stretch else np.ones((joints, 3))
+    matrices = trs_to_matrix(RNG.normal(size=(joints, 3)), quat_normalize(RNG.normal(size=(joints, 4))), scale)
+    if stretch:  # a shear too, so S is not diagonal
+        matrices[:, :3, :3] = matrices[:, :3, :3] @ (np.eye(3) + 0.2 * RNG.normal(size=(joints, 3, 3)))
+    indices = RNG.integers(0, joints, size=(vertices, influences))
+    weights = RNG.uniform(size=(vertices, influences))
+    weights[RNG.uniform(size=weights.shape) < 0.2] = 0.0
+    weights[:, 0] += 1e-3
+    weights /= weights.sum(axis=1, keepdims=True)
+    return points, matrices, indices, weights
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("stretch", [False, True])
+def test_kernel_matches_reference_and_usdskel(method, stretch):
+    fast, reference, _ = METHODS[method]
+    points, matrices, indices, weights = random_rig(stretch=stretch)
+    ours = fast(points, matrices, indices, weights)
+    assert np.allclose(ours, reference(points, matrices, indices, weights), atol=1e-10)
+    diagonal = np.linalg.norm(np.ptp(ours, axis=0))
+    # float32 weights on USD's side: compare with the weights as USD stores them
+    usd = usd_skin(method, points, matrices, indices, weights)
+    ours32 = fast(points.astype(np.float32), matrices, indices, weights.astype(np.float32))
+    assert np.abs(ours32 - usd).max() <= 1e-5 * diagonal
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_one_rigid_joint_is_an_exact_rigid_motion(method):
+    points = RNG.normal(size=(500, 3))
+    motion = trs_to_matrix([0.3, -2.0, 5.0], euler_to_quat([30.0, 170.0, -60.0]), [1.0, 1.0, 1.0])
+    matrices = np.stack([motion, np.eye(4)])
+    indices = np.zeros((500, 4), dtype=np.int64)
+    indices[:, 1:] = 1
+    weights = np.zeros((500, 4))
+    weights[:, 0] = 1.0                      # joint 1 is listed with zero weight: must not matter
+    out = METHODS[method][0](points, matrices, indices, weights)
+    assert np.allclose(out, points @ motion[:3, :3].T + motion[:3, 3], atol=1e-12)
+    # distances are kept exactly
+    assert np.allclose(np.linalg.norm(out[1:] - out[:-1], axis=1), np.linalg.norm(points[1:] - points[:-1], axis=1))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_bind_pose_gives_the_bind_mesh(method):
+    points, matrices, indices, weights = random_rig(stretch=True)
+    inverse_bind = np.linalg.inv(matrices)
+    world_bind = np.linalg.inv(inverse_bind)            # every joint at its bind pose
+    identity = skinning_matrices(world_bind, np.arange(len(matrices)), inverse_bind)
+    assert np.allclose(METHODS[method][0](points, identity, indices, weights), points, atol=1e-10)
+
+
+def twisted_cylinder(method, twist_degrees):
+    """A unit-radius cylinder along x from 0 to 2, bound to joints at x=0 and x=1 with weights
+    blending linearly over the middle; the second joint twists about x."""
+    rings, around = 41, 32
+    x = np.repeat(np.linspace(0.0, 2.0, rings), around)
+    angle = np.tile(np.linspace(0, 2 * np.pi, around, endpoint=False), rings)
+    points = np.stack([x, np.cos(angle), np.sin(angle)], axis=1)
+    w1 = np.clip(x - 0.5, 0.0, 1.0)
+    weights = np.stack([1.0 - w1, w1], axis=1)
+    indices = np.tile([0, 1], (len(points), 1))
+    joint1 = trs_to_matrix([1.0, 0, 0], euler_to_quat([twist_degrees, 0, 0]), [1, 1, 1])
+    inverse_bind = np.linalg.inv(np.stack([np.eye(4), trs_to_matrix([1.0, 0, 0], [0, 0, 0, 1], [1, 1, 1])]))
+    matrices = skinning_matrices(np.stack([np.eye(4), joint1]), [0, 1], inverse_bind)
+    out = METHODS[method][0](points, matrices, indices, weights).reshape(rings, around, 3)
+    # area of each ring's polygon in its own plane (the rings stay planar under a twist about x)
+    y, z = out[..., 1], out[..., 2]
+    area = 0.5 * np.abs(np.sum(y * np.roll(z, -1, axis=1) - np.roll(y, -1, axis=1) * z, axis=1))
+    return area
+
+
+def test_dqs_keeps_cross_sections_where_lbs_collapses():
+    rest = twisted_cylinder("linear", 0.0)
+    lbs = twisted_cylinder("linear", 170.0)
+    dqs = twisted_cylinder("dual_quaternion", 170.0)
+    assert lbs.min() < 0.1 * rest.min()           # the candy wrapper
+    assert np.allclose(dqs, rest, rtol=1e-9)       # DQS: every ring keeps its area
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_out_of_range_joint_index_is_reported(method):
+    points, matrices, indices, weights = random_rig(vertices=50)
+    indices = indices.copy()
+    indices[17, 2] = len(matrices) + 3
+    for function in METHODS[method][:2]:
+        with pytest.raises(SkinningError, match=r"joint index 15 at vertex 17"):
+            function(points, matrices, indices, weights)
