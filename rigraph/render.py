@@ -125,7 +125,8 @@ def shade_mesh(mesh: Mesh, camera: Camera, values=None, value_range=None, colorm
     light = 0.18 + 0.72 * np.clip(normals @ _KEY, 0.0, None) + 0.22 * np.clip(normals @ _FILL, 0.0, None)
     tri = view[faces]
     if cull_backfaces:
-        facing = np.cross(tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]) > 0
+        ab, ac = tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]
+        facing = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0] > 0  # counter-clockwise on the picture
         faces, tri = faces[facing], tri[facing]
     order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
     faces, tri = faces[order], tri[order]
@@ -156,17 +157,22 @@ class _Picture:
     so an animation reuses one figure."""
 
     def __init__(self, count: int, size, dpi: float, camera: Camera, bounds, caption: bool,
-                 colorbars: Sequence[bool]):
+                 colorbars: Sequence[bool], title: str = ""):
         width, height = size
         self.camera = camera
         self.figure = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
         FigureCanvasAgg(self.figure)
         self.dpi = dpi
         bottom = (0.07 if caption else 0.02) + (0.07 if any(colorbars) else 0.0)
-        top = 0.9
+        title_size = float(np.clip(min(width / count, height) / 30.0, 7.0, 16.0))
+        heading = 1.6 * title_size / 72.0 * dpi / height if title else 0.0  # figure fraction
+        top = 0.9 - heading
+        panel_title_y = 0.955 - heading
+        if title:
+            self.figure.text(0.5, 1.0 - 0.55 * heading, title, ha="center", va="center",
+                             fontsize=1.1 * title_size, color="0.1", fontweight="bold")
         self.bar_bottom = bottom - 0.045
         self.axes, self.collections, self.lines, self.titles = [], [], [], []
-        title_size = float(np.clip(min(width / count, height) / 30.0, 7.0, 16.0))
         self.caption = None
         if caption:
             self.caption = self.figure.text(0.01, 0.015, "", fontsize=0.75 * title_size, color="0.3")
@@ -188,9 +194,10 @@ class _Picture:
             self.axes.append(ax)
             self.collections.append(collection)
             self.lines.append([])
-            self.titles.append(self.figure.text((index + 0.5) / count, 0.955, "", ha="center", va="center",
+            self.titles.append(self.figure.text((index + 0.5) / count, panel_title_y, "", ha="center", va="center",
                                                 fontsize=title_size, color="0.15"))
         self.colorbars = [None] * count
+        self.drawn = [None] * count  # what each collection shows, to skip panels that did not change
         self.colorbar_wanted = list(colorbars)
         self.line_width = max(1.5, min(width / count, height) / 110.0)
 
@@ -199,11 +206,15 @@ class _Picture:
             raise ValueError(f"every frame needs {len(self.axes)} panels, got {len(panels)}")
         basis = self.camera.basis()
         for index, panel in enumerate(panels):
-            verts, rgba = shade_mesh(panel.mesh, self.camera, panel.colors, panel.color_range, panel.colormap)
-            collection = self.collections[index]
-            collection.set_verts(verts)
-            collection.set_facecolor(rgba)
-            collection.set_edgecolor(rgba)  # hides the hairline seams between antialiased triangles
+            # the caller keeps every frame's panels alive while drawing, so ids are not reused
+            key = (id(panel.mesh), id(panel.colors), panel.color_range, panel.colormap)
+            if key != self.drawn[index]:
+                verts, rgba = shade_mesh(panel.mesh, self.camera, panel.colors, panel.color_range, panel.colormap)
+                collection = self.collections[index]
+                collection.set_verts(verts)
+                collection.set_facecolor(rgba)
+                collection.set_edgecolor(rgba)  # hides the hairline seams between antialiased triangles
+                self.drawn[index] = key
             self.titles[index].set_text(panel.title)
             self._draw_curves(index, panel, basis)
             if panel.colors is not None and self.colorbar_wanted[index]:
@@ -284,18 +295,18 @@ def _size(size, count: int) -> tuple[int, int]:
 
 
 def render_panels(panels: Sequence[Panel], path, *, size=None, elevation: float = 10.0,
-                  azimuth: float = 25.0, dpi: float = 100.0, caption: str = "") -> None:
+                  azimuth: float = 25.0, dpi: float = 100.0, title: str = "", caption: str = "") -> None:
     """Draw ``panels`` side by side into the PNG file ``path`` (written atomically).
 
     ``size`` is (width, height) in pixels (default 420 per panel by 520); ``elevation`` and
-    ``azimuth`` (degrees) place the shared camera (see :class:`Camera`); ``caption`` is written
-    under the panels.
+    ``azimuth`` (degrees) place the shared camera (see :class:`Camera`); ``title`` is written
+    above the panels and ``caption`` under them.
     """
     panels = _check_panels(panels, f"render {os.fspath(path)!r}")
     width, height = _size(size, len(panels))
     camera = Camera(elevation, azimuth)
     picture = _Picture(len(panels), (width, height), dpi, camera, _bounds([panels], camera), bool(caption),
-                       [p.colors is not None for p in panels])
+                       [p.colors is not None for p in panels], title)
     picture.draw(panels, caption)
     with atomic_path(path) as temporary:
         picture.figure.savefig(temporary, dpi=dpi, format="png", facecolor="white")
@@ -303,12 +314,12 @@ def render_panels(panels: Sequence[Panel], path, *, size=None, elevation: float 
 
 def render_animation(frames: Iterable[Sequence[Panel]], path, *, fps: float = 12.0, size=None,
                      elevation: float = 10.0, azimuth: float = 25.0, dpi: float = 100.0,
-                     captions: Sequence[str] | None = None) -> None:
+                     title: str = "", captions: Sequence[str] | None = None) -> None:
     """Draw each frame's panels side by side into the animated GIF ``path`` (written atomically).
 
     ``frames`` yields one list of panels per frame (all with the same number of panels); the
-    limits cover every frame, so the camera holds still. ``captions`` gives one line of text per
-    frame (such as "frame 12"). Other arguments as in :func:`render_panels` (``size`` defaults
+    limits cover every frame, so the camera holds still. ``title`` is written above the panels
+    and ``captions`` gives one line of text per frame under them (such as "frame 12"). Other arguments as in :func:`render_panels` (``size`` defaults
     to 300 per panel by 380).
     """
     from matplotlib.animation import PillowWriter
@@ -324,7 +335,8 @@ def render_animation(frames: Iterable[Sequence[Panel]], path, *, fps: float = 12
     width, height = _size(size if size is not None else (300 * count, 380), count)
     camera = Camera(elevation, azimuth)
     wanted = [any(frame[k].colors is not None for frame in frames if len(frame) == count) for k in range(count)]
-    picture = _Picture(count, (width, height), dpi, camera, _bounds(frames, camera), captions is not None, wanted)
+    picture = _Picture(count, (width, height), dpi, camera, _bounds(frames, camera), captions is not None, wanted,
+                       title)
     with atomic_path(path) as temporary:
         writer = PillowWriter(fps=fps)
         with writer.saving(picture.figure, str(temporary), dpi):
