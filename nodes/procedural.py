@@ -1,5 +1,7 @@
 """Procedural character parts: a mesh bound to a joint chain, made from a few sizes.
 
+The sizes are bind-time values, so they are not animatable: a part is built once per rig.
+
 Each node outputs the bind ``mesh`` (world space, Y up, front +Z), its ``skeleton`` (joints with
 identity rest orientations, so joint-local axes are the world axes at rest) and the ``binding``
 of the mesh to it (``joint_nodes`` index the skeleton's joints in order, so a ``pose`` of that
@@ -53,15 +55,15 @@ class CapsuleCharacter(Node):
     """A capsule (a tube with round caps) on a chain of evenly spaced joints: the simplest part
     that shows linear blend skinning's creasing when a joint bends."""
 
-    radius = In(float, default=0.1, gt=0.0, doc="Radius of the tube and its caps.")
-    length = In(float, default=1.0, gt=0.0, doc="Length of the tube between the caps' centres.")
-    joints = In(int, default=2, ge=1, le=64,
+    radius = In(float, default=0.1, animatable=False, gt=0.0, doc="Radius of the tube and its caps.")
+    length = In(float, default=1.0, animatable=False, gt=0.0, doc="Length of the tube between the caps' centres.")
+    joints = In(int, default=2, animatable=False, ge=1, le=64,
                 doc="Joints joint_0, joint_1, ... evenly spaced from the base, length / joints apart.")
     axis = In(Literal["x", "y", "z"], default="y", doc="The axis the tube runs along from the origin.")
-    blend = In(float, default=0.5, gt=0.0, le=1.0,
+    blend = In(float, default=0.5, animatable=False, gt=0.0, le=1.0,
                doc="Width of the weight blend across each joint, as a fraction of the spacing.")
-    rings = In(int, default=48, ge=4, le=2000, doc=_RINGS)
-    segments = In(int, default=32, ge=6, le=2000, doc=_SEGMENTS)
+    rings = In(int, default=48, animatable=False, ge=4, le=2000, doc=_RINGS)
+    segments = In(int, default=32, animatable=False, ge=6, le=2000, doc=_SEGMENTS)
     mesh = Out(Mesh, doc=_MESH)
     skeleton = Out(Skeleton, doc=_SKELETON)
     binding = Out(Binding, doc=_BINDING)
@@ -78,13 +80,14 @@ class ArmCharacter(Node):
     upper arm and forearm and a rounded hand. Bending the elbow by +angle about Z raises the
     forearm, creasing the inside of the elbow and stretching its back under LBS."""
 
-    radius = In(float, default=0.08, gt=0.0, doc="Radius of the upper arm near the shoulder; the rest scales with it.")
-    upper_length = In(float, default=0.3, gt=0.0, doc="Shoulder to elbow.")
-    forearm_length = In(float, default=0.26, gt=0.0, doc="Elbow to wrist.")
-    blend = In(float, default=0.6, gt=0.0, le=1.0,
+    radius = In(float, default=0.08, animatable=False, gt=0.0,
+                doc="Radius of the upper arm near the shoulder; the rest scales with it.")
+    upper_length = In(float, default=0.3, animatable=False, gt=0.0, doc="Shoulder to elbow.")
+    forearm_length = In(float, default=0.26, animatable=False, gt=0.0, doc="Elbow to wrist.")
+    blend = In(float, default=0.6, animatable=False, gt=0.0, le=1.0,
                doc="Width of the weight blend across the elbow and the wrist, as a fraction of the shorter bone.")
-    rings = In(int, default=72, ge=4, le=2000, doc=_RINGS)
-    segments = In(int, default=32, ge=6, le=2000, doc=_SEGMENTS)
+    rings = In(int, default=72, animatable=False, ge=4, le=2000, doc=_RINGS)
+    segments = In(int, default=32, animatable=False, ge=6, le=2000, doc=_SEGMENTS)
     mesh = Out(Mesh, doc=_MESH)
     skeleton = Out(Skeleton, doc="The joints shoulder, elbow, wrist in their rest pose (identity orientations).")
     binding = Out(Binding, doc=_BINDING)
@@ -104,17 +107,20 @@ class HeadCharacter(Node):
     chain torso, neck_0 ... neck_{n-1}, head. Tilting the head by +angle about X nods it forward
     and compresses the front of the neck; turning it about Y twists the neck."""
 
-    neck_radius = In(float, default=0.09, gt=0.0, doc="Radius of the neck.")
-    neck_length = In(float, default=0.3, gt=0.0, doc="Height of the neck, from the shoulders' top to under the skull.")
-    head_size = In(float, default=0.3, gt=0.0, doc="Height of the head, chin to crown.")
-    neck_joints = In(int, default=2, ge=1, le=16, doc="Joints along the neck, between the torso and the head.")
-    shoulder_width = In(float, default=2.2, gt=0.0, doc="Width of the torso over its depth.")
-    blend = In(float, default=0.9, gt=0.0, le=1.0,
+    neck_radius = In(float, default=0.09, animatable=False, gt=0.0, doc="Radius of the neck.")
+    neck_length = In(float, default=0.3, animatable=False, gt=0.0,
+                     doc="Height of the neck, from the shoulders' top to under the skull.")
+    head_size = In(float, default=0.3, animatable=False, gt=0.0, doc="Height of the head, chin to crown.")
+    neck_joints = In(int, default=2, animatable=False, ge=1, le=16,
+                     doc="Joints along the neck, between the torso and the head.")
+    shoulder_width = In(float, default=2.2, animatable=False, gt=0.0, doc="Width of the torso over its depth.")
+    blend = In(float, default=0.9, animatable=False, gt=0.0, le=1.0,
                doc="Width of the weight blend across each neck joint and the head, as a fraction of the neck bones.")
-    rings = In(int, default=96, ge=4, le=2000, doc=_RINGS)
-    segments = In(int, default=48, ge=6, le=2000, doc=_SEGMENTS)
+    rings = In(int, default=96, animatable=False, ge=4, le=2000, doc=_RINGS)
+    segments = In(int, default=48, animatable=False, ge=6, le=2000, doc=_SEGMENTS)
     mesh = Out(Mesh, doc=_MESH)
-    skeleton = Out(Skeleton, doc="The joints torso, neck_0 ... neck_{n-1}, head in their rest pose (identity orientations).")
+    skeleton = Out(Skeleton, doc="The joints torso, neck_0 ... neck_{n-1}, head in their rest pose "
+                                 "(identity orientations).")
     binding = Out(Binding, doc=_BINDING)
     front_curve = Out(Curve, doc="A curve down the front of the neck, on the surface, base to chin: "
                                  "the resculptor of the talk's Figure 1.")

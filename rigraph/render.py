@@ -25,7 +25,7 @@ from matplotlib import colormaps, patheffects  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.cm import ScalarMappable  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
-from matplotlib.colors import LinearSegmentedColormap, Normalize, to_rgb  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from .formats import atomic_path  # noqa: E402
@@ -234,7 +234,8 @@ class _Picture:
         for k, line in enumerate(lines):
             if k < len(curves):
                 if curves[k].ndim != 2 or curves[k].shape[1] != 3:
-                    raise ValueError(f"panel {panel.title!r}: curve {k} must be #S by 3 points, got shape {curves[k].shape}")
+                    raise ValueError(f"panel {panel.title!r}: curve {k} must be #S by 3 points, "
+                                     f"got shape {curves[k].shape}")
                 projected = curves[k] @ basis[:2].T
                 line.set_data(projected[:, 0], projected[:, 1])
             else:
@@ -319,8 +320,8 @@ def render_animation(frames: Iterable[Sequence[Panel]], path, *, fps: float = 12
 
     ``frames`` yields one list of panels per frame (all with the same number of panels); the
     limits cover every frame, so the camera holds still. ``title`` is written above the panels
-    and ``captions`` gives one line of text per frame under them (such as "frame 12"). Other arguments as in :func:`render_panels` (``size`` defaults
-    to 300 per panel by 380).
+    and ``captions`` gives one line of text per frame under them (such as "frame 12"). Other
+    arguments as in :func:`render_panels` (``size`` defaults to 300 per panel by 380).
     """
     from matplotlib.animation import PillowWriter
 

@@ -255,7 +255,7 @@ def capsule(radius: float = 0.1, length: float = 1.0, joints: int = 2, rings: in
     profile = Profile(np.vstack([bottom, top]))
     # Rings at even arclength would leave the tube with a share of length / (length + pi r);
     # that is what we want: the caps get rings in proportion to their size.
-    points, faces, t, _ = revolve(profile, rings, segments)
+    points, faces, _, _ = revolve(profile, rings, segments)
     heights = np.arange(joints) * (length / joints)
     names = tuple(f"joint_{j}" for j in range(joints))
     widths = fit_blend_widths(np.append(heights, length), blend)[:joints]
@@ -297,7 +297,7 @@ def arm(radius: float = 0.08, upper_length: float = 0.3, forearm_length: float =
         (0.4 * r, wrist + hand), (0.0, wrist + 1.1 * hand),
     ]
     profile = Profile(smooth_polyline(control))
-    points, faces, t, _ = revolve(profile, rings, segments)
+    points, faces, _, _ = revolve(profile, rings, segments)
     names = ("shoulder", "elbow", "wrist")
     heights = np.array([0.0, u, wrist])
     # the half of the wrist's window beyond the wrist fits in the hand (1.1 hand long)
@@ -363,7 +363,7 @@ def head_on_neck(neck_radius: float = 0.09, neck_length: float = 0.3, head_size:
         (0.3 * s, chin + 0.98 * s), (0.0, chin + 1.0 * s),
     ]
     profile = Profile(smooth_polyline(control))
-    points, faces, t, angle = revolve(profile, rings, segments)
+    points, faces, _, angle = revolve(profile, rings, segments)
     raw_height = points[:, 1].copy()
 
     def shape(p, raw_h, theta):
