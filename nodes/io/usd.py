@@ -238,7 +238,8 @@ def _triangulate(counts, corners, point_count, where) -> np.ndarray:
 
 
 def read_usd_mesh(path) -> Mesh:
-    """The first UsdGeomMesh of a USD file, triangulated, in world space at the default time."""
+    """The first UsdGeomMesh of a USD file, triangulated, in world space at its earliest time
+    (the default value if any, else the first time sample)."""
     _, _, Usd, UsdGeom, _, _ = _pxr()
     try:
         stage = Usd.Stage.Open(str(path))
@@ -247,7 +248,7 @@ def read_usd_mesh(path) -> Mesh:
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             mesh = UsdGeom.Mesh(prim)
-            default = Usd.TimeCode.Default()
+            default = Usd.TimeCode.EarliestTime()
             points = np.asarray(mesh.GetPointsAttr().Get(default), dtype=np.float64)
             where = f"{path}: mesh {prim.GetPath()}"
             if points.ndim != 2 or not np.all(np.isfinite(points)):

@@ -1,0 +1,167 @@
+"""USD: meshes written by the rig writer read back through usd-core, and a UsdSkel character
+built here from a glTF model skins through usd_mesh/usd_animation like the glTF path."""
+import numpy as np
+import pytest
+
+from rigraph.formats import writer_for
+from rigraph.values import Mesh
+from nodes.algo.transforms import euler_to_quat, trs_to_matrix
+from nodes.io.gltf import load_gltf
+from nodes.kinematics import GltfAnimation, GltfMesh, MeshFile, Skin, UsdAnimation, UsdMesh
+from tests.helpers import MODELS, needs_models, run_node
+
+RNG = np.random.default_rng(11)
+
+
+def frames_of_meshes(count, vertices=30):
+    faces = RNG.integers(0, vertices, size=(20, 3))
+    base = RNG.normal(size=(vertices, 3))
+    return [Mesh(base + 0.1 * k, faces, {"weight": np.linspace(0, 1, vertices) * k,
+                                         "colour": np.tile([k, 0.5, 1.0], (vertices, 1))}, "body")
+            for k in range(count)]
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc", ".usd"])
+def test_written_meshes_read_back_at_every_frame(tmp_path, suffix):
+    from pxr import Usd, UsdGeom
+
+    frames = [1.0, 2.0, 3.0, 4.0, 5.0]
+    body = frames_of_meshes(len(frames))
+    other = [m.with_points(m.points * 2.0) for m in body]
+    path = tmp_path / f"out{suffix}"
+    writer_for(path)(path, frames, 30.0, {"body": body, "other shape": other, "count": [1.0] * 5})
+    stage = Usd.Stage.Open(str(path))
+    assert stage.GetTimeCodesPerSecond() == 30.0 and stage.GetFramesPerSecond() == 30.0
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 5.0)
+    meshes = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert [m.GetPrim().GetName() for m in meshes] == ["body", "other_shape"]
+    for usd_mesh, values in zip(meshes, (body, other)):
+        indices = np.asarray(usd_mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+        assert np.array_equal(indices, values[0].faces)
+        primvars = UsdGeom.PrimvarsAPI(usd_mesh)
+        for frame, mesh in zip(frames, values):
+            points = np.asarray(usd_mesh.GetPointsAttr().Get(frame))
+            assert np.allclose(points, mesh.points, atol=1e-6)
+            assert np.allclose(np.asarray(primvars.GetPrimvar("weight").Get(frame)), mesh.primvars["weight"], atol=1e-6)
+            assert np.allclose(np.asarray(primvars.GetPrimvar("colour").Get(frame)), mesh.primvars["colour"], atol=1e-6)
+        assert primvars.GetPrimvar("weight").GetInterpolation() == UsdGeom.Tokens.vertex
+    static = run_node(MeshFile, path=str(path))["mesh"]             # the first frame, as a static mesh
+    assert np.allclose(static.points, body[0].points, atol=1e-6) and np.array_equal(static.faces, body[0].faces)
+
+
+def test_writer_leaves_nothing_behind_on_failure(tmp_path):
+    path = tmp_path / "nothing.usda"
+    with pytest.raises(ValueError, match="no mesh output"):
+        writer_for(path)(path, [1.0], 24.0, {"count": [1.0]})
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- a UsdSkel character made from a glTF one ---------------------------------------------------
+
+def usdskel_from_gltf(gltf_path, usd_path, method, fps=24.0):
+    """Author a UsdSkel stage equivalent to the glTF character's first skin and first clip.
+
+    The Skeleton sits under a transformed Xform, the mesh has a non-identity geomBindTransform
+    and its own joint order (a shuffle of the skin's), so every mapping of the reader is exercised.
+    """
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+    document = load_gltf(gltf_path)
+    index = document.find_mesh(None)
+    mesh, binding = document.mesh(index), document.binding(index, 0)
+    clip = document.clip(0)
+    skel_nodes = np.sort(binding.joint_nodes)                 # file order is parents first
+    in_skeleton = set(skel_nodes.tolist())
+    parents = []
+    for node in skel_nodes:
+        parent = document.parents[node]
+        while parent >= 0 and parent not in in_skeleton:
+            parent = document.parents[parent]
+        parents.append(parent)
+    paths = {}
+    for node, parent in zip(skel_nodes, parents):
+        paths[node] = f"j{node}" if parent < 0 else f"{paths[parent]}/j{node}"
+    skel_paths = [paths[n] for n in skel_nodes]
+    position = {n: k for k, n in enumerate(skel_nodes)}
+    parent_rows = np.array([position[p] if p >= 0 else -1 for p in parents])
+
+    rows = lambda m: Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2)))
+    place = trs_to_matrix([0.5, -1.0, 2.0], euler_to_quat([10.0, 40.0, -20.0]), [1.0, 1.0, 1.0])
+    geom_bind = trs_to_matrix([0.1, 0.2, -0.3], euler_to_quat([0.0, -30.0, 15.0]), [1.0, 1.0, 1.0])
+    to_skel = np.linalg.inv(place)
+
+    def local_of(world):                                      # world: #J by 4 by 4, skeleton order
+        skel_space = to_skel @ world
+        local = skel_space.copy()
+        has_parent = parent_rows >= 0
+        local[has_parent] = np.linalg.inv(skel_space[parent_rows[has_parent]]) @ skel_space[has_parent]
+        return local
+
+    stage = Usd.Stage.CreateNew(str(usd_path))
+    stage.SetTimeCodesPerSecond(fps)
+    keys = np.unique(np.concatenate([g.times.ravel() for g in clip.groups]))
+    frames = np.arange(int(np.floor(keys[0] * fps)), int(np.ceil(keys[-1] * fps)) + 1)
+    stage.SetStartTimeCode(float(frames[0]))
+    stage.SetEndTimeCode(float(frames[-1]))
+    UsdSkel.Root.Define(stage, "/Character")
+    xform = UsdGeom.Xform.Define(stage, "/Character/Place")
+    xform.AddTransformOp().Set(Gf.Matrix4d(place.T.tolist()))
+    skeleton = UsdSkel.Skeleton.Define(stage, "/Character/Place/Skel")
+    skeleton.CreateJointsAttr(skel_paths)
+    bind_world = np.linalg.inv(binding.inverse_bind)
+    order = np.argsort(binding.joint_nodes)                  # binding row of each skeleton joint
+    skeleton.CreateBindTransformsAttr(rows(to_skel @ bind_world[order]))
+    skeleton.CreateRestTransformsAttr(rows(local_of(bind_world[order])))
+    animation = UsdSkel.Animation.Define(stage, "/Character/Place/Skel/Anim")
+    animation.CreateJointsAttr(skel_paths)
+    translations, rotations, scales = (animation.CreateTranslationsAttr(), animation.CreateRotationsAttr(),
+                                       animation.CreateScalesAttr())
+    for frame in frames:
+        world = document.pose(0, frame / fps).matrices[skel_nodes]
+        t, r, s = UsdSkel.DecomposeTransforms(rows(local_of(world)))
+        translations.Set(t, float(frame))
+        rotations.Set(r, float(frame))
+        scales.Set(s, float(frame))
+    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+
+    usd_mesh = UsdGeom.Mesh.Define(stage, "/Character/Body")
+    # mesh points in world = place @ geom_bind @ stored, so store geom_bind^-1 @ place^-1 @ POSITION
+    skel_points = mesh.points @ to_skel[:3, :3].T + to_skel[:3, 3]
+    stored = (skel_points - geom_bind[:3, 3]) @ geom_bind[:3, :3]          # geom_bind is rigid
+    usd_mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(stored.astype(np.float32)))
+    usd_mesh.CreateFaceVertexCountsAttr([3] * len(mesh.faces))
+    usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.faces.astype(np.int32).ravel()))
+    api = UsdSkel.BindingAPI.Apply(usd_mesh.GetPrim())
+    api.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+    shuffle = np.random.default_rng(5).permutation(len(binding.joint_nodes))  # the mesh's own joint order
+    api.CreateJointsAttr([paths[n] for n in binding.joint_nodes[shuffle]])
+    indices = np.argsort(shuffle)[binding.indices]
+    width = binding.indices.shape[1]
+    api.CreateJointIndicesPrimvar(False, width).Set(Vt.IntArray.FromNumpy(indices.astype(np.int32).ravel()))
+    api.CreateJointWeightsPrimvar(False, width).Set(Vt.FloatArray.FromNumpy(binding.weights.astype(np.float32).ravel()))
+    api.CreateGeomBindTransformAttr(Gf.Matrix4d(geom_bind.T.tolist()))
+    api.CreateSkinningMethodAttr("dualQuaternion" if method == "dual_quaternion" else "classicLinear")
+    stage.Save()
+    return frames
+
+
+@needs_models()
+@pytest.mark.parametrize("model", ["CesiumMan/glTF-Binary/CesiumMan.glb", "RiggedFigure/glTF-Binary/RiggedFigure.glb",
+                                   "SimpleSkin/glTF-Embedded/SimpleSkin.gltf"])
+@pytest.mark.parametrize("method", ["linear", "dual_quaternion"])
+def test_usdskel_character_skins_like_the_gltf_one(tmp_path, model, method):
+    gltf_path = str(MODELS / model)
+    usd_path = tmp_path / "character.usda"
+    frames = usdskel_from_gltf(gltf_path, usd_path, method)
+    from_gltf = run_node(GltfMesh, path=gltf_path)
+    from_usd = run_node(UsdMesh, path=str(usd_path))
+    assert from_usd["method"] == method
+    diagonal = from_gltf["mesh"].bounding_box_diagonal()
+    assert np.abs(from_usd["mesh"].points - from_gltf["mesh"].points).max() <= 1e-6 * diagonal
+    for frame in frames:
+        gltf_pose = run_node(GltfAnimation, frame=frame, path=gltf_path)["pose"]
+        usd_pose = run_node(UsdAnimation, frame=frame, path=str(usd_path))["pose"]
+        a = run_node(Skin, mesh=from_gltf["mesh"], binding=from_gltf["binding"], pose=gltf_pose, method=method)["out"]
+        b = run_node(Skin, mesh=from_usd["mesh"], binding=from_usd["binding"], pose=usd_pose,
+                     method=from_usd["method"])["out"]
+        assert np.abs(a.points - b.points).max() <= 1e-5 * diagonal, frame
