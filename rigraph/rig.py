@@ -47,6 +47,7 @@ class Rig:
         self.name: str = built.spec.get("name", "")
         self.fps: float = self.graph.fps
         self.path = built.filename
+        self.view: dict | None = built.view
         self._output_plugs = list(self.outputs.values())
         self._output_names = list(self.outputs)
 

@@ -73,6 +73,13 @@ class StackSpec(_Strict):
     deformers: list[dict[str, EntrySpec]] = Field(description="Entries evaluated top to bottom, each `- name: {type: ...}`.")
 
 
+class View(_Strict):
+    """The camera of `rigraph render`: degrees around +Y from the front (+Z), and above."""
+
+    azimuth: float = Field(default=25.0, description="Degrees around the up axis, from the front.")
+    elevation: float = Field(default=10.0, ge=-90, le=90, description="Degrees above the horizon.")
+
+
 class RigSpec(_Strict):
     """A rig file."""
 
@@ -83,6 +90,7 @@ class RigSpec(_Strict):
     nodes: dict[str, NodeSpec] = Field(default_factory=dict)
     stacks: dict[str, StackSpec] = Field(default_factory=dict)
     outputs: dict[str, str] = Field(default_factory=dict, description="Output name -> 'node.plug' (default: every stack's result).")
+    view: View | None = Field(default=None, description="How `rigraph render` looks at the rig.")
 
 
 def json_schema() -> dict:
@@ -114,6 +122,7 @@ class Built:
         self.node_paths: dict[str, tuple] = {}  # graph node -> its mapping in the document
         self.stacks: dict[str, dict] = {}  # stack -> {source, kinematic, entries, out}
         self.frames: tuple[int, int] | None = None
+        self.view: dict | None = None
 
 
 class _Builder:
@@ -144,6 +153,7 @@ class _Builder:
         graph = Graph(fps=spec.fps)
         built = Built(graph, data, self.base, self.filename)
         built.frames = spec.frames
+        built.view = spec.view.model_dump() if spec.view else None
         if spec.frames and spec.frames[0] > spec.frames[1]:
             self.problem(("frames",), f"the range {list(spec.frames)} is inverted: give [start, end] with start <= end")
         names: dict[str, tuple] = {}
@@ -437,7 +447,7 @@ def _shape_message(item) -> str:
     if kind == "extra_forbidden":
         field = loc[-1] if loc else "?"
         allowed = {
-            1: ["rigraph", "name", "fps", "frames", "nodes", "stacks", "outputs"],
+            1: ["rigraph", "name", "fps", "frames", "nodes", "stacks", "outputs", "view"],
         }.get(len(loc))
         if len(loc) >= 2 and loc[0] == "nodes":
             allowed = ["type", "inputs", "params", "doc"]

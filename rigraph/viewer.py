@@ -49,23 +49,42 @@ def panels_at(rig, frame: float, stack: str | None = None, weights: bool = False
     if weight_plugs:
         reference_colors = np.max([np.asarray(values[p], dtype=float) for p in weight_plugs], axis=0)
     moved = np.linalg.norm(result.points - kinematic.points, axis=1)
-    scale = max(float(moved.max()), 1e-12)
     curves = {kind: [_curve_points(values[p]) for p in kind_plugs] for kind, kind_plugs in curve_plugs.items()}
     return [
         Panel("reference" + (" (weights)" if weights else ""), reference, curves["reference_curve"],
-              reference_colors),
+              reference_colors, color_range=(0.0, 1.0) if weights else None, color_label="weight"),
         Panel("kinematic", kinematic, curves["kinematic_curve"], None),
-        Panel("resculpted", result, curves["resculpted_curve"], moved / scale if composites else None),
+        Panel("resculpted", result, curves["resculpted_curve"], moved if composites else None,
+              color_label="moved by the resculptors"),
     ]
 
 
 def render_rig(rig, out, frames, stack: str | None = None, weights: bool = False) -> None:
-    """Write ``out``: a .png of the first of ``frames``, or a .gif of them all."""
+    """Write ``out``: a .png of the first of ``frames``, or a .gif of them all.
+
+    The camera comes from the rig file's optional ``view: {azimuth: deg, elevation: deg}``.
+    """
     from .render import render_animation, render_panels
 
     frames = list(frames)
+    camera = {key: float(value) for key, value in (rig.view or {}).items() if key in ("azimuth", "elevation")}
     if str(out).lower().endswith(".gif"):
-        render_animation((panels_at(rig, f, stack, weights) for f in frames), out, fps=rig.fps,
-                         title=f"{rig.name}")
+        clip = [panels_at(rig, f, stack, weights) for f in frames]
+        _share_color_range(clip)
+        render_animation(clip, out, fps=rig.fps, title=rig.name, captions=[f"frame {f}" for f in frames], **camera)
     else:
-        render_panels(panels_at(rig, frames[0], stack, weights), out, title=f"{rig.name}, frame {frames[0]}")
+        render_panels(panels_at(rig, frames[0], stack, weights), out, title=f"{rig.name}, frame {frames[0]}",
+                      **camera)
+
+
+def _share_color_range(clip) -> None:
+    """One colour scale for a panel across every frame, so an animation's colours do not flicker."""
+    for column in range(len(clip[0])):
+        highest = 0.0
+        for panels in clip:
+            colors = panels[column].colors
+            if colors is not None and panels[column].color_range is None and len(colors):
+                highest = max(highest, float(np.nanmax(colors)))
+        for panels in clip:
+            if panels[column].colors is not None and panels[column].color_range is None:
+                panels[column].color_range = (0.0, highest if highest > 0 else 1.0)
