@@ -188,3 +188,30 @@ def test_mismatched_inputs_are_refused():
         apply_resculptor(binding, points[:10], curve, curve)
     with pytest.raises(ValueError, match="parameterization"):
         apply_resculptor(binding, points, curve, curve, "chordal")
+
+
+# ---------------------------------------------------------------------------------------------
+# The resculptor_apply node
+
+
+def test_apply_node_deforms_passes_through_and_adds_primvars():
+    from rigraph.values import Mesh
+    from nodes.resculpt_nodes import ResculptorApply
+    from tests.helpers import run_node
+
+    points, faces, curve, binding = tube_binding()
+    mesh = Mesh(points, faces, name="tube")
+    squash = curve.with_points(curve.points * [1, 1, 0.7])
+    out = run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve, resculpted_curve=squash)["out"]
+    assert np.allclose(out.points, apply_resculptor(binding, points, curve, squash))
+    assert np.array_equal(out.primvars["resculptor_weight"], binding.weights)
+    assert np.array_equal(out.primvars["resculptor_volume_weight"], binding.volume_weights)
+    for off in ({"enabled": False}, {"envelope": 0.0}):
+        assert run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve,
+                        resculpted_curve=squash, **off)["out"] is mesh
+    half = run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve, resculpted_curve=squash,
+                    envelope=0.5, parameterization="arclength", volume_envelope=-1.0)["out"]
+    assert np.allclose(half.points, apply_resculptor(binding, points, curve, squash, "arclength", 1.0, 0.5, -1.0))
+    with pytest.raises(ValueError, match="resculptor_apply 'resculptor_apply'.*re-bind"):
+        run_node(ResculptorApply, mesh=Mesh(points[:10], faces[:1]), binding=binding, kinematic_curve=curve,
+                 resculpted_curve=squash)

@@ -114,3 +114,55 @@ def test_no_vertex_inside_the_falloff_gives_an_empty_active_set():
     points, faces = grid(5, 5, 0.1)
     b = bind_resculptor(points, faces, line_curve([5, 5, 5], [6, 5, 5]), 0.1, 1.0, distance_metric="euclidean")
     assert b.active_count == 0 and np.all(b.weights == 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The resculptor_bind node
+
+
+def test_bind_node_outputs_and_reuses_the_mesh_solver():
+    from rigraph.values import Mesh
+    from nodes import resculpt_nodes
+    from nodes.resculpt_nodes import ResculptorBind
+    from tests.helpers import run_node
+
+    points, faces = sphere(3000)
+    mesh = Mesh(points, faces, name="ball")
+    curve = Curve([[1, 0, 0], [0.9, 0.4, 0.1], [0.6, 0.8, 0.0], [0.3, 0.95, -0.1]], 3)
+    out = run_node(ResculptorBind, reference=mesh, curve=curve, falloff_distance=0.4)
+    solver = resculpt_nodes.cached_solver(mesh)
+    again = run_node(ResculptorBind, reference=mesh, curve=curve, falloff_distance=0.6)
+    assert resculpt_nodes.cached_solver(mesh) is solver
+    assert out["weights"] is out["binding"].weights and not out["weights"].flags.writeable
+    assert again["binding"].active_count > 0 and np.count_nonzero(again["weights"]) > np.count_nonzero(out["weights"])
+    # a different mesh with the same shape gets its own solver
+    other = Mesh(points * 2.0, faces, name="big")
+    assert resculpt_nodes.cached_solver(other) is not solver
+
+
+def test_bind_node_warns_when_nothing_is_in_reach():
+    from rigraph.values import Mesh
+    from nodes.resculpt_nodes import ResculptorBind
+    from tests.helpers import run_node
+
+    points, faces = grid(5, 5, 0.1)
+    with pytest.warns(UserWarning, match="resculptor_bind 'resculptor_bind'.*passes the mesh through"):
+        out = run_node(ResculptorBind, reference=Mesh(points, faces, name="patch"),
+                       curve=line_curve([5, 5, 5], [6, 5, 5]), falloff_distance=0.1, volume_distance=0.1)
+    assert out["binding"].active_count == 0
+
+
+def test_bind_node_refuses_bad_params_by_plug():
+    from nodes.resculpt_nodes import ResculptorBind
+
+    with pytest.raises(ValueError, match="> 0"):
+        ResculptorBind.input("falloff_distance").validate(0.0)
+    with pytest.raises(ValueError, match="< 1"):
+        ResculptorBind.input("volume_width").validate(1.0)
+
+
+def test_curve_far_off_the_surface_reaches_nothing_in_either_metric():
+    points, faces = grid(5, 5, 0.1)
+    for metric in ("geodesic", "euclidean"):
+        b = bind_resculptor(points, faces, line_curve([0, 0, 5], [0.4, 0.4, 5]), 0.5, 1.0, metric, volume_distance=0.5)
+        assert b.active_count == 0 and np.all(b.weights == 0.0)

@@ -129,17 +129,20 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
             raise ValueError(f"{where}: the geodesic solver is for {solver.vertex_count} vertices, "
                              f"the mesh has {count}")
         spacing = solver.mean_edge / SAMPLES_PER_EDGE if solver.mean_edge > 0 else table.length / 1024
-        field = solver.solve(curve_samples(curve, spacing, table), reach)
+        field = solver.solve(curve_samples(curve, spacing, table), reach, max_offset=reach)
         distance = np.array(field.distance)
         curvature = np.array(accumulated_curvature(field, solver.vertex_normals))
         region = np.sort(field.order)
         u_region, _ = curves.closest_parameters(curve, points[region])
+        if len(region) == 0:
+            u_region = np.zeros(0)
     else:
         samples = curve_samples(curve, table.length / 2048, table)
         spacing = np.max(np.linalg.norm(np.diff(samples, axis=0), axis=1)) if len(samples) > 1 else 0.0
         near, _ = cKDTree(samples).query(points, k=1, distance_upper_bound=reach + spacing)
         region = np.flatnonzero(np.isfinite(near))
         u_region, d_region = curves.closest_parameters(curve, points[region])
+        u_region, d_region = np.asarray(u_region, float), np.asarray(d_region, float)
         distance = np.full(count, np.inf)
         distance[region] = d_region
         curvature = np.zeros(count)

@@ -3,7 +3,8 @@
 The method (see ``shared/design/RESCULPTOR.md``):
 
 1. **Footprint.** Every dense sample of the curve is projected to its closest point on the
-   surface (a point in a face). The footprint is that set of surface points.
+   surface (a point in a face). The footprint is that set of surface points (a sample farther
+   from the surface than ``max_offset`` leaves none: a curve far off the mesh reaches nothing).
 2. **Exact start.** Every vertex of a face that holds a footprint point gets its exact in-face
    distance to the nearest footprint point of that face (a straight line inside a planar face
    is a geodesic). These vertices are fixed.
@@ -134,10 +135,14 @@ class GeodesicSolver:
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         return Footprint(readonly(face), readonly(closest), readonly(normals), readonly(dist))
 
-    def solve(self, samples, max_distance: float = np.inf) -> GeodesicField:
+    def solve(self, samples, max_distance: float = np.inf, max_offset: float = np.inf) -> GeodesicField:
         """Surface distance from the footprint of #S by 3 curve ``samples``, up to
-        ``max_distance`` (vertices beyond get ``inf``)."""
+        ``max_distance`` (vertices beyond get ``inf``). Samples farther than ``max_offset``
+        from the surface leave no footprint (a curve far off the mesh reaches nothing)."""
         foot = self.footprint(samples)
+        if np.isfinite(max_offset):
+            near = foot.distance <= max_offset
+            foot = Footprint(*(readonly(a[near]) for a in (foot.faces, foot.points, foot.normals, foot.distance)))
         if len(foot.points) > 1:  # merge coincident footprint points: one source, not several
             keep = _distinct_along(foot.points, 1e-3 * self.mean_edge)
             foot = Footprint(*(readonly(a[keep]) for a in (foot.faces, foot.points, foot.normals, foot.distance)))
@@ -181,6 +186,8 @@ def _seed_distances(foot_points, foot_faces, points, faces):
     """The fixed start: every corner of a footprint face gets its exact in-face distance to the
     nearest footprint point of the faces it belongs to. Returns (seed vertices, their
     distances, the footprint sample each came from)."""
+    if len(foot_faces) == 0:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
     corners = faces[foot_faces]                                   # S x 3
     d = np.linalg.norm(points[corners] - foot_points[:, None, :], axis=2)
     vertex = corners.ravel()

@@ -1,0 +1,132 @@
+"""Resculptor bind and apply nodes (the math is in ``nodes/algo/bind.py`` and ``apply.py``).
+
+``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
+when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
+alone (the geodesic solver: adjacency, normals, k-d tree) is kept in a small module-level cache
+keyed by the identity of the mesh's read-only ``points`` and ``faces`` arrays (held by weak
+references, so a cached solver never outlives its mesh or answers for another one that reused the
+address): changing ``falloff_distance`` re-binds without rebuilding it.
+"""
+from __future__ import annotations
+
+import warnings
+import weakref
+from collections import OrderedDict
+from typing import Literal
+
+from rigraph.node import Deformer, Node
+from rigraph.plugs import In, Out
+from rigraph.registry import register_node
+from rigraph.values import Mesh, readonly
+
+from nodes.algo.apply import apply_resculptor
+from nodes.algo.bind import ResculptorBinding, bind_resculptor
+from nodes.algo.geodesic import GeodesicSolver
+from nodes.values import Curve
+
+import numpy as np
+
+#: Reference meshes whose geodesic solver is kept (most recently used last).
+SOLVER_CACHE_SIZE = 8
+_solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def cached_solver(mesh: Mesh) -> GeodesicSolver:
+    """The :class:`GeodesicSolver` of ``mesh``, built once per (points, faces) array pair."""
+    key = (id(mesh.points), id(mesh.faces), mesh.points.shape, mesh.faces.shape)
+    hit = _solvers.get(key)
+    if hit is not None:
+        points_ref, faces_ref, solver = hit
+        if points_ref() is mesh.points and faces_ref() is mesh.faces:
+            _solvers.move_to_end(key)
+            return solver
+        del _solvers[key]
+    solver = GeodesicSolver(mesh.points, mesh.faces)
+    try:
+        _solvers[key] = (weakref.ref(mesh.points), weakref.ref(mesh.faces), solver)
+    except TypeError:  # an array type without weak references: do not cache
+        return solver
+    while len(_solvers) > SOLVER_CACHE_SIZE:
+        _solvers.popitem(last=False)
+    return solver
+
+
+@register_node("resculptor_bind", version=1)
+class ResculptorBind(Node):
+    """Binds a resculptor curve to the reference mesh: per-vertex curve parameters, surface (or
+    Euclidean) distance and accumulated curvature, the primary weights ``G(d/D) G(c/K)`` and the
+    donut-shaped volume weights."""
+
+    reference = In(Mesh, doc="The reference (bind) mesh M0, in bind space.")
+    curve = In(Curve, doc="The resculptor curve R0, in the reference mesh's space.")
+    falloff_distance = In(float, default=1.0, gt=0.0,
+                          doc="D: the distance from the curve at which the primary weight reaches 0 (mesh units).")
+    falloff_curvature = In(float, default=1.5, gt=0.0,
+                           doc="K: the accumulated turning of the surface normal (radians) along the path from the "
+                               "curve at which the primary weight reaches 0; stops influence wrapping round sharp "
+                               "features. Geodesic mode only.")
+    distance_metric = In(Literal["geodesic", "euclidean"], default="geodesic",
+                         doc="How d is measured: over the surface from the curve's footprint (geodesic), or "
+                             "straight to the curve (euclidean; no curvature falloff).")
+    volume_distance = In(float, default=1.0, gt=0.0,
+                         doc="Dv: the distance at which the volume (donut) weight reaches 0 (mesh units).")
+    volume_width = In(float, default=0.5, gt=0.0, lt=1.0,
+                      doc="Where the donut peaks, as a fraction of volume_distance (the volume weight is 1 "
+                          "at distance volume_width * volume_distance from the curve).")
+    binding = Out(ResculptorBinding, doc="The per-vertex bind data resculptor_apply uses.")
+    weights = Out(np.ndarray, doc="#V primary weights w (read-only float array, for debugging).")
+    volume_weights = Out(np.ndarray, doc="#V volume weights h (read-only float array, for debugging).")
+
+    def compute(self, i):
+        mesh = i.reference
+        solver = cached_solver(mesh) if i.distance_metric == "geodesic" else None
+        try:
+            binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance,
+                                      i.falloff_curvature, i.distance_metric, i.volume_distance,
+                                      i.volume_width, solver=solver, where=f"{self.type_name} {self.name!r}")
+        except ValueError as error:
+            raise ValueError(f"{error} (reference mesh {mesh.name!r})") from None
+        if binding.active_count == 0:
+            warnings.warn(
+                f"{self.type_name} {self.name!r}: no vertex of mesh {mesh.name!r} lies within the falloff "
+                f"(falloff_distance {i.falloff_distance:g}, volume_distance {i.volume_distance:g}) of the "
+                f"curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
+                f"falloff.", stacklevel=2)
+        return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
+
+
+@register_node("resculptor_apply", version=1)
+class ResculptorApply(Deformer):
+    """Moves the input mesh by the difference of the resculpted and the kinematic curve, weighted
+    by the binding, with optional skin sliding (arclength mode) and volume compensation. Adds the
+    weights as primvars ``resculptor_weight`` and ``resculptor_volume_weight``."""
+
+    applies_envelope = True
+
+    binding = In(ResculptorBinding, doc="The bind data, from resculptor_bind.")
+    kinematic_curve = In(Curve, doc="Rk: the bind curve wrapped onto the kinematic mesh this frame.")
+    resculpted_curve = In(Curve, doc="Rr: the kinematic curve after the resculpt methods.")
+    parameterization = In(Literal["parametric", "arclength"], default="parametric",
+                          doc="Where a vertex reads the resculpted curve: at its bind parameter (parametric), or at "
+                              "its bind-time arclength fraction (arclength: skin slides back toward its bind "
+                              "spacing).")
+    sliding = In(float, default=1.0, ge=0.0, le=1.0,
+                 doc="Arclength mode: blend from the bind parameter (0) to the arclength one (1).")
+    volume_envelope = In(float, default=1.0,
+                         doc="Scales the volume-compensating deformation; 0 turns it off, above 1 or negative "
+                             "for art direction.")
+
+    def deform(self, i):
+        binding = i.binding
+        mesh = i.mesh
+        if binding.active_count == 0:
+            return {"out": mesh}
+        points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
+                                  i.parameterization, i.sliding, i.envelope, i.volume_envelope,
+                                  where=f"{self.type_name} {self.name!r} (mesh {mesh.name!r})")
+        primvars = dict(mesh.primvars)
+        primvars["resculptor_weight"] = binding.weights
+        primvars["resculptor_volume_weight"] = binding.volume_weights
+        if points is mesh.points:
+            return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name)}
+        return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name)}
