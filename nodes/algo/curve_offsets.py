@@ -27,8 +27,10 @@ def _control_samples(curve):
     positions, derivatives = positions @ points, derivatives @ points
     norms = np.sqrt(np.einsum("pd,pd->p", derivatives, derivatives))
     scale = max(float(np.ptp(points, axis=0).max()), 1e-300)
-    if np.all(norms > 1e-9 * scale):
+    if curve.degree == 3 and np.all(norms > 1e-9 * scale):
         return positions, derivatives / norms[:, None]
+    # a polyline's tangent jumps at its vertices, which are its control parameters: take the
+    # curve module's choice of side there, as for vanishing derivatives
     return positions, unit_tangents(curve, control_parameters(len(points), curve.degree))
 
 

@@ -23,8 +23,11 @@ sits on its goal.
 
 Energy (kinetic + goal springs + gravity potential) never grows while the goal is still: the
 projection can add a little, so when a substep without input ends with more energy than it
-began with, its velocities are scaled down to the energy it began with (or, if the positions
-alone hold more, the substep is undone to a standstill). With the goal moving no clamp applies.
+began with, its velocities are scaled down to the energy it began with; if the positions alone
+hold more, the substep's motion is first halved until they do not (a blend of two states that
+satisfy the constraints satisfies them too: the set is convex). With a pinned root and
+``strength`` 1 a last root-to-tip pass makes every segment exactly satisfy its constraint, so
+each substep starts feasible. With the goal moving no clamp applies.
 
 State (:class:`DynamicsState`): positions, velocities and the goal at the state's frame, all
 #P by 3, read-only. The kernel is compiled with numba; :func:`dynamics_step_reference` is the
@@ -117,15 +120,31 @@ def _step_kernel(x, v, goal_previous, goal, dt, stiffness, damping, mass, gravit
                         for d in range(3):
                             x[s, d] += 0.5 * scale * old[d]
                             x[s + 1, d] -= 0.5 * scale * old[d]
+            if pin_root and strength == 1.0:
+                _follow_the_leader(x, rest)
         for p in range(count):
             for d in range(3):
                 v[p, d] = (x[p, d] - start[p, d]) / h
         if still:
             after = _energy(x, v, current_goal, stiffness, mass, gravity)
             if after > before:
-                _clamp_energy(x, v, start, current_goal, stiffness, mass, gravity, before)
+                _clamp_energy(x, v, start, current_goal, stiffness, mass, gravity, before, h)
             before = _energy(x, v, current_goal, stiffness, mass, gravity)
     return x, v
+
+
+@numba.njit(cache=True)
+def _follow_the_leader(x, rest):
+    """From the root out, pull every point within its segment's rest length of its parent."""
+    for s in range(x.shape[0] - 1):
+        length = 0.0
+        for d in range(3):
+            length += (x[s + 1, d] - x[s, d]) ** 2
+        length = np.sqrt(length)
+        if length > rest[s]:
+            scale = rest[s] / length
+            for d in range(3):
+                x[s + 1, d] = x[s, d] + scale * (x[s + 1, d] - x[s, d])
 
 
 @numba.njit(cache=True)
@@ -148,7 +167,7 @@ def _energy(x, v, goal, stiffness, mass, gravity):
 
 
 @numba.njit(cache=True)
-def _clamp_energy(x, v, start, goal, stiffness, mass, gravity, budget):
+def _clamp_energy(x, v, start, goal, stiffness, mass, gravity, budget, h):
     potential = _potential(x, goal, stiffness, mass, gravity)
     kinetic = 0.0
     for p in range(x.shape[0]):
@@ -160,10 +179,31 @@ def _clamp_energy(x, v, start, goal, stiffness, mass, gravity, budget):
             for d in range(3):
                 v[p, d] *= factor
     else:
+        target = x.copy()
+        fraction = 1.0
+        for _ in range(30):
+            fraction *= 0.5
+            for p in range(x.shape[0]):
+                for d in range(3):
+                    x[p, d] = start[p, d] + fraction * (target[p, d] - start[p, d])
+            if _potential(x, goal, stiffness, mass, gravity) <= budget:
+                break
+        if _potential(x, goal, stiffness, mass, gravity) > budget:
+            fraction = 0.0
+            for p in range(x.shape[0]):
+                for d in range(3):
+                    x[p, d] = start[p, d]
+        potential = _potential(x, goal, stiffness, mass, gravity)
+        kinetic = 0.0
         for p in range(x.shape[0]):
             for d in range(3):
-                x[p, d] = start[p, d]
-                v[p, d] = 0.0
+                v[p, d] = (x[p, d] - start[p, d]) / h
+                kinetic += 0.5 * mass * v[p, d] * v[p, d]
+        if potential + kinetic > budget:
+            factor = np.sqrt(max(budget - potential, 0.0) / kinetic) if kinetic > 0.0 else 0.0
+            for p in range(x.shape[0]):
+                for d in range(3):
+                    v[p, d] *= factor
 
 
 def _check(goal, state, dt, mass, substeps, iterations):
@@ -235,6 +275,11 @@ def dynamics_step_reference(state: DynamicsState, goal, dt: float, stiffness: fl
                     else:
                         x[s] += 0.5 * correction
                         x[s + 1] -= 0.5 * correction
+            if pin_root and length_strength == 1.0:
+                for s in range(len(x) - 1):
+                    length = np.linalg.norm(x[s + 1] - x[s])
+                    if length > rest[s]:
+                        x[s + 1] = x[s] + rest[s] / length * (x[s + 1] - x[s])
         v = (x - start) / h
         if still and energy(x, v, current) > before:
             potential = energy(x, np.zeros_like(v), current)
@@ -242,7 +287,19 @@ def dynamics_step_reference(state: DynamicsState, goal, dt: float, stiffness: fl
             if potential <= before and kinetic > 0.0:
                 v = v * np.sqrt(max(before - potential, 0.0) / kinetic)
             else:
-                x, v = start, np.zeros_like(v)
+                target, fraction = x, 1.0
+                for _ in range(30):
+                    fraction *= 0.5
+                    x = start + fraction * (target - start)
+                    if energy(x, np.zeros_like(v), current) <= before:
+                        break
+                if energy(x, np.zeros_like(v), current) > before:
+                    x = start.copy()
+                potential = energy(x, np.zeros_like(v), current)
+                v = (x - start) / h
+                kinetic = 0.5 * mass * float((v ** 2).sum())
+                if potential + kinetic > before:
+                    v = v * (np.sqrt(max(before - potential, 0.0) / kinetic) if kinetic > 0.0 else 0.0)
         if still:
             before = energy(x, v, current)
     return DynamicsState(x, v, goal)

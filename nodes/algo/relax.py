@@ -10,7 +10,8 @@ and cached: a frame costs one small matrix product whatever the iteration count.
 
 With ``preserve_length``, the result's deviation from the straight segment between its ends is
 then scaled so that the curve's arclength equals the input's (relaxation shortens a curve
-whose ends are pinned); the length is measured on ``LENGTH_SAMPLES`` points of the curve.
+whose ends are pinned); the length is a polyline's own, or measured on ``LENGTH_SAMPLES`` points
+of a cubic.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .sampling import curve_samples_matrix, curve_steps_matrix
+from .sampling import curve_steps_matrix
 
 LENGTH_SAMPLES = 256
 
@@ -46,9 +47,18 @@ def relax_points(points, iterations: int = 10, strength: float = 0.5) -> np.ndar
     return relax_operator(len(points), int(iterations), float(strength)) @ points
 
 
+@lru_cache(maxsize=128)
+def _steps(count: int, degree: int, samples: int) -> np.ndarray:
+    """Chords of the curve as a matrix on its control points: a polyline's own segments (exact),
+    or those of ``samples`` points of a cubic."""
+    if degree == 1:
+        return readonly(np.diff(np.eye(count), axis=0))
+    return curve_steps_matrix(count, degree, samples)
+
+
 def curve_length_of(points, degree: int, samples: int = LENGTH_SAMPLES) -> float:
     """Arclength of the curve with #P by 3 control ``points``, on ``samples`` points of it."""
-    steps = curve_steps_matrix(len(points), degree, samples) @ points
+    steps = _steps(len(points), degree, samples) @ points
     return float(np.sqrt(np.einsum("sd,sd->s", steps, steps)).sum())
 
 
@@ -67,7 +77,7 @@ def match_length(points, degree: int, length: float, samples: int = LENGTH_SAMPL
         return points.copy()
     along = ((points - start) @ chord / chord_length2)[:, None] * chord
     deviation = points - start - along
-    steps = curve_steps_matrix(len(points), degree, samples)
+    steps = _steps(len(points), degree, samples)
     fixed = steps @ along
     moving = steps @ deviation
     if not np.any(moving):
