@@ -189,8 +189,7 @@ def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices
                 qx = qx * t + coefficients[s, m, 0]
                 qy = qy * t + coefficients[s, m, 1]
                 qz = qz * t + coefficients[s, m, 2]
-                # derivative in t of sum_m c_m t^m, by Horner on m c_m t^(m-1)
-            for m in range(terms - 1, 0, -1):
+            for m in range(terms - 1, 0, -1):  # d/dt of sum_m c_m t^m, by Horner
                 tx = tx * t + m * coefficients[s, m, 0]
                 ty = ty * t + m * coefficients[s, m, 1]
                 tz = tz * t + m * coefficients[s, m, 2]
@@ -207,7 +206,7 @@ def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices
                 tz += c * rr_points[p, 2]
             lam = 0.0
             if bind_speed[j] > 0.0:
-                lam = np.sqrt(tx * tx + ty * ty + tz * tz) / bind_speed[j]
+                lam = np.sqrt(tx * tx + ty * ty + tz * tz) / bind_speed[j]  # |Rr'(u_i)| / |R0'(u_i)|
         g = envelope * weights[j]
         px = vin[i, 0] + g * (qx - kx)
         py = vin[i, 1] + g * (qy - ky)
@@ -226,7 +225,7 @@ def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices
                 rx -= along * tx
                 ry -= along * ty
                 rz -= along * tz
-                f = volume_gain * h * (lam ** -0.5 - 1.0)
+                f = volume_gain * h * (1.0 / np.sqrt(lam) - 1.0)
                 px += f * rx
                 py += f * ry
                 pz += f * rz
