@@ -401,7 +401,8 @@ PARAMETERS = [
 @pytest.mark.parametrize("params", PARAMETERS)
 def test_dynamics_kernel_matches_numpy_reference(params):
     fast = slow = dynamics_rest(swinging_goal(0))
-    for frame in range(1, 20):
+    frames = 20 if params.get("substeps", 4) * params.get("iterations", 4) <= 64 else 4  # the reference is slow
+    for frame in range(1, frames):
         goal = swinging_goal(frame)
         fast = dynamics_step(fast, goal, 1 / 24, **params)
         slow = dynamics_step_reference(slow, goal, 1 / 24, **params)

@@ -15,10 +15,7 @@ import numba
 import numpy as np
 
 from .curve import default_normal, rotation_minimizing_frames, unit_tangents
-from .sampling import control_basis, control_parameters, curve_samples_matrix
-
-BEND_SAMPLES = 64
-
+from .sampling import control_basis, control_parameters
 
 def _control_samples(curve):
     """#P by 3 positions and unit tangents of the curve at its control parameters."""
@@ -26,8 +23,7 @@ def _control_samples(curve):
     positions, derivatives = control_basis(len(points), curve.degree)
     positions, derivatives = positions @ points, derivatives @ points
     norms = np.sqrt(np.einsum("pd,pd->p", derivatives, derivatives))
-    scale = max(float(np.ptp(points, axis=0).max()), 1e-300)
-    if curve.degree == 3 and np.all(norms > 1e-9 * scale):
+    if curve.degree == 3 and norms.min() > 1e-9 * max(float(norms.max()), 1e-300):
         return positions, derivatives / norms[:, None]
     # a polyline's tangent jumps at its vertices, which are its control parameters: take the
     # curve module's choice of side there, as for vanishing derivatives
@@ -79,36 +75,69 @@ def _double_reflection(positions, tangents, first_normal):
     return normals
 
 
-def bend_normal(curve, tangent=None) -> np.ndarray:
-    """Unit 3-vector: the mean of the curve's points relative to its start, perpendicular to the
-    start tangent (rotates with the curve); the default normal when the curve is straight."""
-    points = np.asarray(curve.points)
-    samples = curve_samples_matrix(len(points), curve.degree, BEND_SAMPLES) @ points
-    if tangent is None:
-        tangent = unit_tangents(curve, 0.0)
-    relative = samples - samples[0]
-    bend = (relative - np.outer(relative @ tangent, tangent)).mean(axis=0)
-    size = float(np.linalg.norm(np.diff(samples, axis=0), axis=1).sum())
-    norm = float(np.linalg.norm(bend))
+@numba.njit(cache=True)
+def _mean_bend(positions, tangent):
+    bend = np.zeros(3)
+    size = 0.0
+    for p in range(positions.shape[0]):
+        r0, r1, r2 = positions[p, 0] - positions[0, 0], positions[p, 1] - positions[0, 1], positions[p, 2] - positions[0, 2]
+        along = r0 * tangent[0] + r1 * tangent[1] + r2 * tangent[2]
+        bend[0] += r0 - along * tangent[0]
+        bend[1] += r1 - along * tangent[1]
+        bend[2] += r2 - along * tangent[2]
+        if p > 0:
+            size += np.sqrt((positions[p, 0] - positions[p - 1, 0]) ** 2 + (positions[p, 1] - positions[p - 1, 1]) ** 2
+                            + (positions[p, 2] - positions[p - 1, 2]) ** 2)
+    return bend / positions.shape[0], size
+
+
+@numba.njit(cache=True)
+def _combine(tangents, normals, offsets):
+    """#P by 3: ``x * tangent + y * normal + z * (tangent x normal)`` per point."""
+    out = np.empty_like(offsets)
+    for p in range(offsets.shape[0]):
+        t0, t1, t2 = tangents[p, 0], tangents[p, 1], tangents[p, 2]
+        n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
+        b0, b1, b2 = t1 * n2 - t2 * n1, t2 * n0 - t0 * n2, t0 * n1 - t1 * n0
+        x, y, z = offsets[p, 0], offsets[p, 1], offsets[p, 2]
+        out[p, 0] = x * t0 + y * n0 + z * b0
+        out[p, 1] = x * t1 + y * n1 + z * b1
+        out[p, 2] = x * t2 + y * n2 + z * b2
+    return out
+
+
+def bend_normal(curve, positions=None, tangent=None) -> np.ndarray:
+    """Unit 3-vector: the mean of the curve's points at its control parameters relative to its
+    start, perpendicular to the start tangent (it rotates with the curve); the default normal
+    when the curve is straight (the mean is below 1e-9 of the length)."""
+    if positions is None or tangent is None:
+        positions, tangents = _control_samples(curve)
+        tangent = tangents[0]
+    bend, size = _mean_bend(positions, np.ascontiguousarray(tangent))
+    norm = float(np.sqrt(bend @ bend))
     if not norm > 1e-9 * size:
         return default_normal(tangent)
     return bend / norm
 
 
-def control_frames(curve, initial_normal=None):
-    """``(tangent, normal, binormal)``, each #P by 3: the rotation-minimizing frames at the
-    control parameters (the same as the curve module's ``rotation_minimizing_frames`` at those
-    parameters, through cached bases and a compiled propagation: a few microseconds)."""
+def _frames(curve, initial_normal=None):
     positions, tangents = _control_samples(curve)
     if initial_normal is None:
-        first = bend_normal(curve, tangents[0])
+        first = bend_normal(curve, positions, tangents[0])
     else:
         first = np.asarray(initial_normal, dtype=np.float64).reshape(3)
         first = first - (first @ tangents[0]) * tangents[0]
         if not np.linalg.norm(first) > 1e-12:
             raise ValueError("the frames' initial normal must not be parallel to the curve's start tangent")
         first = first / np.linalg.norm(first)
-    normals = _double_reflection(positions, tangents, first)
+    return tangents, _double_reflection(positions, tangents, first)
+
+
+def control_frames(curve, initial_normal=None):
+    """``(tangent, normal, binormal)``, each #P by 3: the rotation-minimizing frames at the
+    control parameters (the same as the curve module's ``rotation_minimizing_frames`` at those
+    parameters, through cached bases and a compiled propagation: a few microseconds)."""
+    tangents, normals = _frames(curve, initial_normal)
     return tangents, normals, np.cross(tangents, normals)
 
 
@@ -130,8 +159,8 @@ def offsets_to_world(curve, offsets, space: str = "local", initial_normal=None) 
         return offsets
     if space != "local":
         raise ValueError(f"offset space must be 'world' or 'local', got {space!r}")
-    tangent, normal, binormal = control_frames(curve, initial_normal)
-    return offsets[:, :1] * tangent + offsets[:, 1:2] * normal + offsets[:, 2:3] * binormal
+    tangents, normals = _frames(curve, initial_normal)
+    return _combine(tangents, normals, np.ascontiguousarray(offsets))
 
 
 def offsets_to_world_reference(curve, offsets, space: str = "local", initial_normal=None) -> np.ndarray:

@@ -1,0 +1,161 @@
+"""Resculpt methods on a 64-point curve, per frame, against naive peers in the same run.
+
+Targets (issue 5): each method under 0.2 ms per frame; dynamics for 240 frames of a 64-point
+curve with 4 substeps under 0.1 s in all. Run: ``python benchmarks/bench_methods.py``.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+
+from nodes.algo import curve as curve_algo
+from nodes.algo.dynamics import dynamics_rest, dynamics_step, dynamics_step_reference
+from nodes.algo.sampling import control_parameters
+from nodes.methods import CurveDynamics, CurveLinearize, CurveRelax, CurveSculpt, CurveSimplify, PoseSpaceOffset
+from nodes.values import Curve
+from rigraph.node import Context, Inputs
+from rigraph.plugs import REQUIRED
+
+COUNT = 64
+
+
+def best_of(function, repeat=5, number=200) -> float:
+    """Best mean time of one call in seconds."""
+    function()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        for _ in range(number):
+            function()
+        times.append((time.perf_counter() - start) / number)
+    return min(times)
+
+
+def inputs(node_type, **values) -> Inputs:
+    result = Inputs({name: plug.default for name, plug in node_type.inputs.items() if plug.default is not REQUIRED})
+    result.update({name: node_type.inputs[name].validate(v) if node_type.inputs[name].settable else v
+                   for name, v in values.items()})
+    result["context"] = Context(10.0, 24.0)
+    return result
+
+
+def curve_points(frame=0.0) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, COUNT)
+    return np.c_[0.3 * np.sin(3 * t + 0.1 * frame), t, 0.1 * np.cos(5 * t)]
+
+
+# ---- naive peers: the obvious code, recomputing everything each frame
+
+
+def naive_relax(points, iterations=10, strength=0.5):
+    points = points.copy()
+    for _ in range(iterations):
+        for k in range(1, len(points) - 1):
+            points[k] += 0.5 * strength * (0.5 * (points[k - 1] + points[k + 1]) - points[k])
+    return points
+
+
+def naive_simplify(curve, control_points=8):
+    u = np.linspace(0, 1, 512)
+    samples = curve_algo.evaluate(curve, u)
+    coarse = curve_algo.basis_matrix(Curve(np.zeros((control_points, 3)), 3), u).toarray()
+    simple = np.linalg.lstsq(coarse, samples, rcond=None)[0]
+    full = curve_algo.basis_matrix(curve, u).toarray()
+    return np.linalg.lstsq(full, coarse @ simple, rcond=None)[0]
+
+
+def naive_linearize(curve):
+    u = np.linspace(0, 1, 512)
+    s = curve_algo.arclength_table(curve).s_of_u(u)
+    basis = curve_algo.basis_matrix(curve, u).toarray()
+    x = np.linalg.lstsq(basis, s, rcond=None)[0]
+    return curve.points[0] + np.outer(x, curve.points[-1] - curve.points[0])
+
+
+def naive_local_offsets(curve, offsets):
+    t, n, b = curve_algo.rotation_minimizing_frames(curve, control_parameters(COUNT, 3))
+    return curve.points + offsets[:, :1] * t + offsets[:, 1:2] * n + offsets[:, 2:] * b
+
+
+def main():
+    curve = Curve(curve_points(), 3)
+    rng = np.random.default_rng(0)
+    offsets = 0.02 * rng.standard_normal((COUNT, 3))
+    examples = [{"pose": list(rng.standard_normal(3)), "offsets": (0.02 * rng.standard_normal((COUNT, 3))).tolist()}
+                for _ in range(8)]
+    rows = []
+
+    def row(name, ours, peer, peer_name):
+        rows.append((name, ours, peer, peer_name))
+
+    node = PoseSpaceOffset("pso")
+    i = inputs(PoseSpaceOffset, curve=curve, examples=examples, driver_values=[0.3, -0.2, 0.5])
+    drivers = np.array([e["pose"] for e in examples])
+    values = np.array([np.ravel(e["offsets"]) for e in examples])
+
+    def naive_pose_space():
+        rbf = RBFInterpolator(np.vstack([np.zeros(3), drivers]), np.vstack([np.zeros(COUNT * 3), values]),
+                              kernel="gaussian", epsilon=1.0)
+        return naive_local_offsets(curve, rbf(np.array([[0.3, -0.2, 0.5]]))[0].reshape(COUNT, 3))
+
+    row("pose_space_offset (8 examples)", best_of(lambda: node.compute(i)), best_of(naive_pose_space, number=50),
+        "scipy RBFInterpolator per frame + curve-module frames")
+    node, i = CurveRelax("r"), inputs(CurveRelax, curve=curve, iterations=10)
+    row("curve_relax (10 iterations)", best_of(lambda: node.compute(i)), best_of(lambda: naive_relax(curve.points)),
+        "per-point Python passes")
+    i2 = inputs(CurveRelax, curve=curve, iterations=10, preserve_length=True)
+    row("curve_relax (preserve_length)", best_of(lambda: node.compute(i2)),
+        best_of(lambda: (naive_relax(curve.points), curve_algo.curve_length(curve))), "passes + curve_length")
+    node, i = CurveSimplify("s"), inputs(CurveSimplify, curve=curve, control_points=8, amount=0.5)
+    row("curve_simplify (to 8)", best_of(lambda: node.compute(i)), best_of(lambda: naive_simplify(curve), number=50),
+        "two lstsq fits per frame")
+    node, i = CurveLinearize("l"), inputs(CurveLinearize, curve=curve, amount=0.5)
+    row("curve_linearize", best_of(lambda: node.compute(i)), best_of(lambda: naive_linearize(curve), number=50),
+        "arclength table + lstsq per frame")
+    node, i = CurveSculpt("c"), inputs(CurveSculpt, curve=curve, offsets=offsets.tolist(), space="local")
+    row("curve_sculpt (local)", best_of(lambda: node.compute(i)),
+        best_of(lambda: naive_local_offsets(curve, offsets), number=50), "curve-module rotation_minimizing_frames")
+    node, i = CurveDynamics("d"), inputs(CurveDynamics, curve=curve)
+    state = dynamics_rest(curve.points)
+    row("curve_dynamics (one frame)", best_of(lambda: node.compute(i, state)),
+        best_of(lambda: dynamics_step_reference(state, curve.points, 1 / 24), number=5), "numpy reference step")
+
+    print(f"{'method (64 control points)':34s} {'ours ms':>9s} {'peer ms':>9s} {'ratio':>7s}  peer")
+    for name, ours, peer, peer_name in rows:
+        flag = "" if ours < 2e-4 else "  (over the 0.2 ms target)"
+        print(f"{name:34s} {ours * 1e3:9.4f} {peer * 1e3:9.4f} {peer / ours:6.1f}x  {peer_name}{flag}")
+
+    goals = [curve_points(frame) for frame in range(240)]
+    node = CurveDynamics("d")
+
+    def run_240(step):
+        state = None
+        for frame, goal in enumerate(goals, start=1):
+            g = Curve(goal, 3)
+            if step is None:
+                i = inputs(CurveDynamics, curve=g)
+                i["context"] = Context(frame, 24.0)
+                _, state = node.compute(i, state if frame > 1 else None)
+            else:
+                state = dynamics_rest(goal) if state is None else step(state, goal, 1 / 24)
+        return state
+
+    run_240(None)
+    start = time.perf_counter()
+    run_240(None)
+    node_time = time.perf_counter() - start
+    start = time.perf_counter()
+    run_240(dynamics_step_reference)
+    reference_time = time.perf_counter() - start
+    start = time.perf_counter()
+    run_240(dynamics_step)
+    kernel_time = time.perf_counter() - start
+    print(f"\ncurve_dynamics, 240 frames, 64 points, 4 substeps: node {node_time:.4f} s "
+          f"(kernel alone {kernel_time:.4f} s), numpy reference {reference_time:.3f} s "
+          f"({reference_time / kernel_time:.0f}x); target < 0.1 s")
+
+
+if __name__ == "__main__":
+    main()
