@@ -512,3 +512,22 @@ def test_dynamics_node_amount_and_count_change():
     with pytest.raises(ValueError, match="now has 5 control points"):
         CurveDynamics("d").compute(inputs_for(CurveDynamics, frame=2, curve=Curve(CHAIN[:5], 3)), state)
     assert isinstance(state, DynamicsState) and not state.positions.flags.writeable
+
+
+# ---------------------------------------------------------------------------------------------- plugin example
+
+
+def test_third_party_noise_method_registers_and_is_a_pure_function_of_the_frame(monkeypatch):
+    from pathlib import Path
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent.parent / "examples" / "rigraph-noise-method"))
+    import rigraph_noise_method as plugin
+
+    assert get_node_type("curve_noise") is plugin.CurveNoise
+    curve = neck_curve(8)
+    first = run_node(plugin.CurveNoise, curve=curve, frame=5)["out"]
+    assert np.array_equal(first.points, run_node(plugin.CurveNoise, curve=curve, frame=5)["out"].points)
+    assert not np.array_equal(first.points, run_node(plugin.CurveNoise, curve=curve, frame=6)["out"].points)
+    assert np.array_equal(first.points[[0, -1]], curve.points[[0, -1]])
+    assert np.abs(first.points - curve.points).max() <= 0.01 + 1e-12
+    chained = run_node(CurveRelax, curve=first)["out"]  # chains with the built-in methods
+    assert chained.points.shape == curve.points.shape
