@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+import weakref
+
 import numpy as np
 
 from rigraph.node import Deformer, Node, unknown_name_message
@@ -18,7 +20,7 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh
 
 from .algo.keyframes import interpolate_keys, world_matrices
-from .algo.skinning import SkinningError, skin_points_dqs, skin_points_lbs, skinning_matrices
+from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io import usd as _usd  # noqa: F401  (registers the USD writer)
 from .io.gltf import load_gltf
@@ -221,6 +223,19 @@ class PoseNode(Node):
         return problems
 
 
+#: Bind-time work of the skin node: each Binding's influences in compact types (uint8/uint16
+#: indices), computed once per Binding value (a pure function of an immutable
+#: value, so a memo rather than node state) and dropped with it.
+_compact_influences: "weakref.WeakKeyDictionary[Binding, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _compact(binding: Binding) -> tuple:
+    compact = _compact_influences.get(binding)
+    if compact is None:
+        compact = _compact_influences[binding] = compact_influences(binding.indices, binding.weights)
+    return compact
+
+
 @register_node("skin", version=1)
 class Skin(Deformer):
     """Skin a mesh by its binding to a pose: linear blend or dual quaternion skinning.
@@ -235,6 +250,8 @@ class Skin(Deformer):
     pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
     method = In(Method, default="linear",
                 doc="linear (LBS) or dual_quaternion (DQS: no candy-wrapper collapse under twist).")
+    parallel = In(bool, default=False,
+                  doc="Skin on every numba thread: faster for big meshes on an idle multi-core machine.")
 
     def deform(self, i):
         mesh, binding = i.mesh, i.binding
@@ -246,7 +263,7 @@ class Skin(Deformer):
         try:
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
-            points = skin(mesh.points, matrices, binding.indices, binding.weights)
+            points = skin(mesh.points, matrices, *_compact(binding), parallel=i.parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(points)}

@@ -3,7 +3,7 @@ data, plus analytic cases (rigid motion, bind pose, the candy-wrapper twist)."""
 import numpy as np
 import pytest
 
-from nodes.algo.skinning import (SkinningError, skin_points_dqs, skin_points_dqs_reference, skin_points_lbs,
+from nodes.algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_dqs_reference, skin_points_lbs,
                                  skin_points_lbs_reference, skinning_matrices)
 from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
 
@@ -45,8 +45,13 @@ def random_rig(vertices=2000, joints=12, influences=4, stretch=True):
 def test_kernel_matches_reference_and_usdskel(method, stretch):
     fast, reference, _ = METHODS[method]
     points, matrices, indices, weights = random_rig(stretch=stretch)
-    ours = fast(points, matrices, indices, weights)
+    ours = fast(points, matrices, indices, weights, parallel=False)
     assert np.allclose(ours, reference(points, matrices, indices, weights), atol=1e-10)
+    many = [np.tile(a, (3, 1)) for a in (points, indices, weights)]     # above the threaded minimum
+    assert np.allclose(fast(many[0], matrices, many[1], many[2], parallel=True), np.tile(ours, (3, 1)), atol=1e-12)
+    compact = compact_influences(indices, weights)                     # what the skin node runs on
+    assert compact[0].dtype == np.uint8 and compact[1].dtype == np.float64
+    assert np.allclose(fast(points, matrices, *compact), reference(points, matrices, *compact), atol=1e-10)
     diagonal = np.linalg.norm(np.ptp(ours, axis=0))
     # float32 weights on USD's side: compare with the weights as USD stores them
     usd = usd_skin(method, points, matrices, indices, weights)
@@ -114,3 +119,46 @@ def test_out_of_range_joint_index_is_reported(method):
     for function in METHODS[method][:2]:
         with pytest.raises(SkinningError, match=r"joint index 15 at vertex 17"):
             function(points, matrices, indices, weights)
+
+
+# -- the hand-made pose node ------------------------------------------------------------------
+
+def chain_skeleton():
+    from nodes.values import Skeleton
+
+    rest = np.tile(np.eye(4), (3, 1, 1))
+    rest[1, :3, 3] = [1.0, 0.0, 0.0]
+    rest[2, :3, 3] = [1.0, 0.0, 0.0]
+    return Skeleton(("root", "elbow", "hand"), np.array([-1, 0, 1]), rest)
+
+
+def test_pose_node_rest_static_and_keyframed_values():
+    from nodes.kinematics import PoseNode
+    from tests.helpers import run_node
+
+    skeleton = chain_skeleton()
+    rest = run_node(PoseNode, skeleton=skeleton)["pose"].matrices
+    assert np.allclose(rest[:, :3, 3], [[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    bent = run_node(PoseNode, skeleton=skeleton, rotations={"elbow": [0, 0, 90]},
+                    translations={"root": [0, 5, 0]})["pose"].matrices
+    assert np.allclose(bent[2, :3, 3], [1, 6, 0])          # the hand turns about the elbow's pivot
+    keys = {"elbow": {"rotate": [[1, [0, 0, 0]], [11, [0, 0, 90]]]}}
+    hand = lambda frame, mode: run_node(PoseNode, frame=frame, skeleton=skeleton, keyframes=keys,
+                                        interpolation=mode)["pose"].matrices[2, :3, 3]
+    angle = lambda p: np.degrees(np.arctan2(p[1], p[0] - 1.0))
+    assert np.isclose(angle(hand(6, "linear")), 45.0) and np.isclose(angle(hand(6, "smooth")), 45.0)
+    assert np.isclose(angle(hand(2, "linear")), 9.0)
+    assert 0.0 < angle(hand(2, "smooth")) < 9.0 * 0.5       # smooth eases out of the first key
+    assert np.isclose(angle(hand(50, "smooth")), 90.0) and np.isclose(angle(hand(-3, "linear")), 0.0)
+
+
+def test_pose_node_errors():
+    from nodes.kinematics import PoseNode
+    from tests.helpers import run_node
+
+    with pytest.raises(ValueError, match="no joint 'elbo'; did you mean 'elbow'"):
+        run_node(PoseNode, skeleton=chain_skeleton(), rotations={"elbo": [0, 0, 1]})
+    assert PoseNode.check({"keyframes": {"elbow": {"rotate": [[2, [0, 0, 0]], [1, [0, 0, 1]]]}}})
+    assert PoseNode.check({"keyframes": {"elbow": {"spin": [[1, [0, 0, 0]]]}}})
+    assert PoseNode.check({"keyframes": {"elbow": {"rotate": [[1, [0, 0]]]}}})
+    assert not PoseNode.check({"keyframes": {"elbow": {"rotate": [[1, [0, 0, 0]]]}}})

@@ -74,3 +74,21 @@ def test_trs_round_trip_and_dual_quaternions():
     expected = np.einsum("nij,nj->ni", rigid[:, :3, :3], p) + t
     assert np.allclose(dual_quat_transform(real, dual, p), expected, atol=1e-12)
     assert np.allclose(dual_quat_transform(3.0 * real, 3.0 * dual, p), expected, atol=1e-12)  # normalizes
+
+
+def test_world_matrices_match_the_level_by_level_reference():
+    from nodes.algo.keyframes import hierarchy_levels, world_matrices, world_matrices_reference
+
+    count = 300
+    parents = np.array([-1] + [int(RNG.integers(0, k)) for k in range(1, count)])
+    shuffle = RNG.permutation(count)                       # children before parents in storage
+    inverse = np.argsort(shuffle)
+    parents = np.where(parents[shuffle] >= 0, inverse[np.maximum(parents[shuffle], 0)], -1)
+    local = trs_to_matrix(RNG.normal(size=(count, 3)), quat_normalize(RNG.normal(size=(count, 4))),
+                          RNG.uniform(0.9, 1.1, size=(count, 3)))
+    world = world_matrices(local, parents)
+    assert np.allclose(world, world_matrices_reference(local, parents), atol=1e-9)
+    child = int(np.flatnonzero(parents >= 0)[0])
+    assert np.allclose(world[child], world[parents[child]] @ local[child])
+    with pytest.raises(ValueError, match="cycle"):
+        hierarchy_levels(np.array([1, 0, -1]))

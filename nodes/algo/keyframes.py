@@ -3,8 +3,8 @@
 A clip (a glTF animation) is parsed once into :class:`Clip`: its channels grouped by target
 property and interpolation, each group padded into dense arrays, so sampling a clip at one
 time is a few vectorized numpy operations per group (no Python loop over channels or nodes).
-Local transforms become world matrices level by level down the hierarchy (one matrix product
-per depth level, see :func:`world_matrices`).
+Local transforms become world matrices down the hierarchy in parents-first order (a compiled
+loop, with a numpy reference that does one batched product per depth level).
 
 Times are in seconds for clips and in frames for rig-file keys (:func:`interpolate_keys`);
 both are clamped to the first and last key.
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .transforms import quat_normalize, quat_slerp, trs_to_matrix
@@ -155,8 +156,36 @@ def hierarchy_levels(parents) -> list[np.ndarray]:
 
 
 def world_matrices(local, parents, levels=None) -> np.ndarray:
-    """#N by 4 by 4 world matrices ``world[n] = world[parent[n]] @ local[n]``, one batched
-    product per depth level. ``levels`` from :func:`hierarchy_levels` (computed if omitted)."""
+    """#N by 4 by 4 world matrices ``world[n] = world[parent[n]] @ local[n]``.
+
+    ``levels`` from :func:`hierarchy_levels` (computed if omitted) give a parents-first order;
+    the products run in a compiled loop over that order (a few microseconds for hundreds of
+    nodes). :func:`world_matrices_reference` is the numpy version, one batched product per level.
+    """
+    local = np.ascontiguousarray(local, dtype=np.float64)
+    parents = np.asarray(parents, dtype=np.int64)
+    if levels is None:
+        levels = hierarchy_levels(parents)
+    order = np.concatenate(levels) if levels else np.zeros(0, np.int64)
+    world = local.copy()
+    _compose_in_order(local, parents, order, world)
+    return world
+
+
+@numba.njit(cache=True)
+def _compose_in_order(local, parents, order, world):
+    for n in order:
+        p = parents[n]
+        if p < 0:
+            continue
+        for r in range(4):
+            for c in range(4):
+                world[n, r, c] = (world[p, r, 0] * local[n, 0, c] + world[p, r, 1] * local[n, 1, c]
+                                  + world[p, r, 2] * local[n, 2, c] + world[p, r, 3] * local[n, 3, c])
+
+
+def world_matrices_reference(local, parents, levels=None) -> np.ndarray:
+    """Plain numpy :func:`world_matrices`: one batched matrix product per depth level."""
     local = np.asarray(local, dtype=np.float64)
     parents = np.asarray(parents, dtype=np.int64)
     if levels is None:

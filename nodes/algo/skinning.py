@@ -23,6 +23,8 @@ compare against.
 """
 from __future__ import annotations
 
+import types
+
 import numba
 import numpy as np
 
@@ -61,7 +63,7 @@ def _check_shapes(points, matrices, indices, weights):
 
 
 def _out_of_range(bad, indices, joint_count):
-    flat = indices.ravel()
+    flat = indices.ravel().astype(np.int64)
     where = int(np.flatnonzero((flat < 0) | (flat >= joint_count))[0])
     return SkinningError(
         f"out of range joint index {int(flat[where])} at vertex {where // indices.shape[1]} "
@@ -73,8 +75,7 @@ def _out_of_range(bad, indices, joint_count):
 # Linear blend skinning
 # ---------------------------------------------------------------------------------------------
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
-def _lbs_kernel(points, matrices, indices, weights, out):
+def _lbs_body(points, matrices, indices, weights, out):
     joint_count = matrices.shape[0]
     bad = 0
     for v in numba.prange(points.shape[0]):
@@ -83,32 +84,35 @@ def _lbs_kernel(points, matrices, indices, weights, out):
         y = 0.0
         z = 0.0
         for k in range(indices.shape[1]):
-            w = weights[v, k]
-            j = indices[v, k]
+            j = np.int64(indices[v, k])
             if j < 0 or j >= joint_count:
                 bad += 1
                 continue
+            w = np.float64(weights[v, k])
             if w == 0.0:
                 continue
-            m = matrices[j]
-            x += w * (m[0, 0] * px + m[0, 1] * py + m[0, 2] * pz + m[0, 3])
-            y += w * (m[1, 0] * px + m[1, 1] * py + m[1, 2] * pz + m[1, 3])
-            z += w * (m[2, 0] * px + m[2, 1] * py + m[2, 2] * pz + m[2, 3])
+            x += w * (matrices[j, 0] * px + matrices[j, 1] * py + matrices[j, 2] * pz + matrices[j, 3])
+            y += w * (matrices[j, 4] * px + matrices[j, 5] * py + matrices[j, 6] * pz + matrices[j, 7])
+            z += w * (matrices[j, 8] * px + matrices[j, 9] * py + matrices[j, 10] * pz + matrices[j, 11])
         out[v, 0] = x
         out[v, 1] = y
         out[v, 2] = z
     return bad
 
 
-def skin_points_lbs(points, skinning_matrices, indices, weights) -> np.ndarray:
+def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False) -> np.ndarray:
     """Linear blend skinning: ``p' = Σ_k w_k M_{i_k} p``.
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
-    ``weights``: #V by N. Returns #V by 3 skinned points (world space).
+    ``weights``: #V by N (any integer type; float64 or float32, see :func:`compact_influences`).
+    Returns #V by 3 skinned points (world space). ``parallel``: use every numba thread (from 4096
+    vertices up; it pays on an idle multi-core machine, but under CPU contention numba's OpenMP
+    workers can stall a frame by a scheduler quantum, so it is off by default).
     """
     points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
     out = np.empty_like(points)
-    bad = _lbs_kernel(points, matrices, indices, weights, out)
+    rows = np.ascontiguousarray(matrices[:, :3, :].reshape(-1, 12))
+    bad = _lbs_kernels[_threaded(parallel, len(points))](points, rows, indices, weights, out)
     if bad:
         raise _out_of_range(bad, indices, len(matrices))
     return out
@@ -142,9 +146,8 @@ def dual_quaternion_joints(skinning_matrices):
     return real, dual, stretch, has_stretch
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
-def _dqs_kernel(points, real, dual, stretch, has_stretch, indices, weights, out):
-    joint_count = real.shape[0]
+def _dqs_body(points, dq, stretch, has_stretch, indices, weights, out):
+    joint_count = dq.shape[0]
     influence_count = indices.shape[1]
     bad = 0
     for v in numba.prange(points.shape[0]):
@@ -152,51 +155,50 @@ def _dqs_kernel(points, real, dual, stretch, has_stretch, indices, weights, out)
         pivot = -1
         best = -1.0
         for k in range(influence_count):
-            j = indices[v, k]
+            j = np.int64(indices[v, k])
             if j >= 0 and j < joint_count and (pivot < 0 or weights[v, k] > best):
-                best = weights[v, k]
+                best = np.float64(weights[v, k])
                 pivot = j
         if pivot < 0:
             bad += 1
             continue
+        a0, a1, a2, a3 = dq[pivot, 0], dq[pivot, 1], dq[pivot, 2], dq[pivot, 3]
         r0, r1, r2, r3 = 0.0, 0.0, 0.0, 0.0
         d0, d1, d2, d3 = 0.0, 0.0, 0.0, 0.0
         sx, sy, sz = 0.0, 0.0, 0.0
         for k in range(influence_count):
-            j = indices[v, k]
+            j = np.int64(indices[v, k])
             if j < 0 or j >= joint_count:
                 bad += 1
                 continue
-            w = weights[v, k]
+            w = np.float64(weights[v, k])
             if w == 0.0:
                 continue
             if has_stretch:
-                s = stretch[j]
-                sx += w * (s[0, 0] * px + s[0, 1] * py + s[0, 2] * pz)
-                sy += w * (s[1, 0] * px + s[1, 1] * py + s[1, 2] * pz)
-                sz += w * (s[2, 0] * px + s[2, 1] * py + s[2, 2] * pz)
-            dot = (real[j, 0] * real[pivot, 0] + real[j, 1] * real[pivot, 1]
-                   + real[j, 2] * real[pivot, 2] + real[j, 3] * real[pivot, 3])
-            if dot < 0.0:
+                sx += w * (stretch[j, 0, 0] * px + stretch[j, 0, 1] * py + stretch[j, 0, 2] * pz)
+                sy += w * (stretch[j, 1, 0] * px + stretch[j, 1, 1] * py + stretch[j, 1, 2] * pz)
+                sz += w * (stretch[j, 2, 0] * px + stretch[j, 2, 1] * py + stretch[j, 2, 2] * pz)
+            q0, q1, q2, q3 = dq[j, 0], dq[j, 1], dq[j, 2], dq[j, 3]
+            if q0 * a0 + q1 * a1 + q2 * a2 + q3 * a3 < 0.0:
                 w = -w
-            r0 += w * real[j, 0]
-            r1 += w * real[j, 1]
-            r2 += w * real[j, 2]
-            r3 += w * real[j, 3]
-            d0 += w * dual[j, 0]
-            d1 += w * dual[j, 1]
-            d2 += w * dual[j, 2]
-            d3 += w * dual[j, 3]
+            r0 += w * q0
+            r1 += w * q1
+            r2 += w * q2
+            r3 += w * q3
+            d0 += w * dq[j, 4]
+            d1 += w * dq[j, 5]
+            d2 += w * dq[j, 6]
+            d3 += w * dq[j, 7]
         if not has_stretch:
             sx, sy, sz = px, py, pz
-        norm2 = r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3
-        inv = 1.0 / np.sqrt(norm2)
+        inv2 = 1.0 / (r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3)
+        inv = np.sqrt(inv2)
         qx, qy, qz, qw = r0 * inv, r1 * inv, r2 * inv, r3 * inv
         # translation = 2 Im(dual * conj(real)) / |real|^2
-        tx = 2.0 * (-d3 * r0 + d0 * r3 - d1 * r2 + d2 * r1) / norm2
-        ty = 2.0 * (-d3 * r1 + d1 * r3 - d2 * r0 + d0 * r2) / norm2
-        tz = 2.0 * (-d3 * r2 + d2 * r3 - d0 * r1 + d1 * r0) / norm2
-        # rotate (sx, sy, sz) by q: v + w t + u x t with t = 2 u x v
+        tx = 2.0 * (-d3 * r0 + d0 * r3 - d1 * r2 + d2 * r1) * inv2
+        ty = 2.0 * (-d3 * r1 + d1 * r3 - d2 * r0 + d0 * r2) * inv2
+        tz = 2.0 * (-d3 * r2 + d2 * r3 - d0 * r1 + d1 * r0) * inv2
+        # rotate (sx, sy, sz) by q: s + w c + u x c with c = 2 u x s
         cx = 2.0 * (qy * sz - qz * sy)
         cy = 2.0 * (qz * sx - qx * sz)
         cz = 2.0 * (qx * sy - qy * sx)
@@ -206,16 +208,33 @@ def _dqs_kernel(points, real, dual, stretch, has_stretch, indices, weights, out)
     return bad
 
 
-def skin_points_dqs(points, skinning_matrices, indices, weights) -> np.ndarray:
+def _compiled(body, name, parallel):
+    """``body`` compiled serial or threaded; a renamed copy, so the two get their own cache files."""
+    function = types.FunctionType(body.__code__, body.__globals__, name)
+    function.__qualname__ = name
+    return numba.njit(parallel=parallel, fastmath=True, cache=True)(function)
+
+
+_lbs_kernels = {False: _compiled(_lbs_body, "_lbs_serial", False), True: _compiled(_lbs_body, "_lbs_parallel", True)}
+_dqs_kernels = {False: _compiled(_dqs_body, "_dqs_serial", False), True: _compiled(_dqs_body, "_dqs_parallel", True)}
+
+
+def _threaded(parallel, vertex_count) -> bool:
+    return bool(parallel) and vertex_count >= 4096 and numba.get_num_threads() > 1
+
+
+def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False) -> np.ndarray:
     """Dual quaternion skinning with UsdSkel's choices (see the module docstring).
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
-    ``weights``: #V by N. Returns #V by 3 skinned points (world space).
+    ``weights``: #V by N (as :func:`skin_points_lbs`). ``parallel`` as :func:`skin_points_lbs`.
+    Returns #V by 3 skinned points (world space).
     """
     points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
     real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
+    packed = np.ascontiguousarray(np.concatenate([real, dual], axis=1))
     out = np.empty_like(points)
-    bad = _dqs_kernel(points, real, dual, stretch, has_stretch, indices, weights, out)
+    bad = _dqs_kernels[_threaded(parallel, len(points))](points, packed, stretch, has_stretch, indices, weights, out)
     if bad:
         raise _out_of_range(bad, indices, len(matrices))
     return out
@@ -244,10 +263,27 @@ def skin_points_dqs_reference(points, skinning_matrices, indices, weights) -> np
     return stretched + w * c + np.cross(u, c) + translation
 
 
+def compact_influences(indices, weights) -> tuple[np.ndarray, np.ndarray]:
+    """Bind-time: the joint indices in the smallest integer type that holds them (uint8 up to
+    256 joints) and the weights as contiguous float64, read-only. Skinning is memory-bound and
+    int64 indices are a third of its traffic. (float32 weights would save another fifth but
+    break "the bind pose gives the bind mesh" beyond 1e-7.)"""
+    indices = np.asarray(indices)
+    top = int(indices.max()) if indices.size else 0
+    low = int(indices.min()) if indices.size else 0
+    dtype = np.int32 if low < 0 or top >= 65536 else (np.uint16 if top >= 256 else np.uint8)
+    compact = np.ascontiguousarray(indices, dtype=dtype), np.array(weights, dtype=np.float64)
+    for array in compact:
+        array.flags.writeable = False
+    return compact
+
+
 def _as_arrays(points, matrices, indices, weights):
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(matrices, dtype=np.float64)
-    indices = np.ascontiguousarray(indices, dtype=np.int64)
-    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    indices = np.asarray(indices)
+    indices = np.ascontiguousarray(indices, dtype=indices.dtype if indices.dtype.kind in "iu" else np.int64)
+    weights = np.asarray(weights)
+    weights = np.ascontiguousarray(weights, dtype=np.float32 if weights.dtype == np.float32 else np.float64)
     _check_shapes(points, matrices, indices, weights)
     return points, matrices, indices, weights

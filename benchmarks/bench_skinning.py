@@ -1,0 +1,134 @@
+"""Per-frame kinematic work against UsdSkel.SkinPoints (C++), measured in the same run.
+
+1. 100k vertices, 4 influences, 60 joints (a chain animated by a LINEAR clip on every joint):
+   our per-frame work, ``evaluate_frame`` (clip sampling, world matrices, skinning matrices,
+   skinning), against ``UsdSkel.SkinPoints`` alone on the same joint transforms and influences,
+   for LBS and DQS.
+   Ours runs serial and threaded (numba, all threads) against UsdSkel serial and threaded.
+2. Loading CesiumMan and evaluating every frame of its walk at 24 fps through the nodes.
+
+Run: ``python benchmarks/bench_skinning.py``. ``evaluate_frame`` is the piece the engine's
+``Rig.evaluate`` will wrap once it lands (its overhead then adds to ours).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nodes.algo.keyframes import local_matrices, make_channel_group, make_clip, sample_clip, world_matrices, hierarchy_levels
+from nodes.algo.skinning import compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
+from nodes.algo.transforms import euler_to_quat, trs_to_matrix
+
+VERTICES, INFLUENCES, JOINTS, KEYS = 100_000, 4, 60, 48
+MODELS = Path(__file__).resolve().parent.parent.parent / "shared" / "models"
+
+
+def synthetic_character(seed=0):
+    rng = np.random.default_rng(seed)
+    parents = np.arange(-1, JOINTS - 1)
+    translation = np.tile([0.0, 1.0 / JOINTS, 0.0], (JOINTS, 1))
+    rotation = np.tile([0.0, 0.0, 0.0, 1.0], (JOINTS, 1))
+    scale = np.ones((JOINTS, 3))
+    rest_local = trs_to_matrix(translation, rotation, scale)
+    levels = hierarchy_levels(parents)
+    rest_world = world_matrices(rest_local, parents, levels)
+    times = np.linspace(0.0, 2.0, KEYS)
+    rotations = [euler_to_quat(rng.uniform(-30, 30, size=(KEYS, 3))) for _ in range(JOINTS)]
+    translations = [translation[j] + rng.normal(scale=0.01, size=(KEYS, 3)) for j in range(JOINTS)]
+    clip = make_clip("bench", [
+        make_channel_group("rotation", "LINEAR", np.arange(JOINTS), [times] * JOINTS, rotations),
+        make_channel_group("translation", "LINEAR", np.arange(JOINTS), [times] * JOINTS, translations),
+    ])
+    heights = rng.uniform(0.0, 1.0, VERTICES)
+    points = np.stack([rng.normal(scale=0.1, size=VERTICES), heights, rng.normal(scale=0.1, size=VERTICES)], axis=1)
+    nearest = np.clip((heights * JOINTS).astype(np.int64), 0, JOINTS - 1)
+    indices = np.clip(nearest[:, None] + np.arange(-1, INFLUENCES - 1), 0, JOINTS - 1)
+    weights = rng.uniform(0.1, 1.0, size=(VERTICES, INFLUENCES))
+    weights /= weights.sum(axis=1, keepdims=True)
+    compact = compact_influences(indices, weights)            # bind-time, as the skin node does
+    return dict(parents=parents, levels=levels, translation=translation, rotation=rotation, scale=scale,
+                rest_local=rest_local, inverse_bind=np.linalg.inv(rest_world), clip=clip,
+                points=points, indices=indices, weights=weights, compact=compact)
+
+
+def evaluate_frame(character, seconds, method, parallel=False):
+    """Our whole per-frame work: sample the clip, compose the hierarchy, skin."""
+    t, r, s, animated = sample_clip(character["clip"], seconds, character["translation"], character["rotation"],
+                                    character["scale"])
+    world = world_matrices(local_matrices(character["rest_local"], t, r, s, animated), character["parents"],
+                           character["levels"])
+    matrices = skinning_matrices(world, np.arange(JOINTS), character["inverse_bind"])
+    skin = skin_points_dqs if method == "dual_quaternion" else skin_points_lbs
+    return skin(character["points"], matrices, *character["compact"], parallel=parallel), matrices
+
+
+def median_time(function, repeats):
+    function()
+    samples = []
+    for k in range(repeats):
+        start = time.perf_counter()
+        function(k)
+        samples.append(time.perf_counter() - start)
+    return float(np.median(samples))
+
+
+def bench_synthetic(repeats=30):
+    from pxr import Gf, UsdSkel, Vt
+
+    character = synthetic_character()
+    times = np.linspace(0.013, 1.97, repeats + 1)
+    usd_indices = Vt.IntArray.FromNumpy(character["indices"].astype(np.int32).ravel())
+    usd_weights = Vt.FloatArray.FromNumpy(character["weights"].astype(np.float32).ravel())
+    points32 = character["points"].astype(np.float32)
+    print(f"{VERTICES} vertices, {INFLUENCES} influences, {JOINTS} joints (median of {repeats} frames)")
+    for method, token in (("linear", "classicLinear"), ("dual_quaternion", "dualQuaternion")):
+        ours = median_time(lambda k=0: evaluate_frame(character, times[k], method), repeats)
+        threaded = median_time(lambda k=0: evaluate_frame(character, times[k], method, True), repeats)
+        _, matrices = evaluate_frame(character, times[0], method)
+        usd_matrices = Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(matrices, 1, 2)))
+        results = {}
+        for serial in (True, False):
+            buffers = [Vt.Vec3fArray.FromNumpy(points32) for _ in range(repeats + 1)]
+
+            def usd(k=0, serial=serial, buffers=buffers):
+                UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights,
+                                   INFLUENCES, buffers[k], serial)
+
+            results[serial] = median_time(usd, repeats)
+        ours_points, _ = evaluate_frame(character, times[0], method)
+        check = Vt.Vec3fArray.FromNumpy(points32)
+        UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights, INFLUENCES, check)
+        error = np.abs(np.asarray(check) - ours_points).max()
+        print(f"  {method:16s} serial: ours {ours * 1e3:6.2f} ms, UsdSkel {results[True] * 1e3:6.2f} ms, "
+              f"ratio {ours / results[True]:.2f}x | threaded: ours {threaded * 1e3:6.2f} ms, UsdSkel "
+              f"{results[False] * 1e3:6.2f} ms, ratio {threaded / results[False]:.2f}x | max difference {error:.1e}")
+
+
+def bench_cesium_man():
+    from nodes.io import gltf
+    from nodes.kinematics import GltfAnimation, GltfMesh, Skin
+    from rigraph.node import Context, Inputs
+
+    path = MODELS / "CesiumMan" / "glTF-Binary" / "CesiumMan.glb"
+    if not path.is_file():
+        print(f"CesiumMan not found at {path}; skipped")
+        return
+    gltf._cache.clear()
+    start = time.perf_counter()
+    mesh = GltfMesh("body").compute(Inputs(path=str(path), name="", skin=0, context=Context(0)))
+    clip = gltf.load_gltf(path).clip(0)
+    frames = np.arange(int(np.floor(clip.start * 24)), int(np.ceil(clip.end * 24)) + 1)
+    for frame in frames:
+        context = Context(float(frame), 24.0)
+        pose = GltfAnimation("anim").compute(Inputs(path=str(path), clip=0, offset=0.0, context=context))["pose"]
+        Skin("skin").compute(Inputs(mesh=mesh["mesh"], binding=mesh["binding"], pose=pose, method="dual_quaternion",
+                                    parallel=False, enabled=True, envelope=1.0, context=context))
+    elapsed = time.perf_counter() - start
+    print(f"CesiumMan: load and {len(frames)} frames at 24 fps (DQS) in {elapsed * 1e3:.0f} ms")
+
+
+if __name__ == "__main__":
+    bench_synthetic()
+    bench_cesium_man()
