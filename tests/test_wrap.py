@@ -7,7 +7,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial.transform import Rotation
 
 from nodes.algo import surface_path as sp
-from nodes.algo.wrap import apply_wrap, bind_wrap, closest_points_on_triangles, shifted_gaussian
+from nodes.algo.wrap import apply_wrap, apply_wrap_reference, bind_wrap, closest_points_on_triangles, shifted_gaussian
 
 
 def grid_faces(rows, cols, wrap_cols=False):
@@ -112,6 +112,9 @@ def test_wrap_is_exact_on_the_reference_and_rigid(kind, blend_radius):
     shift = np.array([3.0, -2.0, 0.5])
     moved = apply_wrap(binding, points @ rotation.T + shift)
     assert np.abs(moved - (curve_points @ rotation.T + shift)).max() < 1e-12 * scale
+    # The compiled kernel against its numpy reference, on a non-rigid deformation.
+    bent = points + 0.1 * np.sin(3 * points[:, [1, 2, 0]])
+    assert np.abs(apply_wrap(binding, bent) - apply_wrap_reference(binding, bent)).max() < 1e-13 * scale
     if blend_radius > 0:
         assert len(binding.owner) > len(curve_points)  # several faces per point
         assert np.allclose(np.bincount(binding.owner, binding.weights), 1)
@@ -132,7 +135,7 @@ def test_wrap_follows_a_deformation_smoothly():
         # Close to 0.2 along the bent sheet's normal above the point's foot.
         foot = np.stack([x, np.full_like(x, 0.1), 0.5 * x ** 2], axis=1)
         normal = np.stack([-x, np.zeros_like(x), np.ones_like(x)], axis=1) / np.sqrt(1 + x ** 2)[:, None]
-        assert np.abs(wrapped - (foot + 0.2 * normal)).max() < 0.03
+        assert np.abs(wrapped - (foot + 0.2 * normal)).max() < 0.01
         results[radius] = np.abs(np.diff(wrapped, n=2, axis=0)).max()
     assert results[0.25] < results[0.0]
 

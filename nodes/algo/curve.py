@@ -428,7 +428,9 @@ def _u_of_s_kernel(s, poly, inverse, bucket, query, out):
                 break
             step = value / slope
             t = min(max(t - step, 0.0), 1.0)
-            if abs(step) < 1e-9:
+            # Newton converges quadratically: after a step below 1e-6 (in t), the error left is
+            # ~1e-12 of an interval's width, below 1e-15 in u.
+            if abs(step) < 1e-6:
                 break
         out[i] = 1.0 if q >= 1.0 else min((k + t) / n, 1.0)
 

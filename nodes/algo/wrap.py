@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -132,16 +133,19 @@ def face_frames(corners):
     """Orthonormal frames of triangles: #F by 3 by 3 with columns (unit first edge, in-plane
     perpendicular, unit normal). ``corners`` is #F by 3 by 3 (face, corner, xyz). Degenerate
     faces get zero columns where a direction is undefined."""
-    e1 = corners[:, 1] - corners[:, 0]
-    normal = np.cross(e1, corners[:, 2] - corners[:, 0])
+    return np.stack(_face_axes(corners[:, 0], corners[:, 1], corners[:, 2]), axis=2)
+
+
+def _face_axes(a, b, c):
+    e1 = b - a
+    normal = np.cross(e1, c - a)
     e1 = _normalized(e1)
     normal = _normalized(normal)
-    e2 = np.cross(normal, e1)
-    return np.stack([e1, e2, normal], axis=2)
+    return e1, np.cross(normal, e1), normal
 
 
 def _normalized(v):
-    norm = np.linalg.norm(v, axis=1)
+    norm = np.sqrt(np.einsum("nd,nd->n", v, v))
     return v / np.where(norm > 0, norm, 1.0)[:, None]
 
 
@@ -254,19 +258,73 @@ def bind_wrap(mesh_points, faces, curve_points, blend_radius: float = 0.0, degre
 
 def apply_wrap(binding: WrapBinding, deformed_points) -> np.ndarray:
     """The bound points rebuilt on ``deformed_points`` (#V by 3, same topology as the reference
-    mesh): #P by 3, in the deformed mesh's space."""
+    mesh): #P by 3, in the deformed mesh's space (a compiled kernel; :func:`apply_wrap_reference`
+    is the same in numpy)."""
+    deformed_points = _checked_points(binding, deformed_points)
+    out = np.zeros((binding.point_count, 3))
+    _apply_kernel(np.ascontiguousarray(deformed_points), binding.face_vertices, binding.barycentric,
+                  binding.offsets, binding.weights, binding.owner, out)
+    return out
+
+
+def _checked_points(binding, deformed_points):
     deformed_points = np.asarray(deformed_points, dtype=np.float64)
     if deformed_points.shape != (binding.vertex_count, 3):
         raise ValueError(
             f"the wrap was bound to a mesh of {binding.vertex_count} vertices; the deformed mesh has "
             f"shape {deformed_points.shape} (wire a mesh with the reference mesh's topology)")
-    corners = deformed_points[binding.face_vertices]  # #B by 3 by 3
-    foot = np.einsum("bk,bkd->bd", binding.barycentric, corners)
-    frames = face_frames(corners)
-    rebuilt = foot + np.einsum("bij,bj->bi", frames, binding.offsets)
+    return deformed_points
+
+
+def apply_wrap_reference(binding: WrapBinding, deformed_points) -> np.ndarray:
+    """Plain numpy version of :func:`apply_wrap` (for tests and as the readable statement)."""
+    deformed_points = _checked_points(binding, deformed_points)
+    a, b, c = (deformed_points[binding.face_vertices[:, k]] for k in range(3))
+    bary, offsets = binding.barycentric, binding.offsets
+    e1, e2, normal = _face_axes(a, b, c)
+    rebuilt = (bary[:, 0:1] * a + bary[:, 1:2] * b + bary[:, 2:3] * c
+               + offsets[:, 0:1] * e1 + offsets[:, 1:2] * e2 + offsets[:, 2:3] * normal)
     if len(binding.owner) == binding.point_count:  # one face per point: no blending
         return rebuilt
     result = np.empty((binding.point_count, 3))
     for d in range(3):
         result[:, d] = np.bincount(binding.owner, binding.weights * rebuilt[:, d], minlength=binding.point_count)
     return result
+
+
+@numba.njit(cache=True)
+def _apply_kernel(points, face_vertices, bary, offsets, weights, owner, out):
+    single = face_vertices.shape[0] == out.shape[0]
+    for r in range(face_vertices.shape[0]):
+        i0, i1, i2 = face_vertices[r, 0], face_vertices[r, 1], face_vertices[r, 2]
+        ax, ay, az = points[i0, 0], points[i0, 1], points[i0, 2]
+        bx, by, bz = points[i1, 0], points[i1, 1], points[i1, 2]
+        cx, cy, cz = points[i2, 0], points[i2, 1], points[i2, 2]
+        u0, u1, u2 = bx - ax, by - ay, bz - az
+        v0, v1, v2 = cx - ax, cy - ay, cz - az
+        n0 = u1 * v2 - u2 * v1
+        n1 = u2 * v0 - u0 * v2
+        n2 = u0 * v1 - u1 * v0
+        ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        le = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        if ln > 0:
+            n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+        if le > 0:
+            u0, u1, u2 = u0 / le, u1 / le, u2 / le
+        # In-plane perpendicular: normal x edge.
+        p0 = n1 * u2 - n2 * u1
+        p1 = n2 * u0 - n0 * u2
+        p2 = n0 * u1 - n1 * u0
+        b0, b1, b2 = bary[r, 0], bary[r, 1], bary[r, 2]
+        o0, o1, o2 = offsets[r, 0], offsets[r, 1], offsets[r, 2]
+        x = b0 * ax + b1 * bx + b2 * cx + o0 * u0 + o1 * p0 + o2 * n0
+        y = b0 * ay + b1 * by + b2 * cy + o0 * u1 + o1 * p1 + o2 * n1
+        z = b0 * az + b1 * bz + b2 * cz + o0 * u2 + o1 * p2 + o2 * n2
+        k = owner[r]
+        if single:
+            out[k, 0], out[k, 1], out[k, 2] = x, y, z
+        else:
+            w = weights[r]
+            out[k, 0] += w * x
+            out[k, 1] += w * y
+            out[k, 2] += w * z
