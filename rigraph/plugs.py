@@ -52,7 +52,7 @@ def type_name(tp) -> str:
 
 def _is_value_type(tp) -> bool:
     """True where a rig file can give the plug a value (numbers, strings, lists of them...)."""
-    if tp is Any or tp in _SCALARS or tp is type(None):
+    if tp is Any or tp in _SCALARS or tp in (list, dict, tuple) or tp is type(None):
         return True
     origin = typing.get_origin(tp)
     if origin is typing.Literal:

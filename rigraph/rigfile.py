@@ -275,6 +275,7 @@ class _Builder:
         added = self.add_nodes(graph, expansion.nodes, built)
         built.groups[name] = [node.name for node in expansion.nodes]
         built.views[name] = dict(expansion.views)
+        built.aliases[f"{name}.out"] = [expansion.out]
         for param, owners in expansion.params.items():
             built.aliases[f"{name}.{param}"] = [f"{node}.{plug}" for node, plug in owners]
             for node, plug in owners:
