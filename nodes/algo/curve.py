@@ -289,8 +289,8 @@ class ArclengthTable:
     ``u = k / N``, from 0 to 1), ``poly`` (N by 6: interval ``k`` is
     ``s = sum_m poly[k, m] t^m`` with ``t = u N - k``), ``inverse`` (N by 4: a monotone cubic
     ``t(sigma)``, ``sigma`` the position of ``s`` within the interval, the inverse's first
-    guess), ``bucket`` (N + 1: for ``s`` in
-    ``[j / N, (j + 1) / N)`` the first interval to search, for the compiled inverse). A curve of
+    guess), ``bucket`` (4 N + 1: for ``s`` in ``[j / 4N, (j + 1) / 4N)`` the first interval to
+    search, for the compiled inverse). A curve of
     zero length gets ``s = u``.
     """
 
@@ -398,15 +398,20 @@ def _s_of_u_kernel(poly, u, out):
         out[i] = 1.0 if x >= n else value
 
 
+#: The inverse's bucket grid is this many times finer than the table (fewer searching steps).
+_BUCKETS_PER_INTERVAL = 4
+
+
 @numba.njit(cache=True)
 def _u_of_s_kernel(s, poly, inverse, bucket, query, out):
     n = poly.shape[0]
+    grid = bucket.shape[0] - 1
     for i in range(query.shape[0]):
         q = min(max(query[i], 0.0), 1.0)
-        j = int(np.floor(q * n))
-        if j > n:
-            j = n
-        k = bucket[j]
+        if q >= 1.0:
+            out[i] = 1.0
+            continue
+        k = bucket[min(int(q * grid), grid)]
         while k < n - 1 and s[k + 1] <= q:
             k += 1
         while k > 0 and s[k] > q:
@@ -418,12 +423,9 @@ def _u_of_s_kernel(s, poly, inverse, bucket, query, out):
             t = ((inverse[k, 3] * sigma + inverse[k, 2]) * sigma + inverse[k, 1]) * sigma
             t = min(max(t, 0.0), 1.0)
         for _ in range(6):
-            value = poly[k, 5]
-            slope = 5.0 * poly[k, 5]
-            for m in range(4, 0, -1):
-                value = value * t + poly[k, m]
-                slope = slope * t + m * poly[k, m]
-            value = value * t + poly[k, 0] - q
+            p5, p4, p3, p2, p1 = poly[k, 5], poly[k, 4], poly[k, 3], poly[k, 2], poly[k, 1]
+            value = ((((p5 * t + p4) * t + p3) * t + p2) * t + p1) * t + poly[k, 0] - q
+            slope = (((5.0 * p5 * t + 4.0 * p4) * t + 3.0 * p3) * t + 2.0 * p2) * t + p1
             if not slope > 1e-300:
                 break
             step = value / slope
@@ -432,7 +434,7 @@ def _u_of_s_kernel(s, poly, inverse, bucket, query, out):
             # ~1e-12 of an interval's width, below 1e-15 in u.
             if abs(step) < 1e-6:
                 break
-        out[i] = 1.0 if q >= 1.0 else min((k + t) / n, 1.0)
+        out[i] = min((k + t) / n, 1.0)
 
 
 def arclength_table(curve: Curve, samples: int | None = None) -> ArclengthTable:
@@ -484,7 +486,7 @@ def arclength_table(curve: Curve, samples: int | None = None) -> ArclengthTable:
     ok = ends_slope > 0
     dt = np.clip(np.where(ok, width[:, None] / np.where(ok, ends_slope, 1.0), 3.0), 0.0, 3.0)
     inverse = np.stack([np.zeros(n), dt[:, 0], 3 - 2 * dt[:, 0] - dt[:, 1], dt[:, 0] + dt[:, 1] - 2], axis=1)
-    grid = np.arange(n + 1) / n
+    grid = np.arange(n * _BUCKETS_PER_INTERVAL + 1) / (n * _BUCKETS_PER_INTERVAL)
     bucket = np.clip(np.searchsorted(s, grid, side="right") - 1, 0, n - 1)
     return ArclengthTable(
         length=total,
