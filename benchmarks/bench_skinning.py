@@ -7,11 +7,20 @@
    Ours runs serial and threaded (numba, all threads) against UsdSkel serial and threaded.
 2. Loading CesiumMan and evaluating every frame of its walk at 24 fps through the nodes.
 
-Run: ``python benchmarks/bench_skinning.py``. ``evaluate_frame`` is the piece the engine's
-``Rig.evaluate`` will wrap once it lands (its overhead then adds to ours).
+3. The issue's measure: the same character written as a .glb and a whole ``Rig.evaluate(time=t)``
+   of ``gltf_mesh -> gltf_animation -> skin`` at a new time per call (engine overhead included).
+
+Run: ``python benchmarks/bench_skinning.py``.
 """
 from __future__ import annotations
 
+import os
+
+# Single-threaded OpenBLAS: its idle threads spin after each small matmul/SVD and, on a busy
+# two-core machine, keep numba's workers off the cores for a whole scheduler quantum (~8 ms).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import itertools
 import time
 from pathlib import Path
 
@@ -62,6 +71,105 @@ def evaluate_frame(character, seconds, method, parallel=False):
     matrices = skinning_matrices(world, np.arange(JOINTS), character["inverse_bind"])
     skin = skin_points_dqs if method == "dual_quaternion" else skin_points_lbs
     return skin(character["points"], matrices, *character["compact"], parallel=parallel), matrices
+
+
+def write_glb(character, path):
+    """The synthetic character as a .glb (60-joint chain, one skinned mesh, one LINEAR clip)."""
+    import pygltflib as g
+
+    chunks, views, accessors = [], [], []
+
+    def add(array, component, kind, target=None):
+        data = np.ascontiguousarray(array).tobytes()
+        offset = sum(len(c) for c in chunks)
+        chunks.append(data + b"\0" * (-len(data) % 4))
+        views.append(g.BufferView(buffer=0, byteOffset=offset, byteLength=len(data), target=target))
+        count = len(array)
+        extra = {}
+        if kind == "VEC3" and component == g.FLOAT:
+            extra = dict(min=np.min(array, 0).tolist(), max=np.max(array, 0).tolist())
+        accessors.append(g.Accessor(bufferView=len(views) - 1, componentType=component, count=count, type=kind, **extra))
+        return len(accessors) - 1
+
+    position = add(character["points"].astype(np.float32), g.FLOAT, "VEC3")
+    joints = add(character["indices"].astype(np.uint8), g.UNSIGNED_BYTE, "VEC4")
+    weights = add(character["weights"].astype(np.float32), g.FLOAT, "VEC4")
+    faces = add(np.arange(len(character["points"]) // 3 * 3, dtype=np.uint32), g.UNSIGNED_INT, "SCALAR")
+    inverse_bind = add(np.swapaxes(character["inverse_bind"], 1, 2).reshape(-1, 16).astype(np.float32), g.FLOAT, "MAT4")
+    channels, samplers = [], []
+    for group in character["clip"].groups:
+        for row, node in enumerate(group.targets):
+            times = add(group.times[row].astype(np.float32), g.FLOAT, "SCALAR")
+            values = add(group.values[row].astype(np.float32), g.FLOAT, "VEC4" if group.path == "rotation" else "VEC3")
+            samplers.append(g.AnimationSampler(input=times, output=values, interpolation="LINEAR"))
+            channels.append(g.AnimationChannel(sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=int(node), path=group.path)))
+    nodes = [g.Node(name=f"joint{j}", translation=character["translation"][j].tolist(),
+                    children=[j + 1] if j + 1 < JOINTS else []) for j in range(JOINTS)]
+    nodes.append(g.Node(name="body", mesh=0, skin=0))
+    blob = b"".join(chunks)
+    document = g.GLTF2(
+        scene=0, scenes=[g.Scene(nodes=[0, JOINTS])], nodes=nodes,
+        meshes=[g.Mesh(name="body", primitives=[g.Primitive(attributes=g.Attributes(POSITION=position, JOINTS_0=joints, WEIGHTS_0=weights), indices=faces)])],
+        skins=[g.Skin(joints=list(range(JOINTS)), inverseBindMatrices=inverse_bind)],
+        animations=[g.Animation(name="bench", channels=channels, samplers=samplers)],
+        accessors=accessors, bufferViews=views, buffers=[g.Buffer(byteLength=len(blob))])
+    document.set_binary_blob(blob)
+    document.save_binary(str(path))
+
+
+RIG = """
+rigraph: 1
+name: bench
+nodes:
+  body: {{type: gltf_mesh, params: {{path: {path}}}}}
+  anim: {{type: gltf_animation, params: {{path: {path}}}}}
+stacks:
+  skinned:
+    mesh: body.mesh
+    deformers:
+      - skin: {{type: skin, inputs: {{binding: body.binding, pose: anim.pose}}, params: {{method: {method}, parallel: {parallel}}}}}
+outputs: {{mesh: skinned.out}}
+"""
+
+
+def bench_engine(repeats=30):
+    """The issue's measure: a whole ``Rig.evaluate(time=t)`` of gltf_mesh -> gltf_animation -> skin
+    at a new time each call, against UsdSkel.SkinPoints alone on the same data."""
+    import tempfile
+
+    from pxr import Gf, UsdSkel, Vt
+    from rigraph.rig import loads
+
+    character = synthetic_character()
+    times = np.linspace(0.013, 1.97, repeats + 1)
+    usd_indices = Vt.IntArray.FromNumpy(character["indices"].astype(np.int32).ravel())
+    usd_weights = Vt.FloatArray.FromNumpy(character["weights"].astype(np.float32).ravel())
+    points32 = character["points"].astype(np.float32)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "bench.glb"
+        write_glb(character, path)
+        print(f"Rig.evaluate(time=t) of gltf_mesh -> gltf_animation -> skin, {VERTICES} vertices (median of {repeats})")
+        for (method, token), parallel in itertools.product(
+                (("linear", "classicLinear"), ("dual_quaternion", "dualQuaternion")), ("false", "true")):
+            rig = loads(RIG.format(path=path, method=method, parallel=parallel))
+            rig.evaluate(time=0.0)                              # bind-time work: load, compile
+            ours = median_time(lambda k=0: rig.evaluate(time=times[k]), repeats)
+            mesh = rig.evaluate(time=times[0])["mesh"]
+            _, matrices = evaluate_frame(character, times[0], method)
+            usd_matrices = Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(matrices, 1, 2)))
+            buffers = [Vt.Vec3fArray.FromNumpy(points32) for _ in range(repeats + 1)]
+
+            def usd(k=0):
+                UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights,
+                                   INFLUENCES, buffers[k])
+
+            peer = median_time(usd, repeats)
+            check = Vt.Vec3fArray.FromNumpy(points32)
+            UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights, INFLUENCES, check)
+            error = np.abs(np.asarray(check) - mesh.points).max()
+            threads = "threaded" if parallel == "true" else "serial"
+            print(f"  {method:16s} {threads:8s} ours {ours * 1e3:6.2f} ms, UsdSkel.SkinPoints (serial) {peer * 1e3:6.2f} ms, "
+                  f"ratio {ours / peer:.2f}x (target <= 0.5x) | max difference {error:.1e}")
 
 
 def median_time(function, repeats):
@@ -130,5 +238,6 @@ def bench_cesium_man():
 
 
 if __name__ == "__main__":
+    bench_engine()      # first: UsdSkel's threaded run below leaves TBB workers competing for cores
     bench_synthetic()
     bench_cesium_man()

@@ -45,20 +45,25 @@ _cache: dict = {}
 
 
 def load_gltf(path) -> "GltfFile":
-    """The parsed file at ``path``, cached by resolved path and modification time."""
-    path = Path(path)
-    try:
-        resolved = path.resolve(strict=True)
-        stat = resolved.stat()
-    except OSError as error:
-        raise GltfError(f"{path}: cannot open glTF file: {error.strerror or error}") from None
-    key = (str(resolved), stat.st_mtime_ns, stat.st_size)
+    """The parsed file at ``path``, cached by path and modification time (one ``stat`` per call,
+    so per-frame nodes can call this cheaply)."""
+    key, resolved = file_key(path, GltfError, "glTF")
     loaded = _cache.get(key)
     if loaded is None:
         for stale in [k for k in _cache if k[0] == key[0]]:
             del _cache[stale]
         loaded = _cache[key] = GltfFile(resolved)
     return loaded
+
+
+def file_key(path, error, kind) -> tuple:
+    """((path, mtime, size), Path) of a file to read; ``error`` (an exception type) if missing."""
+    name = os.fspath(path)
+    try:
+        stat = os.stat(name)
+    except OSError as problem:
+        raise error(f"{name}: cannot open {kind} file: {problem.strerror or problem}") from None
+    return (name, stat.st_mtime_ns, stat.st_size), Path(name)
 
 
 @dataclass(frozen=True)
@@ -481,9 +486,3 @@ def normalize_weights(weights, where: str, tolerance: float = 1e-5) -> np.ndarra
             stacklevel=3,
         )
     return weights / sums
-
-
-def file_stamp(path) -> tuple:
-    """(resolved path, mtime) of a file, for cache keys."""
-    resolved = os.path.realpath(path)
-    return resolved, os.stat(resolved).st_mtime_ns

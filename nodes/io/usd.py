@@ -31,7 +31,7 @@ from rigraph.formats import atomic_path, register_writer
 from rigraph.values import Mesh
 
 from ..values import Binding, Pose, Skeleton
-from .gltf import normalize_weights
+from .gltf import file_key, normalize_weights
 
 
 class UsdError(ValueError):
@@ -207,14 +207,8 @@ _cache: dict = {}
 
 
 def load_usd_skel(path) -> UsdSkelFile:
-    """The opened stage at ``path``, cached by resolved path and modification time."""
-    path = Path(path)
-    try:
-        resolved = path.resolve(strict=True)
-        stat = resolved.stat()
-    except OSError as error:
-        raise UsdError(f"{path}: cannot open USD file: {error.strerror or error}") from None
-    key = (str(resolved), stat.st_mtime_ns, stat.st_size)
+    """The opened stage at ``path``, cached by path and modification time."""
+    key, resolved = file_key(path, UsdError, "USD")
     if key not in _cache:
         for stale in [k for k in _cache if k[0] == key[0]]:
             del _cache[stale]
