@@ -13,6 +13,7 @@ from nodes.algo.skinning import skinning_matrices
 from nodes.algo.transforms import quat_normalize, quat_slerp
 from nodes.io.gltf import GltfError, load_gltf
 from nodes.kinematics import GltfAnimation, GltfMesh, Skin
+from nodes.values import Pose
 from tests.helpers import MODELS, needs_models, run_node
 from tests.test_skinning import METHODS, usd_skin
 
@@ -66,7 +67,7 @@ def test_joints_at_their_bind_pose_give_the_position_values(model):
     binding = document.binding(index, 0)
     pose = document.pose(None, 0.0).matrices.copy()
     pose[binding.joint_nodes] = np.linalg.inv(binding.inverse_bind)
-    out = run_node(Skin, mesh=mesh, binding=binding, pose=type(document.pose(None, 0.0))(document.node_names, pose))
+    out = run_node(Skin, mesh=mesh, binding=binding, pose=Pose(document.node_names, pose))
     assert np.abs(out["out"].points - mesh.points).max() <= 1e-9 * mesh.bounding_box_diagonal()
     assert np.allclose(binding.weights.sum(axis=1), 1.0)
 

@@ -165,3 +165,17 @@ def test_usdskel_character_skins_like_the_gltf_one(tmp_path, model, method):
         b = run_node(Skin, mesh=from_usd["mesh"], binding=from_usd["binding"], pose=usd_pose,
                      method=from_usd["method"])["out"]
         assert np.abs(a.points - b.points).max() <= 1e-5 * diagonal, frame
+
+
+def test_bad_usd_files_name_the_file(tmp_path):
+    broken = tmp_path / "broken.usda"
+    broken.write_text("#usda 1.0\ndef Mesh \"m\" {\n  point3f[] points = [(0, 0\n")
+    for node in (UsdMesh, UsdAnimation):
+        with pytest.raises(ValueError, match="broken.usda"):
+            run_node(node, path=str(broken))
+    with pytest.raises(ValueError, match="missing.usdc"):
+        run_node(UsdMesh, path=str(tmp_path / "missing.usdc"))
+    empty = tmp_path / "empty.usda"
+    writer_for(empty)(empty, [1.0], 24.0, {"m": frames_of_meshes(1)})
+    with pytest.raises(ValueError, match="no skinned mesh"):
+        run_node(UsdMesh, path=str(empty))
