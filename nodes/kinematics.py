@@ -37,7 +37,7 @@ class GltfMesh(Node):
 
     path = In(str, doc="The .glb or .gltf file (relative to the rig file).")
     name = In(str | int, default="", doc="The mesh's name or index in the file; empty for the first skinned mesh.")
-    skin = In(int, default=0, ge=0, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
+    skin = In(int, default=0, ge=0, animatable=False, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
     mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights (up to 8 per vertex).")
     skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
