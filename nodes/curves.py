@@ -66,8 +66,10 @@ def curve_problem(points, degree: int) -> str | None:
         hint = " (use degree: 1 for a polyline through fewer points)" if degree == 3 and len(points) >= 2 else ""
         return f"a {kind} needs at least {needed} control points, got {len(points)}{hint}"
     distinct = len(np.unique(points, axis=0))
-    if distinct < 2:
-        return f"a curve needs at least 2 distinct points; all {len(points)} are {points[0].tolist()}"
+    if distinct < needed:
+        kind = "cubic curve" if degree == 3 else "curve"
+        return (f"a {kind} needs at least {needed} distinct points, got {distinct} distinct among "
+                f"{len(points)}" + (" (use degree: 1 for fewer)" if degree == 3 and distinct >= 2 else ""))
     return None
 
 

@@ -123,11 +123,10 @@ class In:
             meta = []
             if self.bounds:
                 meta.append(annotated_types.Interval(**self.bounds))
-            if tp is float:
-                meta.append(pydantic.AllowInfNan(False))
             if meta:
                 tp = Annotated[tp, *meta]
-            config = None if self.settable else pydantic.ConfigDict(arbitrary_types_allowed=True)
+            # Every float inside a value must be finite, nested lists included.
+            config = pydantic.ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=not self.settable)
             self._adapter = TypeAdapter(tp, config=config)
         return self._adapter
 
@@ -201,9 +200,11 @@ def types_compatible(source, target) -> bool:
 def _pydantic_message(error: pydantic.ValidationError) -> str:
     messages = []
     for item in error.errors():
-        where = ".".join(str(p) for p in item.get("loc", ()))
+        where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in item.get("loc", ())).lstrip(".")
         text = item.get("msg", "invalid value")
         text = text[0].lower() + text[1:] if text else text
+        if item.get("type") == "finite_number":
+            text = f"must be a finite number, not {item.get('input')!r}"
         ctx = item.get("ctx") or {}
         for key, symbol in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             if key in ctx and item.get("type", "").startswith(("greater", "less")):

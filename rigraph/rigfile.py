@@ -311,6 +311,7 @@ class _Builder:
             for plug in set(node.params) & set(node.inputs):
                 self.problem(node.params[plug][1], f"{plug!r} is given both as a connection (inputs) and a value (params)")
             values = {}
+            failed = False
             for plug, (value, path) in node.params.items():
                 if plug in node.inputs:
                     continue
@@ -323,15 +324,19 @@ class _Builder:
                     continue
                 value = self.param_value(declaration, value, path)
                 if value is _INVALID:
+                    failed = True
                     continue
                 try:
                     graph.set(f"{node.name}.{plug}", value)
                 except GraphError as error:
                     self.problem(path, error.args[0].split(": ", 1)[-1])
+                    failed = True
                     continue
                 values[plug] = value
                 if f"{node.name}.{plug}" not in built.homes:
                     built.homes[f"{node.name}.{plug}"] = (path[:-1], plug)
+            if failed:  # cross-plug checks would only repeat the problem with a default in its place
+                continue
             checked = {p: d.default for p, d in cls.inputs.items() if d.settable and p not in node.inputs}
             checked.update({p: v for p, v in values.items() if not isinstance(v, Animated)})
             for plug, message in cls.check(checked):

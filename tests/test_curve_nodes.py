@@ -28,7 +28,8 @@ def test_curve_from_points():
 
 @pytest.mark.parametrize("points, degree, message", [
     (POINTS[:3], 3, "at least 4 control points, got 3"),
-    ([[1, 2, 3]] * 5, 3, "2 distinct points"),
+    ([[1, 2, 3]] * 5, 3, "4 distinct points, got 1"),
+    ([[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 0, 0]], 3, "4 distinct points, got 2"),
     ([[1, 2, 3]], 1, "at least 2 control points"),
     ([], 3, "give the curve's control points"),
 ])
@@ -43,7 +44,7 @@ def test_bad_curves_are_refused_by_check(points, degree, message):
 def test_non_finite_points_are_refused_naming_the_value(bad, shown):
     points = [list(p) for p in POINTS]
     points[2][1] = bad
-    with pytest.raises(ValueError, match=rf"points\[2\].*y \({shown}\)"):
+    with pytest.raises(ValueError, match=rf"\[2\]\[1\]: must be a finite number, not {shown}"):
         CurveNode.input("points").validate(points)
     assert CurveNode.check({"points": points, "degree": 3, "path": ""})[0][0] == "points"
     with pytest.raises(ValueError, match="points"):
