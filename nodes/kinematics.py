@@ -15,7 +15,7 @@ import weakref
 import numpy as np
 
 from rigraph.node import Deformer, Node, unknown_name_message
-from rigraph.plugs import In, Out
+from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh
 
@@ -35,7 +35,7 @@ Method = Literal["linear", "dual_quaternion"]
 class GltfMesh(Node):
     """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
 
-    path = In(str, doc="The .glb or .gltf file (relative to the rig file).")
+    path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     name = In(str | int, default="", doc="The mesh's name or index in the file; empty for the first skinned mesh.")
     skin = In(int, default=0, ge=0, animatable=False, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
     mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
@@ -55,7 +55,7 @@ class GltfAnimation(Node):
 
     time_dependent = True
 
-    path = In(str, doc="The .glb or .gltf file (relative to the rig file).")
+    path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     clip = In(str | int, default=0, doc="The animation's name or index.")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (the clip is clamped to its keys).")
     pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
@@ -69,7 +69,7 @@ class GltfAnimation(Node):
 class UsdMesh(Node):
     """A skinned mesh of a UsdSkel character at its bind pose, with its binding."""
 
-    path = In(str, doc="The .usd/.usda/.usdc file (relative to the rig file).")
+    path = In(FilePath, doc="The .usd/.usda/.usdc file (relative to the rig file).")
     name = In(str | int, default="", doc="The mesh prim's name, path or index; empty for the first skinned mesh.")
     mesh = Out(Mesh, doc="The mesh at its bind pose in world space (geomBindTransform and the skeleton's transform applied).")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights.")
@@ -89,7 +89,7 @@ class UsdAnimation(Node):
 
     time_dependent = True
 
-    path = In(str, doc="The .usd/.usda/.usdc file (relative to the rig file).")
+    path = In(FilePath, doc="The .usd/.usda/.usdc file (relative to the rig file).")
     name = In(str | int, default="", doc="The skinned mesh whose skeleton to pose (as usd_mesh.name).")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (clamped to the stage's range).")
     pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
@@ -103,7 +103,7 @@ class UsdAnimation(Node):
 class MeshFile(Node):
     """A static mesh from a file: OBJ, glTF (its first mesh, placed by its node) or USD (its first Mesh)."""
 
-    path = In(str, doc="The .obj, .glb/.gltf or .usd/.usda/.usdc file (relative to the rig file).")
+    path = In(FilePath, doc="The .obj, .glb/.gltf or .usd/.usda/.usdc file (relative to the rig file).")
     mesh = Out(Mesh, doc="The mesh, in world space.")
 
     def compute(self, i):
@@ -236,6 +236,10 @@ def _compact(binding: Binding) -> tuple:
     return compact
 
 
+#: From this many vertices the skin node uses numba's threads when ``parallel`` is on.
+PARALLEL_VERTICES = 20_000
+
+
 @register_node("skin", version=1)
 class Skin(Deformer):
     """Skin a mesh by its binding to a pose: linear blend or dual quaternion skinning.
@@ -250,8 +254,9 @@ class Skin(Deformer):
     pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
     method = In(Method, default="linear",
                 doc="linear (LBS) or dual_quaternion (DQS: no candy-wrapper collapse under twist).")
-    parallel = In(bool, default=False,
-                  doc="Skin on every numba thread: faster for big meshes on an idle multi-core machine.")
+    parallel = In(bool, default=True,
+                  doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
+                      "always run on one, where threads cost more than they give.")
 
     def deform(self, i):
         mesh, binding = i.mesh, i.binding
@@ -263,7 +268,8 @@ class Skin(Deformer):
         try:
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
-            points = skin(mesh.points, matrices, *_compact(binding), parallel=i.parallel)
+            parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
+            points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(points)}

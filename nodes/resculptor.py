@@ -11,8 +11,9 @@ In a rig file::
 
 It expands into plain nodes that ``rigraph graph`` shows and that could be wired by hand:
 
-- ``bulge/wrap`` (``curve_wrap``): R0 bound to the reference mesh, rebuilt on the kinematic mesh
-  (or the entry's input mesh with ``wrap_to: input``) every frame: the kinematic curve Rk;
+- ``bulge/wrap_bind`` (``curve_wrap_bind``): R0's control points bound to the reference mesh, once;
+- ``bulge/wrap`` (``curve_wrap``): the curve rebuilt on the kinematic mesh (or the entry's input
+  mesh with ``wrap_to: input``) every frame: the kinematic curve Rk;
 - ``bulge/<method>`` for each method: Rk -> ... -> the resculpted curve Rr;
 - ``bulge/bind`` (``resculptor_bind``): per-vertex parameters and weights, computed once from the
   reference mesh, R0 and the bind params;
@@ -33,11 +34,11 @@ from rigraph.values import Mesh
 
 from .values import Curve
 
-BIND, APPLY, WRAP = "resculptor_bind", "resculptor_apply", "curve_wrap"
+BIND, APPLY, WRAP_BIND, WRAP = "resculptor_bind", "resculptor_apply", "curve_wrap_bind", "curve_wrap"
 
 #: Params of the wrap, bind and apply nodes that the entry exposes, by inner node.
 _EXPOSED = {
-    "wrap": (WRAP, ("blend_radius",)),
+    "wrap_bind": (WRAP_BIND, ("blend_radius",)),
     "bind": (BIND, ("falloff_distance", "falloff_curvature", "distance_metric", "volume_distance", "volume_width")),
     "apply": (APPLY, ("parameterization", "sliding", "envelope", "volume_envelope", "enabled")),
 }
@@ -85,17 +86,21 @@ class Resculptor(Composite):
             cls = get_node_type(type_name)
             return {k: (params[k], at("params", k)) for k in names if k in params and k in cls.inputs}
 
-        wrap = InnerNode(f"{name}/wrap", WRAP, exposed("wrap"), {
+        reference_path = at("inputs", "reference") if "reference" in inputs else at()
+        wrap_bind = InnerNode(f"{name}/wrap_bind", WRAP_BIND, exposed("wrap_bind"), {
             "curve": (inputs["curve"], at("inputs", "curve")),
-            "reference": (reference, at("inputs", "reference") if "reference" in inputs else at()),
+            "reference": (reference, reference_path),
+        }, at())
+        wrap = InnerNode(f"{name}/wrap", WRAP, {}, {
+            "binding": (f"{wrap_bind.name}.binding", at()),
             "mesh": (links.kinematic if wrap_to == "kinematic" else links.mesh, at("params", "wrap_to")),
         }, at())
-        nodes = [wrap]
+        nodes = [wrap_bind, wrap]
         curve = f"{wrap.name}.out"
         used = set()
         for index, method in enumerate(entry.get("methods") or []):
             method_name = method.get("name") or method["type"]
-            if method_name in used or method_name in ("wrap", "bind", "apply"):
+            if method_name in used or method_name in ("wrap_bind", "wrap", "bind", "apply"):
                 method_name = f"{method_name}{index}"
             used.add(method_name)
             method_path = at("methods", index)
@@ -109,7 +114,7 @@ class Resculptor(Composite):
             nodes.append(node)
             curve = f"{node.name}.out"
         bind = InnerNode(f"{name}/bind", BIND, exposed("bind"), {
-            "reference": (reference, at("inputs", "reference") if "reference" in inputs else at()),
+            "reference": (reference, reference_path),
             "curve": (inputs["curve"], at("inputs", "curve")),
         }, at())
         apply = InnerNode(f"{name}/apply", APPLY, exposed("apply"), {
@@ -120,7 +125,7 @@ class Resculptor(Composite):
         }, at())
         nodes += [bind, apply]
         owners = {}
-        for part, node in (("wrap", wrap), ("bind", bind), ("apply", apply)):
+        for part, node in (("wrap_bind", wrap_bind), ("bind", bind), ("apply", apply)):
             for param in _EXPOSED[part][1]:
                 if param in get_node_type(_EXPOSED[part][0]).inputs:
                     owners[param] = [(node.name, param)]

@@ -67,7 +67,7 @@ class Graph:
     - ``cache_frames``: how many frames of a varying node's outputs stay cached.
     """
 
-    def __init__(self, fps: float = 24.0, cache_frames: int = 64):
+    def __init__(self, fps: float = 24.0, cache_frames: int = 24):
         self.fps = float(fps)
         self.cache_frames = int(cache_frames)
         self._entries: dict[str, _Entry] = {}

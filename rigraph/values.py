@@ -20,7 +20,7 @@ def readonly(array, dtype=None) -> np.ndarray:
     """
     result = np.asarray(array, dtype=dtype)
     if result.flags.writeable:
-        if result is array or (isinstance(array, np.ndarray) and np.shares_memory(result, array)):
+        if result is array:  # leave the caller's array as it was
             result = result.view()
         result.flags.writeable = False
     return result
