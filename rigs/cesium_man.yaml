@@ -1,0 +1,30 @@
+# A real character: Cesium's CesiumMan (CC-BY 4.0, Cesium) walking, read from ../shared/models
+# (not part of this repository; the demo skips this rig when the folder is absent). Dual
+# quaternion skinning, then a resculptor down the front of the left thigh and over the knee,
+# placed by picking four vertices: in arclength mode the skin slides over the knee as it bends.
+rigraph: 1
+name: cesium_man
+fps: 24
+frames: [1, 47]
+view: {azimuth: 90, elevation: 5}
+nodes:
+  body: {type: gltf_mesh, params: {path: ../../shared/models/CesiumMan/glTF-Binary/CesiumMan.glb}}
+  walk: {type: gltf_animation, params: {path: ../../shared/models/CesiumMan/glTF-Binary/CesiumMan.glb, clip: 0}}
+  thigh: {type: curve_on_mesh, inputs: {mesh: body.mesh}, params: {vertices: [250, 2335, 201, 426], surface_path: true}}
+stacks:
+  walker:
+    mesh: body.mesh
+    deformers:
+      - skin: {type: skin, inputs: {binding: body.binding, pose: walk.pose}, params: {method: dual_quaternion}}
+      - knee:
+          type: resculptor
+          inputs: {curve: thigh.out}
+          methods:
+            - {type: curve_relax, params: {iterations: 6, strength: 0.5, preserve_length: true}}
+          params:
+            parameterization: arclength
+            falloff_distance: 0.08
+            falloff_curvature: 1.2
+            volume_distance: 0.06
+            volume_envelope: 0.6
+outputs: {mesh: walker.out}
