@@ -293,7 +293,10 @@ class Graph:
         for plug, kind, payload in entry.recipe:
             if kind == _CONNECTED:
                 source, output = payload
-                inputs[plug] = source.cache[frame if source.varying else None][output]
+                cached = source.cache.get(frame if source.varying else None)
+                if cached is None:  # evicted meanwhile (a stateful node re-simulated many frames)
+                    cached = self._compute(source, context)
+                inputs[plug] = cached[output]
             elif kind == _CONSTANT:
                 inputs[plug] = payload
             else:

@@ -193,3 +193,16 @@ def test_remove_node_drops_its_connections():
     graph.remove_node("n1")
     assert graph.source("n2.a") is None
     assert graph.pull("n2.out") == 1.0
+
+
+def test_a_long_re_simulation_does_not_lose_the_frame_being_evaluated():
+    graph = Graph(cache_frames=4)
+    graph.add_node("clock", "test_clock")
+    graph.add_node("lift", "test_add")
+    graph.connect("clock.out", "lift.a")
+    graph.add_node("sum", "test_accumulate")
+    graph.connect("lift.out", "sum.x")
+    graph.add_node("after", "test_add")
+    graph.connect("sum.out", "after.a")
+    graph.connect("lift.out", "after.b")  # read again after sum re-simulated frames 1..29
+    assert graph.pull("after.out", 30) == sum(range(1, 31)) + 30

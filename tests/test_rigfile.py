@@ -78,7 +78,7 @@ def test_every_problem_is_reported_with_its_line(tmp_path):
         (6, "nodes.other.params.a: input should be a valid number"),
         (6, "nodes.other.inputs.b: sum (test_add) has no output plug 'outt'; did you mean 'out'?"),
         (7, "nodes.both.params.a: 'a' is given both as a connection (inputs) and a value (params)"),
-        (12, "stacks.body.deformers[0].up.params.amount: input should be a finite number"),
+        (12, "stacks.body.deformers[0].up.params.amount: must be a finite number, not inf"),
         (13, "stacks.body.deformers[1].sum: the name 'sum' is already used at line 5"),
     ]
     for line, text_start in expected:
