@@ -51,3 +51,19 @@ def test_an_installed_plugin_package_adds_a_node_type(tmp_path):
     listed = subprocess.run([sys.executable, "-m", "rigraph", "nodes", "tiny_double"],
                             capture_output=True, text=True, env=env, check=True)
     assert "The value to double." in listed.stdout
+
+
+def test_the_example_resculpt_method_package_works_from_a_rig_file():
+    """examples/rigraph-noise-method, installed by `make`, adds curve_noise through its entry point."""
+    from pathlib import Path
+
+    import numpy as np
+
+    import rigraph
+
+    root = Path(__file__).resolve().parent.parent
+    assert rigraph.get_node_type("curve_noise").__module__ == "rigraph_noise_method"
+    rig = rigraph.load(root / "examples" / "rigraph-noise-method" / "example.yaml")
+    first, later = rig.evaluate(1)["mesh"].points, rig.evaluate(12)["mesh"].points
+    rest = rig.pull("tube.mesh").points
+    assert np.abs(later - first).max() > 1e-4 and np.abs(later - rest).max() > 1e-4
