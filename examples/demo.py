@@ -21,10 +21,10 @@ MODELS = ROOT.parent / "shared" / "models"
 
 #: rig file, frame for the still picture (None: the rig's last frame), needs ../shared/models
 SHOWCASE = [
-    ("neck", None, False),
-    ("arm", None, False),
-    ("layered", None, False),
-    ("cesium_man", None, True),
+    ("neck", 14, False),
+    ("arm", 18, False),
+    ("layered", 14, False),
+    ("cesium_man", 20, True),
 ]
 
 
@@ -47,7 +47,7 @@ def main() -> int:
         usd = OUT / f"{name}.usda"
         writer_for(usd)(usd, frames, rig.fps, outputs)
         picture = OUT / f"{name}.png"
-        render_rig(rig, picture, [still if still is not None else end], weights=False)
+        render_rig(rig, picture, [still if still is not None else end], weights=True)
         animation = OUT / f"{name}.gif"
         render_rig(rig, animation, frames)
         written += [picture, animation, usd]

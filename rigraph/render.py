@@ -24,6 +24,7 @@ matplotlib.use("Agg", force=False)  # no screen needed; a caller's own backend c
 from matplotlib import colormaps, patheffects  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.cm import ScalarMappable  # noqa: E402
+from matplotlib.ticker import FormatStrFormatter, MaxNLocator  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
@@ -255,7 +256,11 @@ class _Picture:
             self.colorbars[index] = bar
         else:
             self.colorbars[index].update_normal(mappable)
-        self.colorbars[index].ax.set_title(panel.color_label, fontsize=8, pad=2, color="0.25")
+        bar = self.colorbars[index]
+        bar.locator = MaxNLocator(nbins=4)  # a few readable ticks, whatever the range
+        bar.formatter = FormatStrFormatter("%.3g")
+        bar.update_ticks()
+        bar.ax.set_title(panel.color_label, fontsize=8, pad=2, color="0.25")
 
 
 def _bounds(frames: Sequence[Sequence[Panel]], camera: Camera):

@@ -36,10 +36,10 @@ stacks:
                 examples:
                   - name: full nod
                     pose: [0.873]
-                    offsets: [[0, 0, 0], [0, 0.025, 0], [0, 0.04, 0], [0, 0.03, 0], [0, 0, 0]]
+                    offsets: [[0, 0, 0], [0, 0.012, 0], [0, 0.02, 0], [0, 0.015, 0], [0, 0, 0]]
           params:
-            falloff_distance: 0.16
-            falloff_curvature: 1.6
+            falloff_distance: 0.2
+            falloff_curvature: 3.0
             volume_distance: 0.14
             volume_width: 0.45
             volume_envelope: 1.0
