@@ -1,0 +1,36 @@
+"""The README's Python examples run as written."""
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def python_blocks():
+    text = (ROOT / "README.md").read_text()
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_the_api_example_runs(tmp_path, monkeypatch):
+    api = next(block for block in python_blocks() if "rigraph.load(" in block)
+    monkeypatch.chdir(ROOT)
+    api = api.replace('rig.save("edited.yaml")', f'rig.save({str(tmp_path / "edited.yaml")!r})')
+    namespace = {}
+    exec(compile(api, "README.md", "exec"), namespace)
+    rig = namespace["rig"]
+    assert rig.compute_counts()["bicep/bind"] == 2  # the falloff_distance edit re-bound once
+    import rigraph
+
+    again = rigraph.load(tmp_path / "edited.yaml")
+    assert again.get("bicep.falloff_distance") == 0.2 and again.get("skin.method") == "dual_quaternion"
+
+
+def test_the_node_example_registers_and_computes():
+    example = next(block for block in python_blocks() if "@register_node" in block)
+    namespace = {}
+    exec(compile(example, "README.md", "exec"), namespace)
+    from nodes.values import Curve
+    from tests.helpers import run_node
+
+    curve = Curve([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    out = run_node(namespace["CurveLift"], curve=curve, height=0.5)["out"]
+    assert (out.points[:, 1] == 0.5).all()
