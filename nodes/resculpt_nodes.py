@@ -95,11 +95,17 @@ class ResculptorBind(Node):
         return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
 
 
+def weight_primvar_stem(node_name: str) -> str:
+    """``bulge/apply`` -> ``bulge``; a hand-wired node keeps its own name."""
+    return node_name.rsplit("/", 1)[0] if "/" in node_name else node_name
+
+
 @register_node("resculptor_apply", version=1)
 class ResculptorApply(Deformer):
     """Moves the input mesh by the difference of the resculpted and the kinematic curve, weighted
     by the binding, with optional skin sliding (arclength mode) and volume compensation. Adds the
-    weights as primvars ``resculptor_weight`` and ``resculptor_volume_weight``."""
+    weights as primvars ``<entry>_weight`` and ``<entry>_volume_weight`` (``bulge_weight`` for the
+    apply node ``bulge/apply`` of a resculptor entry ``bulge``), so stacked resculptors keep theirs."""
 
     applies_envelope = True
 
@@ -125,8 +131,9 @@ class ResculptorApply(Deformer):
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
                                   where=f"{self.type_name} {self.name!r} (mesh {mesh.name!r})")
         primvars = dict(mesh.primvars)
-        primvars["resculptor_weight"] = binding.weights
-        primvars["resculptor_volume_weight"] = binding.volume_weights
+        stem = weight_primvar_stem(self.name)
+        primvars[f"{stem}_weight"] = binding.weights
+        primvars[f"{stem}_volume_weight"] = binding.volume_weights
         if points is mesh.points:
             return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name)}
         return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name)}

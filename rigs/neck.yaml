@@ -43,4 +43,4 @@ stacks:
             volume_distance: 0.14
             volume_width: 0.45
             volume_envelope: 1.0
-outputs: {mesh: body.out}
+outputs: {mesh: body.out, bulge_curve: bulge.resculpted_curve}

@@ -204,8 +204,8 @@ def test_apply_node_deforms_passes_through_and_adds_primvars():
     squash = curve.with_points(curve.points * [1, 1, 0.7])
     out = run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve, resculpted_curve=squash)["out"]
     assert np.allclose(out.points, apply_resculptor(binding, points, curve, squash))
-    assert np.array_equal(out.primvars["resculptor_weight"], binding.weights)
-    assert np.array_equal(out.primvars["resculptor_volume_weight"], binding.volume_weights)
+    assert np.array_equal(out.primvars["resculptor_apply_weight"], binding.weights)
+    assert np.array_equal(out.primvars["resculptor_apply_volume_weight"], binding.volume_weights)
     for off in ({"enabled": False}, {"envelope": 0.0}):
         assert run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve,
                         resculpted_curve=squash, **off)["out"] is mesh

@@ -79,3 +79,55 @@ def test_layered_swapping_two_resculptors_changes_the_result(tmp_path):
     swapped_path.write_text(yaml.safe_dump(swapped_document(path, "body", "jiggle", "ridge")))
     swapped = rigraph.load(swapped_path).evaluate(16)["mesh"].points
     assert np.abs(swapped - original).max() > 1e-3
+
+
+def test_run_writes_usd_with_curves_and_each_resculptors_weights(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    from rigraph.cli import main
+
+    out = tmp_path / "neck.usda"
+    assert main(["run", str(RIGS / "neck.yaml"), "--frames", "1-6", "--out", str(out)]) == 0
+    stage = Usd.Stage.Open(str(out))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/rig/mesh"))
+    names = {primvar.GetPrimvarName() for primvar in UsdGeom.PrimvarsAPI(mesh).GetPrimvars()}
+    assert {"bulge_weight", "bulge_volume_weight"} <= names
+    rig = rigraph.load(RIGS / "neck.yaml")
+    for frame in (1, 4, 6):
+        expected = rig.evaluate(frame)
+        written = np.asarray(mesh.GetPointsAttr().Get(frame))
+        assert np.allclose(written, expected["mesh"].points, atol=1e-6)
+        curve = np.asarray(UsdGeom.BasisCurves(stage.GetPrimAtPath("/rig/bulge_curve")).GetPointsAttr().Get(frame))
+        assert np.allclose(curve, expected["bulge_curve"].sample(len(curve)), atol=1e-6)
+
+
+@pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")
+def test_run_writes_cesium_mans_walk_as_usd_and_an_obj_sequence(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    from rigraph.cli import main
+
+    assert main(["run", str(RIGS / "cesium_man.yaml"), "--frames", "1-47", "--out", str(tmp_path / "walk.usdc")]) == 0
+    stage = Usd.Stage.Open(str(tmp_path / "walk.usdc"))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode(), stage.GetTimeCodesPerSecond()) == (1, 47, 24)
+    points = UsdGeom.Mesh(stage.GetPrimAtPath("/rig/mesh")).GetPointsAttr()
+    assert len(points.GetTimeSamples()) == 47
+    assert main(["run", str(RIGS / "cesium_man.yaml"), "--frames", "1-5", "--out", str(tmp_path / "walk.####.obj")]) == 0
+    assert sorted(p.name for p in tmp_path.glob("walk.*.obj")) == [f"walk.{k:04d}.obj" for k in range(1, 6)]
+
+
+def test_render_writes_a_picture_and_an_animation(tmp_path, capsys):
+    from PIL import Image
+
+    from rigraph.cli import main
+
+    picture, animation = tmp_path / "arm.png", tmp_path / "arm.gif"
+    assert main(["render", str(RIGS / "arm.yaml"), "--frame", "18", "--out", str(picture), "--weights"]) == 0
+    assert main(["render", str(RIGS / "arm.yaml"), "--frames", "1-3", "--out", str(animation)]) == 0
+    with Image.open(picture) as image:
+        assert image.size[0] > 2 * image.size[1]  # three panels side by side
+    with Image.open(animation) as image:
+        assert image.n_frames == 3
+    assert main(["render", str(RIGS / "arm.yaml"), "--frames", "1-3", "--out", str(tmp_path / "x.png")]) == 2
+    assert "written as .gif" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()

@@ -30,7 +30,7 @@ import numpy as np
 from rigraph.formats import atomic_path, register_writer
 from rigraph.values import Mesh
 
-from ..values import Binding, Pose, Skeleton
+from ..values import Binding, Curve, Pose, Skeleton
 from .gltf import file_key, normalize_weights
 
 
@@ -264,12 +264,20 @@ def _prim_name(name: str) -> str:
     return cleaned if not cleaned[0].isdigit() else f"_{cleaned}"
 
 
+#: Samples per exported curve: curves are written as dense linear BasisCurves, since USD's
+#: cubic B-splines have no clamped knots.
+CURVE_SAMPLES = 64
+
+
 def write_usd(path, frames, fps, outputs) -> None:
     """Write the Mesh-valued ``outputs`` (name -> one Mesh per frame) as time-sampled
-    UsdGeomMeshes ``/rig/<name>``, atomically. The format follows the suffix (.usda text,
-    .usdc/.usd binary)."""
+    UsdGeomMeshes ``/rig/<name>``, and Curve-valued ones as time-sampled linear BasisCurves
+    (sampled densely), atomically. The format follows the suffix (.usda text, .usdc/.usd binary).
+    Per-vertex primvars that keep the same array on every frame (bind-time weights) are written
+    once, as default values."""
     Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
     meshes = {name: values for name, values in outputs.items() if values and isinstance(values[0], Mesh)}
+    curves = {name: values for name, values in outputs.items() if values and isinstance(values[0], Curve)}
     if not meshes:
         raise ValueError("the rig has no mesh output to write as USD")
     frames = [float(f) for f in frames]
@@ -301,6 +309,11 @@ def write_usd(path, frames, fps, outputs) -> None:
             if len(array) != len(first.points):
                 continue
             primvars[key] = _create_primvar(primvars_api, key, array, Sdf)
+        constant = {key for key in primvars
+                    if all(value.primvars.get(key) is first.primvars[key] for value in values)}
+        for key in constant:
+            primvar, convert = primvars[key]
+            primvar.Set(convert(np.asarray(first.primvars[key])))
         for frame, value in zip(frames, values):
             code = Usd.TimeCode(frame)
             points = np.asarray(value.points, dtype=np.float32)
@@ -308,8 +321,21 @@ def write_usd(path, frames, fps, outputs) -> None:
             if len(points):
                 extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), code)
             for key, (primvar, convert) in primvars.items():
-                if key in value.primvars:
+                if key in value.primvars and key not in constant:
                     primvar.Set(convert(np.asarray(value.primvars[key])), code)
+    for name, values in curves.items():
+        prim_name = _prim_name(name)
+        while prim_name in used:
+            prim_name += "_"
+        used.add(prim_name)
+        basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{prim_name}")
+        basis.CreateTypeAttr(UsdGeom.Tokens.linear)
+        basis.CreateCurveVertexCountsAttr(Vt.IntArray([CURVE_SAMPLES]))
+        basis.CreateWidthsAttr(Vt.FloatArray([0.005]))
+        points_attr = basis.CreatePointsAttr()
+        for frame, value in zip(frames, values):
+            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(value.sample(CURVE_SAMPLES), dtype=np.float32)),
+                            Usd.TimeCode(frame))
     with atomic_path(path) as temporary:
         if not stage.GetRootLayer().Export(str(temporary)):
             raise ValueError(f"cannot write USD file {str(path)!r}")
