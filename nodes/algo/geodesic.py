@@ -271,19 +271,25 @@ def _closest_faces(samples, near, points, faces, vf_indptr, vf_indices):
 
 
 @numba.njit(cache=True)
-def _triangle_update(pa, pb, pc, da, db):
-    """Distance at corner c of a face whose corners a, b are known (da, db), and where on the
-    edge ab (0 at a, 1 at b) its path crosses. Unfolds the virtual source of a and b into the
-    face's plane; falls back to the cheaper edge path when the ray misses the edge."""
+def _edge_paths(pa, pb, pc, da, db):
+    """The shorter of the paths to corner c along the edges from a and from b: (distance, where
+    on ab it leaves: 0 at a or 1 at b, |ac|)."""
     ac = pc - pa
     bc = pc - pb
     lac = np.sqrt(ac @ ac)
     lbc = np.sqrt(bc @ bc)
-    best = da + lac
-    t = 0.0
-    if db + lbc < best:
-        best = db + lbc
-        t = 1.0
+    if db + lbc < da + lac:
+        return db + lbc, 1.0, lac
+    return da + lac, 0.0, lac
+
+
+@numba.njit(cache=True)
+def _triangle_update(pa, pb, pc, da, db):
+    """Distance at corner c of a face whose corners a, b are known (da, db), and where on the
+    edge ab (0 at a, 1 at b) its path crosses. Unfolds the virtual source of a and b into the
+    face's plane; falls back to the cheaper edge path when the ray misses the edge."""
+    best, t, lac = _edge_paths(pa, pb, pc, da, db)
+    ac = pc - pa
     ab = pb - pa
     c = np.sqrt(ab @ ab)
     if c <= 0.0:
@@ -312,15 +318,7 @@ def _planar_update(pa, pb, pc, da, db):
     """Like :func:`_triangle_update` for a wavefront that is locally a plane (a line source):
     the linear function over the face with unit gradient through (a, da), (b, db) (Kimmel and
     Sethian 1998), used where a and b got their distance from different footprint points."""
-    ac = pc - pa
-    bc = pc - pb
-    lac = np.sqrt(ac @ ac)
-    lbc = np.sqrt(bc @ bc)
-    best = da + lac
-    t = 0.0
-    if db + lbc < best:
-        best = db + lbc
-        t = 1.0
+    best, t, _ = _edge_paths(pa, pb, pc, da, db)
     u = pa - pc
     w = pb - pc
     g00 = u @ u

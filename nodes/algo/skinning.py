@@ -118,11 +118,15 @@ def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False)
     return out
 
 
+def _check_indices(indices, joint_count: int) -> None:
+    if indices.size and (indices.min() < 0 or indices.max() >= joint_count):
+        raise _out_of_range(1, indices, joint_count)
+
+
 def skin_points_lbs_reference(points, skinning_matrices, indices, weights) -> np.ndarray:
     """Plain numpy linear blend skinning (same contract as :func:`skin_points_lbs`)."""
     points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
-    if indices.size and (indices.min() < 0 or indices.max() >= len(matrices)):
-        raise _out_of_range(1, indices, len(matrices))
+    _check_indices(indices, len(matrices))
     gathered = matrices[indices]                                   # #V by N by 4 by 4
     moved = np.einsum("vnij,vj->vni", gathered[..., :3, :3], points) + gathered[..., :3, 3]
     return np.einsum("vn,vni->vi", weights, moved)
@@ -243,8 +247,7 @@ def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False)
 def skin_points_dqs_reference(points, skinning_matrices, indices, weights) -> np.ndarray:
     """Plain numpy dual quaternion skinning (same contract as :func:`skin_points_dqs`)."""
     points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
-    if indices.size and (indices.min() < 0 or indices.max() >= len(matrices)):
-        raise _out_of_range(1, indices, len(matrices))
+    _check_indices(indices, len(matrices))
     real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
     pivot = indices[np.arange(len(indices)), np.argmax(weights, axis=1)]
     sign = np.where(np.sum(real[indices] * real[pivot][:, None, :], axis=-1) < 0.0, -1.0, 1.0)
