@@ -74,12 +74,14 @@ def command_run(args) -> int:
     collected = {name: [] for name in rig.outputs}
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
-    for index, frame in enumerate(frames):
-        outputs = rig.evaluate(frame)
-        for name, value in outputs.items():
-            collected[name].append(value)
-        progress.update(index + 1)
-    progress.close()
+    try:
+        for index, frame in enumerate(frames):
+            outputs = rig.evaluate(frame)
+            for name, value in outputs.items():
+                collected[name].append(value)
+            progress.update(index + 1)
+    finally:
+        progress.close()
     elapsed = time.perf_counter() - started
     if writer is not None:
         writer(Path(args.out), frames, rig.fps, collected)

@@ -223,3 +223,18 @@ def test_a_curve_out_of_reach_warns_and_passes_the_mesh_through():
 def test_unknown_resculptor_params_suggest_the_right_one():
     with pytest.raises(RigFileError, match="did you mean 'falloff_distance'"):
         rigraph.loads(TUBE.replace(FIRST_PARAMS, "params: {falof_distance: 0.3}", 1))
+
+
+def test_edits_of_entry_and_method_params_survive_save_and_load(tmp_path):
+    rig = rigraph.loads(TUBE)
+    rig.set("first.falloff_distance", 0.22)
+    rig.set("first/curve_sculpt.amount", 0.5)
+    rig.set("second/bind.volume_width", 0.3)  # an inner plug reaches the entry's param
+    expected = rig.evaluate(12)["mesh"].points
+    rig.save(tmp_path / "saved.yaml")
+    again = rigraph.load(tmp_path / "saved.yaml")
+    assert again.get("first.falloff_distance") == 0.22
+    assert again.get("first/curve_sculpt.amount") == 0.5
+    assert again.get("second.volume_width") == 0.3
+    assert sorted(again.graph.connections()) == sorted(rig.graph.connections())
+    assert np.array_equal(again.evaluate(12)["mesh"].points, expected)
