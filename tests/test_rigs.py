@@ -131,3 +131,16 @@ def test_render_writes_a_picture_and_an_animation(tmp_path, capsys):
     assert main(["render", str(RIGS / "arm.yaml"), "--frames", "1-3", "--out", str(tmp_path / "x.png")]) == 2
     assert "written as .gif" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")
+def test_cesium_man_resculptor_moves_only_the_thigh_it_reaches():
+    rig = rigraph.load(RIGS / "cesium_man.yaml")
+    reach = (rig.pull("knee/bind.weights") > 0) | (rig.pull("knee/bind.volume_weights") > 0)
+    assert 0 < reach.sum() < 0.1 * len(reach)
+    for frame in (5, 9, 30):
+        skinned = rig.pull("skin.out", frame).points
+        result = rig.evaluate(frame)["mesh"].points
+        assert np.array_equal(result[~reach], skinned[~reach])  # untouched beyond the falloff
+    moved = np.linalg.norm(rig.evaluate(9)["mesh"].points - rig.pull("skin.out", 9).points, axis=1)
+    assert moved.max() > 0.01  # the bent knee bulges the thigh
