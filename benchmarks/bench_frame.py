@@ -5,17 +5,17 @@ Also the bind of each resculptor on that mesh (goal: 1.5 s each) and a re-bind a
 doing the DQS skinning alone on the same mesh and joint transforms: the whole rig (skinning,
 three wraps, methods and applies, engine) against the skinning alone of a production library.
 """
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # idle BLAS threads starve numba's (see README)
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
 import rigraph  # noqa: E402
+from rigraph.cli import quiet_blas_threads  # noqa: E402
 
 RIG = """
 rigraph: 1
@@ -64,6 +64,7 @@ def median_ms(function, count):
 
 
 def main():
+    quiet_blas_threads()  # as the CLI does (see README)
     rig = rigraph.loads(RIG)
     started = time.perf_counter()
     rig.evaluate(1)

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import rigraph
+from rigraph.cli import quiet_blas_threads
 from rigraph.formats import writer_for
 from rigraph.viewer import render_rig
 
@@ -29,6 +30,7 @@ SHOWCASE = [
 
 
 def main() -> int:
+    quiet_blas_threads()
     OUT.mkdir(exist_ok=True)
     written = []
     for name, still, needs_models in SHOWCASE:

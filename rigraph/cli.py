@@ -273,9 +273,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def quiet_blas_threads() -> None:
+    """Keep BLAS to one thread in this process: the per-frame kernels run on numba's threads, and
+    OpenBLAS's idle workers spin on the same cores (measured: a 100k-vertex frame 22% slower)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    quiet_blas_threads()
     load_plugins()
     try:
         return args.handler(args)
