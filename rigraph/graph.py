@@ -109,7 +109,8 @@ class Graph:
         self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
-        """Connect output plug ``source`` ("node.plug") to input plug ``target``."""
+        """Connect output plug ``source`` ("node.plug") to input plug ``target``; the connection
+        replaces a value set on ``target`` (and any earlier connection into it)."""
         source_name, source_plug = split_plug(source)
         target_name, target_plug = split_plug(target)
         source_entry, target_entry = self._entry(source_name), self._entry(target_name)
@@ -136,7 +137,7 @@ class Graph:
         self._invalidate([target_name])
 
     def disconnect(self, target: str) -> None:
-        """Remove the connection into input plug ``target``; it falls back to its value or default."""
+        """Remove the connection into input plug ``target``; it falls back to its default."""
         target_name, target_plug = split_plug(target)
         entry = self._entry(target_name)
         self._input(entry, target_plug)
