@@ -183,6 +183,9 @@ class Rig:
         name, plug = split_plug(target)
         if name in self._built.groups:
             known = [alias.split(".", 1)[1] for alias in aliases if alias.startswith(name + ".")]
+            if plug in self._built.structural.get(name, ()):
+                raise GraphError(f"{target} changes how {name!r} is wired: edit it in the rig file and load "
+                                 f"the file again")
             raise GraphError(unknown_name_message(f"{name} has no param", plug, known))
         home = self._built.homes.get(target)
         if home is not None:

@@ -120,6 +120,7 @@ class Built:
         self.groups: dict[str, list[str]] = {}  # composite entry -> its inner nodes
         self.views: dict[str, dict] = {}  # composite entry -> viewer plugs
         self.node_paths: dict[str, tuple] = {}  # graph node -> its mapping in the document
+        self.structural: dict[str, tuple] = {}  # composite entry -> params that decide its wiring
         self.stacks: dict[str, dict] = {}  # stack -> {source, kinematic, entries, out}
         self.frames: tuple[int, int] | None = None
         self.view: dict | None = None
@@ -276,6 +277,7 @@ class _Builder:
         built.groups[name] = [node.name for node in expansion.nodes]
         built.views[name] = dict(expansion.views)
         built.aliases[f"{name}.out"] = [expansion.out]
+        built.structural[name] = tuple(p for p in composite.params if p not in expansion.params)
         for param, owners in expansion.params.items():
             built.aliases[f"{name}.{param}"] = [f"{node}.{plug}" for node, plug in owners]
             for node, plug in owners:

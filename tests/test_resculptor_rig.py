@@ -238,3 +238,11 @@ def test_edits_of_entry_and_method_params_survive_save_and_load(tmp_path):
     assert again.get("second.volume_width") == 0.3
     assert sorted(again.graph.connections()) == sorted(rig.graph.connections())
     assert np.array_equal(again.evaluate(12)["mesh"].points, expected)
+
+
+def test_setting_a_wiring_param_says_to_edit_the_file():
+    rig = rigraph.loads(TUBE)
+    with pytest.raises(rigraph.GraphError, match="changes how 'first' is wired"):
+        rig.set("first.wrap_to", "kinematic")
+    with pytest.raises(rigraph.GraphError, match="did you mean 'falloff_distance'"):
+        rig.set("first.falloff_distanc", 0.2)
