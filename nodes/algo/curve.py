@@ -324,7 +324,8 @@ class ArclengthTable:
         s, scalar = _as_parameters(s)
         if len(s) >= _COMPILED_FROM:
             result = np.empty(len(s))
-            _u_of_s_kernel(self.s, self.poly, self.inverse, self.bucket, s, result)
+            kernel = _u_of_s_parallel if len(s) >= _THREADED_FROM else _u_of_s_kernel
+            kernel(self.s, self.poly, self.inverse, self.bucket, s, result)
         else:
             result = _u_of_s_reference(self.s, self.poly, s)
         return result[0] if scalar else result
@@ -398,43 +399,56 @@ def _s_of_u_kernel(poly, u, out):
         out[i] = 1.0 if x >= n else value
 
 
+#: From this many queries ``u_of_s`` runs on numba's threads (arclength mode on big meshes).
+_THREADED_FROM = 8192
+
 #: The inverse's bucket grid is this many times finer than the table (fewer searching steps).
 _BUCKETS_PER_INTERVAL = 4
 
 
 @numba.njit(cache=True)
 def _u_of_s_kernel(s, poly, inverse, bucket, query, out):
+    for i in range(query.shape[0]):
+        out[i] = _u_of_s_one(s, poly, inverse, bucket, query[i])
+
+
+@numba.njit(cache=True, parallel=True)
+def _u_of_s_parallel(s, poly, inverse, bucket, query, out):
+    for i in numba.prange(query.shape[0]):
+        out[i] = _u_of_s_one(s, poly, inverse, bucket, query[i])
+
+
+@numba.njit(cache=True)
+def _u_of_s_one(s, poly, inverse, bucket, query):
     n = poly.shape[0]
     grid = bucket.shape[0] - 1
-    for i in range(query.shape[0]):
-        q = min(max(query[i], 0.0), 1.0)
-        if q >= 1.0:
-            out[i] = 1.0
-            continue
-        k = bucket[min(int(q * grid), grid)]
-        while k < n - 1 and s[k + 1] <= q:
-            k += 1
-        while k > 0 and s[k] > q:
-            k -= 1
-        width = s[k + 1] - s[k]
-        t = 0.0
-        if width > 0:
-            sigma = min(max((q - s[k]) / width, 0.0), 1.0)
-            t = ((inverse[k, 3] * sigma + inverse[k, 2]) * sigma + inverse[k, 1]) * sigma
-            t = min(max(t, 0.0), 1.0)
-        for _ in range(6):
-            p5, p4, p3, p2, p1 = poly[k, 5], poly[k, 4], poly[k, 3], poly[k, 2], poly[k, 1]
-            value = ((((p5 * t + p4) * t + p3) * t + p2) * t + p1) * t + poly[k, 0] - q
-            slope = (((5.0 * p5 * t + 4.0 * p4) * t + 3.0 * p3) * t + 2.0 * p2) * t + p1
-            if not slope > 1e-300:
-                break
-            step = value / slope
-            t = min(max(t - step, 0.0), 1.0)
-            # Newton converges quadratically: after a step below 1e-6 (in t), the error left is
-            # ~1e-12 of an interval's width, below 1e-15 in u.
-            if abs(step) < 1e-6:
-                break
-        out[i] = min((k + t) / n, 1.0)
+    q = min(max(query, 0.0), 1.0)
+    if q >= 1.0:
+        return 1.0
+    k = bucket[min(int(q * grid), grid)]
+    while k < n - 1 and s[k + 1] <= q:
+        k += 1
+    while k > 0 and s[k] > q:
+        k -= 1
+    width = s[k + 1] - s[k]
+    t = 0.0
+    if width > 0:
+        sigma = min(max((q - s[k]) / width, 0.0), 1.0)
+        t = ((inverse[k, 3] * sigma + inverse[k, 2]) * sigma + inverse[k, 1]) * sigma
+        t = min(max(t, 0.0), 1.0)
+    for _ in range(6):
+        p5, p4, p3, p2, p1 = poly[k, 5], poly[k, 4], poly[k, 3], poly[k, 2], poly[k, 1]
+        value = ((((p5 * t + p4) * t + p3) * t + p2) * t + p1) * t + poly[k, 0] - q
+        slope = (((5.0 * p5 * t + 4.0 * p4) * t + 3.0 * p3) * t + 2.0 * p2) * t + p1
+        if not slope > 1e-300:
+            break
+        step = value / slope
+        t = min(max(t - step, 0.0), 1.0)
+        # Newton converges quadratically: after a step below 1e-6 (in t), the error left is
+        # ~1e-12 of an interval's width, below 1e-15 in u.
+        if abs(step) < 1e-6:
+            break
+    return min((k + t) / n, 1.0)
 
 
 def arclength_table(curve: Curve, samples: int | None = None) -> ArclengthTable:
