@@ -121,7 +121,7 @@ def test_too_coarse_table_is_caught_by_the_same_check():
 
 def test_inverse_arclength_round_trips(curve):
     table = cv.arclength_table(curve)
-    for count in (300, 20000):  # numpy and compiled paths
+    for count in (30, 3000, 20000):  # the numpy, compiled and threaded paths
         u = np.random.default_rng(count).random(count)
         assert np.abs(table.u_of_s(table.s_of_u(u)) - u).max() < 1e-12
         s = np.random.default_rng(count + 1).random(count)
