@@ -20,10 +20,8 @@ from nodes.algo.simplify import simplify_points
 from nodes.algo.sampling import control_parameters
 from nodes.methods import CurveDynamics, CurveLinearize, CurveRelax, CurveSculpt, CurveSimplify, PoseSpaceOffset
 from nodes.values import Curve, Pose
-from rigraph.node import Context, Inputs
-from rigraph.plugs import REQUIRED
 from rigraph.registry import get_node_type
-from tests.helpers import run_node
+from tests.helpers import node_inputs, run_node
 
 METHODS = {"pose_space_offset": PoseSpaceOffset, "curve_relax": CurveRelax, "curve_simplify": CurveSimplify,
            "curve_linearize": CurveLinearize, "curve_dynamics": CurveDynamics, "curve_sculpt": CurveSculpt}
@@ -56,15 +54,7 @@ def neck_curve(count=8, degree=3) -> Curve:
     return Curve(np.c_[0.2 * np.sin(2 * t), t, 0.1 * t ** 2], degree)
 
 
-def inputs_for(node_type, frame=1.0, fps=24.0, **values) -> Inputs:
-    inputs = Inputs()
-    for name, plug in node_type.inputs.items():
-        if name in values:
-            inputs[name] = plug.validate(values[name]) if plug.settable else values[name]
-        elif plug.default is not REQUIRED:
-            inputs[name] = plug.default
-    inputs["context"] = Context(frame, fps)
-    return inputs
+inputs_for = node_inputs
 
 
 # ---------------------------------------------------------------------------------------------- contract
