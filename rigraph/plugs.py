@@ -124,7 +124,7 @@ class In:
             if self.bounds:
                 meta.append(annotated_types.Interval(**self.bounds))
             if meta:
-                tp = Annotated[tp, *meta]
+                tp = Annotated[(tp, *meta)]
             # Every float inside a value must be finite, nested lists included.
             config = pydantic.ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=not self.settable)
             self._adapter = TypeAdapter(tp, config=config)
