@@ -60,14 +60,17 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _load(path):
+def _load(path, args=None):
     from .rig import load
 
-    return load(path)
+    rig = load(path)
+    if args is not None:
+        args.loaded_rig = rig  # so a compute error can say where its node is written
+    return rig
 
 
 def command_run(args) -> int:
-    rig = _load(args.rig)
+    rig = _load(args.rig, args)
     start, end = parse_frames(args.frames, rig.frame_range)
     writer = writer_for(args.out) if args.out else None
     frames = list(range(start, end + 1))
@@ -107,7 +110,7 @@ def print_profile(rig) -> None:
 def command_render(args) -> int:
     from .viewer import render_rig
 
-    rig = _load(args.rig)
+    rig = _load(args.rig, args)
     if args.frame is not None and args.frames is not None:
         raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
     if args.frames is not None:
@@ -273,6 +276,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _where(args, error) -> str | None:
+    """Where in the rig file the node of a failed compute (``node.plug: ...``) was written."""
+    rig = getattr(args, "loaded_rig", None)
+    node = str(error).split(":", 1)[0].rpartition(".")[0]
+    return rig.where(node) if rig is not None and node else None
+
+
 def quiet_blas_threads() -> None:
     """Keep BLAS to one thread in this process: the per-frame kernels run on numba's threads, and
     OpenBLAS's idle workers spin on the same cores (measured: a 100k-vertex frame 22% slower)."""
@@ -297,6 +307,9 @@ def main(argv=None) -> int:
         return 2
     except ComputeError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
+        where = _where(args, error)
+        if where:
+            print(f"  the node is defined at {where}", file=sys.stderr)
         return 1
     except (GraphError, RigError) as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)

@@ -161,6 +161,16 @@ class Rig:
             raise GraphError(unknown_name_message(f"{name} has no output", output, ["out", *views]))
         return plug
 
+    def where(self, node: str) -> str | None:
+        """``file:line: dotted.path`` of the rig-file mapping that made graph node ``node``."""
+        path = self._built.node_paths.get(node)
+        if path is None:
+            return None
+        from .yamlio import dotted, line_of
+
+        line = line_of(self._built.lines, path)
+        return f"{self._built.filename}:{line}: {dotted(path)}" if line else f"{self._built.filename}: {dotted(path)}"
+
     def views(self, entry: str) -> dict[str, str]:
         """A composite entry's viewer plugs (reference curve, weights...)."""
         return dict(self._built.views.get(entry, {}))

@@ -124,6 +124,7 @@ class Built:
         self.stacks: dict[str, dict] = {}  # stack -> {source, kinematic, entries, out}
         self.frames: tuple[int, int] | None = None
         self.view: dict | None = None
+        self.lines: dict = {}  # document path -> line
 
 
 class _Builder:
@@ -153,6 +154,7 @@ class _Builder:
             raise RigFileError(self.problems) from None
         graph = Graph(fps=spec.fps)
         built = Built(graph, data, self.base, self.filename)
+        built.lines = self.lines
         built.frames = spec.frames
         built.view = spec.view.model_dump() if spec.view else None
         if spec.frames and spec.frames[0] > spec.frames[1]:

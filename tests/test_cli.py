@@ -70,7 +70,9 @@ def test_a_failed_run_leaves_no_output(tmp_path, capsys):
                    "outputs: {mesh: grid.mesh, x: boom.out}\n")
     out = tmp_path / "never.####.obj"
     assert main(["run", str(rig), "--out", str(out)]) == 1
-    assert "boom.out: RuntimeError: Eeek!" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "boom.out: RuntimeError: Eeek!" in err
+    assert f"the node is defined at {rig}:5: nodes.boom" in err
     assert list(tmp_path.iterdir()) == [rig]
 
 
