@@ -219,10 +219,8 @@ def command_nodes(args) -> int:
         print(f"{name}  ({', '.join(flags)})  {cls.__module__}")
         for line in doc.splitlines():
             print(f"    {line.strip()}")
-        for plug, declaration in cls.inputs.items():
-            print(f"  in  {plug}: {declaration.describe()}\n        {declaration.doc}")
-        for plug, declaration in cls.outputs.items():
-            print(f"  out {plug}: {type_name(declaration.tp)}\n        {declaration.doc}")
+        _print_plugs("in", cls.inputs, lambda d: d.describe())
+        _print_plugs("out", cls.outputs, lambda d: type_name(d.tp))
         print()
     for name, composite in composite_types().items():
         if args.names and name not in args.names:
@@ -230,12 +228,15 @@ def command_nodes(args) -> int:
         print(f"{name}  (stack entry, expands into nodes)")
         for line in (composite.doc or "").strip().splitlines():
             print(f"    {line.strip()}")
-        for plug, declaration in composite.inputs.items():
-            print(f"  in    {plug}: {declaration.describe()}\n          {declaration.doc}")
-        for plug, declaration in composite.params.items():
-            print(f"  param {plug}: {declaration.describe()}\n          {declaration.doc}")
+        _print_plugs("in", composite.inputs, lambda d: d.describe())
+        _print_plugs("param", composite.params, lambda d: d.describe())
         print()
     return 0
+
+
+def _print_plugs(kind: str, plugs: dict, describe) -> None:
+    for plug, declaration in plugs.items():
+        print(f"  {kind:<5} {plug}: {describe(declaration)}\n        {declaration.doc}")
 
 
 def build_parser() -> argparse.ArgumentParser:

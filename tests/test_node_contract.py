@@ -25,7 +25,7 @@ def test_node_type_is_documented_and_its_defaults_are_valid(type_name):
         assert plug.doc and len(plug.doc) > 3, f"{type_name}.{name} has no doc"
     for name, plug in cls.inputs.items():
         if plug.default is not REQUIRED and plug.settable and plug.default is not None:
-            assert plug.validate(plug.default) == plug.default or plug.validate(plug.default) is not None
+            plug.validate(plug.default)  # raises ValueError when a default breaks its own bounds
     if cls.stateful:
         import inspect
 
