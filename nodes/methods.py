@@ -21,7 +21,7 @@ from nodes.algo.curve_offsets import offsets_to_world
 from nodes.algo.dynamics import dynamics_rest, dynamics_step
 from nodes.algo.linearize import linearize_points
 from nodes.algo.pose_drivers import MODES, pose_driver, rotation_of
-from nodes.algo.rbf import KERNELS, RBFError, rbf_bind, rbf_evaluate
+from nodes.algo.rbf import RBFError, rbf_bind, rbf_evaluate
 from nodes.algo.relax import relax_curve_points
 from nodes.algo.simplify import simplify_points
 from nodes.values import Curve, Pose

@@ -95,7 +95,8 @@ class Graph:
         return entry.node
 
     def remove_node(self, name: str) -> None:
-        entry = self._entry(name)
+        """Remove node ``name``; inputs it fed fall back to their defaults."""
+        self._entry(name)
         downstream = list(self._dag.successors(name))
         for target in downstream:
             target_entry = self._entries[target]
@@ -105,7 +106,6 @@ class Graph:
         self._invalidate(downstream)
         self._dag.remove_node(name)
         del self._entries[name]
-        del entry
         self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:

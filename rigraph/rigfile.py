@@ -34,7 +34,7 @@ from .composite import Composite, InnerNode, Links
 from .errors import GraphError, Problem, RigFileError
 from .graph import Graph, split_plug
 from .node import unknown_name_message
-from .plugs import is_file_path, type_name, types_compatible
+from .plugs import is_file_path, type_name
 from .registry import composite_types, get_node_type, node_types
 from .yamlio import dotted, line_of, load_yaml
 
@@ -197,7 +197,7 @@ class _Builder:
         if not outputs:
             self.problem(("outputs",), "the rig has no outputs: add `outputs: {name: node.plug}`")
         for name, target in outputs.items():
-            resolved = self.resolve_output(graph, built, target, ("outputs", name))
+            resolved = self.resolve_source(graph, built, target, ("outputs", name))
             if resolved:
                 built.outputs[name] = resolved
         if self.problems:
@@ -436,9 +436,6 @@ class _Builder:
             return views[plug]
         self.problem(path, unknown_name_message(f"{name} has no output", plug, ["out", *views]))
         return None
-
-    def resolve_output(self, graph, built, target, path):
-        return self.resolve_source(graph, built, target, path)
 
     stack_names: tuple = ()
 

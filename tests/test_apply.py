@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from nodes.algo import curve as curves
 from nodes.algo.apply import apply_resculptor, apply_resculptor_reference
 from nodes.algo.bind import bind_resculptor
 from nodes.values import Curve

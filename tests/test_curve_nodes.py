@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from nodes import curves as curve_nodes
 from nodes.algo import curve as cv
-from nodes.algo.surface_path import edge_graph, surface_path
+from nodes.algo.surface_path import surface_path
 from nodes.curves import CurveNode, CurveOnMesh, CurveWrap, CurveWrapBind
 from nodes.values import Curve
 from rigraph.values import Mesh

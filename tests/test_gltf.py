@@ -11,7 +11,7 @@ from scipy.interpolate import CubicHermiteSpline
 from nodes.algo.keyframes import sample_group
 from nodes.algo.skinning import skinning_matrices
 from nodes.algo.transforms import quat_normalize, quat_slerp
-from nodes.io.gltf import GltfError, load_gltf
+from nodes.io.gltf import load_gltf
 from nodes.kinematics import GltfAnimation, GltfMesh, Skin
 from nodes.values import Pose
 from tests.helpers import MODELS, needs_models, run_node

@@ -1,5 +1,4 @@
 """Every rig in rigs/ loads, evaluates, and shows the property it exists to show."""
-import copy
 from pathlib import Path
 
 import numpy as np

@@ -20,7 +20,6 @@ primvars, and the stage's time codes per second, frames per second and start/end
 """
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
