@@ -93,14 +93,53 @@ class RigSpec(_Strict):
     view: View | None = Field(default=None, description="How `rigraph render` looks at the rig.")
 
 
+_KEYFRAMES = {
+    "type": "object",
+    "required": ["keys"],
+    "additionalProperties": False,
+    "properties": {
+        "keys": {"type": "array", "items": {"type": "array", "minItems": 2, "maxItems": 2},
+                 "description": "[[frame, value], ...] with increasing frames."},
+        "interpolation": {"enum": ["linear", "smooth", "step"], "default": "linear"},
+    },
+}
+
+
+def _params_schema(plugs: dict) -> dict:
+    """The schema of a node type's (or composite's) ``params``: each settable plug's type,
+    bounds, default and doc, or keyframes where the plug is animatable."""
+    properties = {}
+    for name, plug in plugs.items():
+        if not plug.settable:
+            continue
+        value = dict(plug.adapter.json_schema(), description=plug.doc)
+        if not plug.required:
+            try:
+                value["default"] = plug.default
+            except TypeError:
+                pass
+        properties[name] = {"anyOf": [value, _KEYFRAMES], "description": plug.doc} if plug.animatable else value
+    return {"type": "object", "additionalProperties": False, "properties": properties}
+
+
 def json_schema() -> dict:
-    """JSON Schema of rig files (for editors), with the registered node types listed."""
+    """JSON Schema of rig files (for editors): the file's shape, the registered node types, and
+    for each type the params it takes (types, bounds, defaults and docs)."""
     schema = RigSpec.model_json_schema()
-    known = sorted(set(node_types()) | set(composite_types()))
+    types = node_types()
+    composites = composite_types()
+    known = sorted(set(types) | set(composites))
+    by_type = [{"if": {"properties": {"type": {"const": name}}, "required": ["type"]},
+                "then": {"properties": {"params": _params_schema(cls.inputs)}}} for name, cls in types.items()]
+    by_type += [{"if": {"properties": {"type": {"const": name}}, "required": ["type"]},
+                 "then": {"properties": {"params": _params_schema(composite.params)}}}
+                for name, composite in composites.items()]
+    schema["$defs"]["ParamsByType"] = {"allOf": by_type}
     for name in ("NodeSpec", "EntrySpec", "MethodSpec"):
-        definition = schema.get("$defs", {}).get(name)
+        definition = schema["$defs"].get(name)
         if definition:
             definition["properties"]["type"]["enum"] = known
+            definition["allOf"] = [{"$ref": "#/$defs/ParamsByType"}]
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "rigraph rig file"
     return schema

@@ -96,6 +96,26 @@ def test_schema_is_json_listing_node_types(capsys):
     assert "test_grid" in json.dumps(schema) and schema["title"] == "rigraph rig file"
 
 
+def test_schema_accepts_every_showcase_rig_and_catches_a_bad_param(capsys):
+    from pathlib import Path
+
+    import jsonschema
+    import yaml
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    rigs = sorted((Path(__file__).resolve().parent.parent / "rigs").glob("*.yaml"))
+    for path in rigs:
+        assert not list(validator.iter_errors(yaml.safe_load(path.read_text()))), path
+    document = yaml.safe_load(RIG)
+    document["nodes"]["grid"]["params"]["size"] = 1  # test_grid.size >= 2
+    assert any("minimum" in str(error) or "less than" in error.message for error in validator.iter_errors(document))
+    document["nodes"]["grid"]["params"] = {"sise": 3}
+    assert list(validator.iter_errors(document))
+
+
 def test_nodes_lists_plugs_defaults_and_docs(capsys):
     assert main(["nodes", "test_lift"]) == 0
     out = capsys.readouterr().out
