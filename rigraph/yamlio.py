@@ -44,6 +44,8 @@ class _Builder:
         if depth > MAX_DEPTH:
             raise _TooDeep(node)
         self.lines.setdefault(path, node.start_mark.line + 1)
+        if node.tag == "tag:yaml.org,2002:timestamp" and isinstance(node, yaml.ScalarNode):
+            return node.value  # a date-like word stays the text it is (a name, a version)
         if node.tag not in _STANDARD_TAGS:
             self.problem(node, path, f"tag {node.tag!r} is not allowed in a rig file (only plain YAML values)")
             return None

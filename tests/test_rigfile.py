@@ -126,6 +126,11 @@ def test_hostile_or_broken_yaml_fails_fast_with_a_message(text, message):
         load_yaml(text, "hostile.yaml")
 
 
+def test_date_like_words_stay_text():
+    data, _ = load_yaml("rigraph: 1\nname: 2024-01-02\n", "dates.yaml")
+    assert data["name"] == "2024-01-02"
+
+
 def test_set_reaches_the_node_and_save_round_trips(tmp_path):
     rig = rigraph.loads(GOOD)
     rig.evaluate(5)
