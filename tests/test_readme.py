@@ -34,3 +34,16 @@ def test_the_node_example_registers_and_computes():
     curve = Curve([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
     out = run_node(namespace["CurveLift"], curve=curve, height=0.5)["out"]
     assert (out.points[:, 1] == 0.5).all()
+
+
+def test_the_scripting_example_runs(tmp_path):
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, str(ROOT / "examples" / "scripting.py"), str(tmp_path)],
+                            capture_output=True, text=True, check=True)
+    assert "binds computed 1 time(s), applies 36" in result.stdout
+    import rigraph
+
+    assert rigraph.load(tmp_path / "arm_edited.yaml").get("bicep.volume_envelope") == 1.5
+    assert (tmp_path / "arm_full_bend.obj").read_text().count("\nv ") > 1000
