@@ -47,3 +47,15 @@ def test_the_scripting_example_runs(tmp_path):
 
     assert rigraph.load(tmp_path / "arm_edited.yaml").get("bicep.volume_envelope") == 1.5
     assert (tmp_path / "arm_full_bend.obj").read_text().count("\nv ") > 1000
+
+
+def test_the_rig_file_example_loads_and_evaluates(tmp_path):
+    import numpy as np
+
+    import rigraph
+
+    text = re.findall(r"```yaml\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)[0]
+    (tmp_path / "example.yaml").write_text(text)
+    rig = rigraph.load(tmp_path / "example.yaml")
+    bent = rig.evaluate(18)["mesh"].points
+    assert np.abs(bent - rig.pull("skin.out", 18).points).max() > 1e-3  # the bicep entry does something
