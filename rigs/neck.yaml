@@ -36,9 +36,9 @@ stacks:
                 examples:
                   - name: full nod
                     pose: [0.873]
-                    offsets: [[0, 0, 0], [0, 0.012, 0], [0, 0.02, 0], [0, 0.015, 0], [0, 0, 0]]
+                    offsets: [[0, 0, 0], [0, 0.017, 0], [0, 0.028, 0], [0, 0.021, 0], [0, 0, 0]]
           params:
-            falloff_distance: 0.2
+            falloff_distance: 0.12
             falloff_curvature: 3.0
             volume_distance: 0.14
             volume_width: 0.45
