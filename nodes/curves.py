@@ -19,9 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
-import weakref
-from collections import OrderedDict
 from pathlib import Path
 from typing import Literal
 
@@ -33,6 +30,7 @@ from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh
 
+from ._memo import IdentityMemo
 from .algo import curve as curves
 from .algo.surface_path import surface_path
 from .algo.wrap import WrapBinding, apply_wrap, bind_wrap
@@ -251,6 +249,10 @@ def _check_wrap_inputs(curve: Curve, reference: Mesh):
         raise ValueError(f"reference: mesh {reference.name!r} has no faces to wrap the curve onto")
 
 
+_BLEND_RADIUS = ("0 binds each control point to its closest face; above 0, blends every face within this "
+                 "distance of the closest surface point with Gaussian weights (smoother).")
+
+
 @register_node("curve_wrap_bind", version=1)
 class CurveWrapBind(Node):
     """Binds a curve's control points to a reference mesh (closest face, barycentric coordinates
@@ -258,9 +260,7 @@ class CurveWrapBind(Node):
 
     curve = In(Curve, doc="The curve to bind, in the reference mesh's space (the bind pose).")
     reference = In(Mesh, doc="The reference (bind) mesh.")
-    blend_radius = In(float, default=0.0, ge=0.0,
-                      doc="0 binds each control point to its closest face; above 0, blends every face within "
-                          "this distance of the closest surface point with Gaussian weights (smoother).")
+    blend_radius = In(float, default=0.0, ge=0.0, doc=_BLEND_RADIUS)
     binding = Out(WrapBinding, doc="The wrap binding, for curve_wrap.")
 
     def compute(self, i):
@@ -269,33 +269,14 @@ class CurveWrapBind(Node):
                                      i.blend_radius, i.curve.degree)}
 
 
-class _BindingCache:
-    """Wrap bindings keyed by the identity of the (immutable) reference mesh and curve arrays.
-
-    Weak references make a stale entry (its arrays freed, their ids reused) miss."""
-
-    def __init__(self, size: int = 32):
-        self.size = size
-        self.entries: OrderedDict = OrderedDict()
-        self.lock = threading.Lock()
-
-    def get(self, curve: Curve, reference: Mesh, blend_radius: float) -> WrapBinding:
-        arrays = (reference.points, reference.faces, curve.points)
-        key = tuple(id(a) for a in arrays) + (curve.degree, float(blend_radius))
-        with self.lock:
-            entry = self.entries.get(key)
-            if entry is not None and all(ref() is a for ref, a in zip(entry[0], arrays)):
-                self.entries.move_to_end(key)
-                return entry[1]
-        binding = bind_wrap(reference.points, reference.faces, curve.points, blend_radius, curve.degree)
-        with self.lock:
-            self.entries[key] = (tuple(weakref.ref(a) for a in arrays), binding)
-            while len(self.entries) > self.size:
-                self.entries.popitem(last=False)
-        return binding
+#: Bindings of curve_wrap used without curve_wrap_bind, per (reference, curve) arrays.
+_BINDINGS = IdentityMemo(32)
 
 
-_BINDINGS = _BindingCache()
+def _cached_wrap_binding(curve: Curve, reference: Mesh, blend_radius: float) -> WrapBinding:
+    return _BINDINGS.get((reference.points, reference.faces, curve.points), (curve.degree, float(blend_radius)),
+                         lambda: bind_wrap(reference.points, reference.faces, curve.points, blend_radius,
+                                           curve.degree))
 
 
 @register_node("curve_wrap", version=1)
@@ -308,9 +289,7 @@ class CurveWrap(Node):
     reference = In(Mesh, default=None, doc="The reference (bind) mesh; not needed when `binding` is connected.")
     binding = In(WrapBinding, default=None, doc="A binding from curve_wrap_bind; overrides curve, reference and blend_radius.")
     mesh = In(Mesh, doc="The deformed mesh this frame (same topology as the reference).")
-    blend_radius = In(float, default=0.0, ge=0.0,
-                      doc="0 binds each control point to its closest face; above 0, blends every face within "
-                          "this distance of the closest surface point with Gaussian weights (smoother).")
+    blend_radius = In(float, default=0.0, ge=0.0, doc=_BLEND_RADIUS)
     out = Out(Curve, doc="The wrapped curve: the same control-point count and degree, moved with the mesh.")
 
     def compute(self, i):
@@ -319,7 +298,7 @@ class CurveWrap(Node):
             if i.curve is None or i.reference is None:
                 raise ValueError("connect `binding` (from curve_wrap_bind), or both `curve` and `reference`")
             _check_wrap_inputs(i.curve, i.reference)
-            binding = _BINDINGS.get(i.curve, i.reference, i.blend_radius)
+            binding = _cached_wrap_binding(i.curve, i.reference, i.blend_radius)
         if i.mesh.vertex_count != binding.vertex_count:
             raise ValueError(
                 f"mesh: {i.mesh.name!r} has {i.mesh.vertex_count} vertices but the curve was bound to a mesh of "

@@ -10,8 +10,6 @@ address): changing ``falloff_distance`` re-binds without rebuilding it.
 from __future__ import annotations
 
 import warnings
-import weakref
-from collections import OrderedDict
 from typing import Literal
 
 from rigraph.node import Deformer, Node
@@ -21,6 +19,7 @@ from rigraph.values import Mesh, readonly
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor
+from nodes._memo import IdentityMemo
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.values import Curve
 
@@ -28,27 +27,12 @@ import numpy as np
 
 #: Reference meshes whose geodesic solver is kept (most recently used last).
 SOLVER_CACHE_SIZE = 8
-_solvers: "OrderedDict[tuple, tuple]" = OrderedDict()
+_solvers = IdentityMemo(SOLVER_CACHE_SIZE)
 
 
 def cached_solver(mesh: Mesh) -> GeodesicSolver:
     """The :class:`GeodesicSolver` of ``mesh``, built once per (points, faces) array pair."""
-    key = (id(mesh.points), id(mesh.faces), mesh.points.shape, mesh.faces.shape)
-    hit = _solvers.get(key)
-    if hit is not None:
-        points_ref, faces_ref, solver = hit
-        if points_ref() is mesh.points and faces_ref() is mesh.faces:
-            _solvers.move_to_end(key)
-            return solver
-        del _solvers[key]
-    solver = GeodesicSolver(mesh.points, mesh.faces)
-    try:
-        _solvers[key] = (weakref.ref(mesh.points), weakref.ref(mesh.faces), solver)
-    except TypeError:  # an array type without weak references: do not cache
-        return solver
-    while len(_solvers) > SOLVER_CACHE_SIZE:
-        _solvers.popitem(last=False)
-    return solver
+    return _solvers.get((mesh.points, mesh.faces), (), lambda: GeodesicSolver(mesh.points, mesh.faces))
 
 
 @register_node("resculptor_bind", version=1)
