@@ -13,7 +13,7 @@ from pathlib import Path
 
 import rigraph
 from rigraph.cli import quiet_blas_threads
-from rigraph.formats import writer_for
+from rigraph.formats import open_writer
 from rigraph.viewer import render_rig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -42,12 +42,10 @@ def main() -> int:
         rig = rigraph.load(path)
         start, end = rig.frame_range
         frames = list(range(start, end + 1))
-        outputs = {key: [] for key in rig.outputs}
-        for frame, values in rig.frames(start, end):
-            for key, value in values.items():
-                outputs[key].append(value)
         usd = OUT / f"{name}.usda"
-        writer_for(usd)(usd, frames, rig.fps, outputs)
+        with open_writer(usd, frames, rig.fps, rig) as writer:
+            for frame, values in rig.frames(start, end):
+                writer.write(frame, values)
         picture = OUT / f"{name}.png"
         render_rig(rig, picture, [still if still is not None else end], weights=True)
         animation = OUT / f"{name}.gif"

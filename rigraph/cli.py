@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import writer_for
+from .formats import open_writer
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -72,23 +72,27 @@ def _load(path, args=None):
 def command_run(args) -> int:
     rig = _load(args.rig, args)
     start, end = parse_frames(args.frames, rig.frame_range)
-    writer = writer_for(args.out) if args.out else None
     frames = list(range(start, end + 1))
-    collected = {name: [] for name in rig.outputs}
+    writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
         for index, frame in enumerate(frames):
             outputs = rig.evaluate(frame)
-            for name, value in outputs.items():
-                collected[name].append(value)
+            if writer is not None:
+                writer.write(frame, outputs)
             progress.update(index + 1)
+        if writer is not None:
+            writer.commit()
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
     finally:
         progress.close()
     elapsed = time.perf_counter() - started
     if writer is not None:
-        writer(Path(args.out), frames, rig.fps, collected)
-        print(f"wrote {args.out} ({len(frames)} frames, {elapsed:.2f}s to evaluate)")
+        print(f"wrote {args.out} ({len(frames)} frames in {elapsed:.2f}s)")
     else:
         print(f"evaluated {len(frames)} frames in {elapsed:.2f}s ({1000 * elapsed / len(frames):.2f} ms a frame)")
     if args.profile:

@@ -1,15 +1,20 @@
-"""Writing evaluated meshes to files, by file suffix.
+"""Writing evaluated outputs to files, by file suffix, frame by frame.
 
 The core writes OBJ itself; the node library (or a plugin) adds formats with
-:func:`register_writer`. A writer receives every frame at once, so formats that hold an
-animation (USD) write one file, and a writer must leave nothing half-written on failure:
-write to a temporary file beside the target and rename it into place (see :func:`atomic_path`).
+:func:`register_writer`. A writer is opened once for a run, receives each frame's outputs as
+they are computed (:meth:`OutputWriter.write`), so a run never holds more than one frame, and
+finishes with :meth:`OutputWriter.commit`, which puts every file in place by renaming
+temporaries, or :meth:`OutputWriter.abort`, which removes what the run wrote and leaves files
+of earlier runs as they were. Temporaries are hidden files beside their targets named
+``.<name>.rigraph-<pid>-<random><suffix>``; :func:`remove_stale_temporaries` removes those of
+processes that are gone (a run that was killed), and every writer calls it when it opens.
 """
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import re
+import secrets
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -17,20 +22,51 @@ import numpy as np
 
 from .values import Mesh
 
-#: ``writer(path, frames, fps, outputs)`` where ``outputs`` maps each rig output name to the list
-#: of its values, one per frame in ``frames``.
-Writer = Callable[[Path, Sequence[float], float, Mapping[str, Sequence[object]]], None]
 
-_writers: dict[str, Writer] = {}
+class OutputWriter:
+    """Base of writers: ``write(frame, outputs)`` per frame, then ``commit()`` or ``abort()``.
+
+    ``outputs`` maps each rig output name to its value at ``frame``. Subclasses write to
+    temporaries (:func:`temporary_beside`) and rename them in ``commit``; ``abort`` removes
+    them. A writer is also a context manager: leaving the block by an exception aborts it.
+    """
+
+    def write(self, frame: float, outputs: Mapping[str, object]) -> None:
+        raise NotImplementedError
+
+    def commit(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        if kind is None:
+            self.commit()
+        else:
+            self.abort()
+        return False
 
 
-def register_writer(suffixes, writer: Writer) -> None:
-    """Make ``rigraph run --out file.SUFFIX`` use ``writer`` for each of ``suffixes`` ('.usda'...)."""
+#: ``factory(path, frames=..., fps=..., rig=...)`` returning an :class:`OutputWriter`; ``frames``
+#: are the frames the run will write, in order, and ``rig`` the :class:`~rigraph.rig.Rig` (or
+#: None), for exporters that read more than the outputs.
+WriterFactory = Callable[..., OutputWriter]
+
+_writers: dict[str, WriterFactory] = {}
+
+
+def register_writer(suffixes, factory: WriterFactory) -> None:
+    """Make ``rigraph run --out file.SUFFIX`` use ``factory`` for each of ``suffixes`` ('.usda'...)."""
     for suffix in ([suffixes] if isinstance(suffixes, str) else suffixes):
-        _writers[suffix.lower()] = writer
+        _writers[suffix.lower()] = factory
 
 
-def writer_for(path) -> Writer:
+def writer_for(path) -> WriterFactory:
+    """The writer factory for ``path``'s suffix; ``ValueError`` naming the known ones otherwise."""
     suffix = Path(path).suffix.lower()
     try:
         return _writers[suffix]
@@ -39,21 +75,80 @@ def writer_for(path) -> Writer:
         raise ValueError(f"cannot write {str(path)!r}: unknown format {suffix!r} (known: {known})") from None
 
 
+def open_writer(path, frames: Sequence[float], fps: float, rig=None) -> OutputWriter:
+    """An :class:`OutputWriter` for ``path`` (chosen by suffix)."""
+    return writer_for(path)(Path(path), frames=[float(f) for f in frames], fps=float(fps), rig=rig)
+
+
+def write_outputs(path, frames: Sequence[float], fps: float, outputs: Mapping[str, Sequence[object]],
+                  rig=None) -> None:
+    """Write already-evaluated outputs (name -> one value per frame) in one go."""
+    frames = [float(f) for f in frames]
+    with open_writer(path, frames, fps, rig) as writer:
+        for index, frame in enumerate(frames):
+            writer.write(frame, {name: values[index] for name, values in outputs.items()})
+
+
 def writable_suffixes() -> list[str]:
     return sorted(_writers)
+
+
+_TEMPORARY = re.compile(r"^\..*\.rigraph-(\d+)-[0-9a-f]{8}")
+
+
+def temporary_beside(path) -> Path:
+    """A new temporary path beside ``path`` (its folder is created), named so that
+    :func:`remove_stale_temporaries` recognises it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f".{path.stem}.rigraph-{os.getpid()}-{secrets.token_hex(4)}{path.suffix}")
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Remove temporaries left in ``folder`` by rigraph processes that no longer run (a killed
+    run), including what libraries wrote beside them; returns what was removed."""
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        match = _TEMPORARY.match(name)
+        if match is None or _process_alive(int(match.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(folder, name))
+            removed.append(Path(folder) / name)
+    return removed
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def publish(temporary, path) -> None:
+    """Give ``temporary`` a normal file's mode and rename it to ``path`` (atomic on one file system)."""
+    os.chmod(temporary, 0o666 & ~_umask())
+    os.replace(temporary, path)
 
 
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path``; on success it replaces ``path``, on error it is removed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(handle)
+    temporary = temporary_beside(path)
+    remove_stale_temporaries(path.parent)
     try:
-        yield Path(temporary)
-        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes it private; give it a normal file's mode
-        os.replace(temporary, path)
+        yield temporary
+        publish(temporary, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
@@ -69,10 +164,14 @@ def _umask() -> int:
 def write_obj(path, mesh: Mesh) -> None:
     """Write one mesh as a Wavefront OBJ (positions and triangles), atomically."""
     with atomic_path(path) as temporary:
-        with open(temporary, "w", encoding="utf-8") as stream:
-            stream.write(f"# rigraph {mesh.name}\n" if mesh.name else "# rigraph\n")
-            np.savetxt(stream, mesh.points, fmt="v %.9g %.9g %.9g")
-            np.savetxt(stream, mesh.faces + 1, fmt="f %d %d %d")
+        _write_obj_file(temporary, mesh)
+
+
+def _write_obj_file(path, mesh: Mesh) -> None:
+    with open(path, "w", encoding="utf-8") as stream:
+        stream.write(f"# rigraph {mesh.name}\n" if mesh.name else "# rigraph\n")
+        np.savetxt(stream, mesh.points, fmt="v %.9g %.9g %.9g")
+        np.savetxt(stream, mesh.faces + 1, fmt="f %d %d %d")
 
 
 def frame_path(pattern: str, frame: float) -> Path:
@@ -89,25 +188,49 @@ def frame_path(pattern: str, frame: float) -> Path:
     return Path(pattern[:start] + text + pattern[end:])
 
 
-def _write_obj_frames(path, frames, fps, outputs):
-    meshes = {name: values for name, values in outputs.items() if values and isinstance(values[0], Mesh)}
-    if not meshes:
-        raise ValueError("the rig has no mesh output to write as OBJ")
-    pattern = str(path)
-    if "#" not in pattern and len(frames) > 1:
-        raise ValueError(f"{pattern!r} names one file for {len(frames)} frames: put #### in it for the frame number")
-    written = []
-    try:
-        for name, values in meshes.items():
-            target = pattern if len(meshes) == 1 else _with_output_name(pattern, name)
-            for frame, mesh in zip(frames, values):
-                written.append(frame_path(target, frame))
-                write_obj(written[-1], mesh)
-    except BaseException:
-        for done in written:  # a sequence is whole or absent
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(done)
-        raise
+class ObjSequenceWriter(OutputWriter):
+    """One OBJ per frame and mesh output: ``body.####.obj`` (``body.0012.obj`` at frame 12);
+    with several mesh outputs each gets its name inserted (``body.mesh.0012.obj``). Each frame
+    is written to a temporary as it comes; ``commit`` renames them all into place."""
+
+    def __init__(self, path, frames, fps, rig=None):
+        self.pattern = str(path)
+        if "#" not in Path(self.pattern).name and len(frames) > 1:
+            raise ValueError(f"{self.pattern!r} names one file for {len(frames)} frames: put #### in it for the "
+                             f"frame number")
+        self.pending: list[tuple[Path, Path]] = []
+        self.names = None
+        remove_stale_temporaries(Path(self.pattern).parent)
+
+    def write(self, frame, outputs):
+        if self.names is None:
+            self.names = [name for name, value in outputs.items() if isinstance(value, Mesh)]
+            if not self.names:
+                raise ValueError("the rig has no mesh output to write as OBJ")
+        for name in self.names:
+            target = frame_path(self.pattern if len(self.names) == 1 else _with_output_name(self.pattern, name), frame)
+            temporary = temporary_beside(target)
+            self.pending.append((temporary, target))
+            _write_obj_file(temporary, outputs[name])
+
+    def commit(self):
+        for _, target in self.pending:
+            if target.is_dir():
+                self.abort()
+                raise ValueError(f"cannot write {str(target)!r}: a folder of that name is in the way")
+        try:
+            while self.pending:
+                temporary, target = self.pending[0]
+                publish(temporary, target)
+                self.pending.pop(0)
+        finally:
+            self.abort()
+
+    def abort(self):
+        for temporary, _ in self.pending:
+            with contextlib.suppress(OSError):
+                os.unlink(temporary)
+        self.pending = []
 
 
 def _with_output_name(pattern: str, name: str) -> str:
@@ -115,4 +238,4 @@ def _with_output_name(pattern: str, name: str) -> str:
     return str(path.with_name(f"{path.stem}.{name}{path.suffix}"))
 
 
-register_writer(".obj", _write_obj_frames)
+register_writer(".obj", ObjSequenceWriter)

@@ -3,7 +3,7 @@ built here from a glTF model skins through usd_mesh/usd_animation like the glTF 
 import numpy as np
 import pytest
 
-from rigraph.formats import writer_for
+from rigraph.formats import write_outputs
 from rigraph.values import Mesh
 from nodes.algo.transforms import euler_to_quat, trs_to_matrix
 from nodes.io.gltf import load_gltf
@@ -29,7 +29,7 @@ def test_written_meshes_read_back_at_every_frame(tmp_path, suffix):
     body = frames_of_meshes(len(frames))
     other = [m.with_points(m.points * 2.0) for m in body]
     path = tmp_path / f"out{suffix}"
-    writer_for(path)(path, frames, 30.0, {"body": body, "other shape": other, "count": [1.0] * 5})
+    write_outputs(path, frames, 30.0, {"body": body, "other shape": other, "count": [1.0] * 5})
     stage = Usd.Stage.Open(str(path))
     assert stage.GetTimeCodesPerSecond() == 30.0 and stage.GetFramesPerSecond() == 30.0
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 5.0)
@@ -52,7 +52,7 @@ def test_written_meshes_read_back_at_every_frame(tmp_path, suffix):
 def test_writer_leaves_nothing_behind_on_failure(tmp_path):
     path = tmp_path / "nothing.usda"
     with pytest.raises(ValueError, match="no mesh output"):
-        writer_for(path)(path, [1.0], 24.0, {"count": [1.0]})
+        write_outputs(path, [1.0], 24.0, {"count": [1.0]})
     assert list(tmp_path.iterdir()) == []
 
 
@@ -176,6 +176,6 @@ def test_bad_usd_files_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="missing.usdc"):
         run_node(UsdMesh, path=str(tmp_path / "missing.usdc"))
     empty = tmp_path / "empty.usda"
-    writer_for(empty)(empty, [1.0], 24.0, {"m": frames_of_meshes(1)})
+    write_outputs(empty, [1.0], 24.0, {"m": frames_of_meshes(1)})
     with pytest.raises(ValueError, match="no skinned mesh"):
         run_node(UsdMesh, path=str(empty))

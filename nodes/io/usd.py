@@ -14,7 +14,7 @@ glTF path and this one hand the ``skin`` node the same kind of data:
 
 So skinning gives ``W(t) ·`` (UsdSkel's skeleton-space skinned points), i.e. world space.
 
-Writing (:func:`write_usd`): one ``UsdGeomMesh`` per Mesh-valued rig output under ``/rig``,
+Writing (:class:`UsdWriter`): one ``UsdGeomMesh`` per Mesh-valued rig output under ``/rig``,
 points time-sampled at every frame (time code = frame), per-vertex primvars as vertex
 primvars, and the stage's time codes per second, frames per second and start/end set.
 """
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigraph.formats import atomic_path, register_writer
+from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries, write_outputs
 from rigraph.values import Mesh
 
 from ..values import Binding, Curve, Pose, Skeleton
@@ -268,76 +268,115 @@ def _prim_name(name: str) -> str:
 CURVE_SAMPLES = 64
 
 
-def write_usd(path, frames, fps, outputs) -> None:
-    """Write the Mesh-valued ``outputs`` (name -> one Mesh per frame) as time-sampled
-    UsdGeomMeshes ``/rig/<name>``, and Curve-valued ones as time-sampled linear BasisCurves
-    (sampled densely), atomically. The format follows the suffix (.usda text, .usdc/.usd binary).
-    Per-vertex primvars that keep the same array on every frame (bind-time weights) are written
-    once, as default values."""
-    Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
-    meshes = {name: values for name, values in outputs.items() if values and isinstance(values[0], Mesh)}
-    curves = {name: values for name, values in outputs.items() if values and isinstance(values[0], Curve)}
-    if not meshes:
-        raise ValueError("the rig has no mesh output to write as USD")
-    frames = [float(f) for f in frames]
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    stage.SetTimeCodesPerSecond(float(fps))
-    stage.SetFramesPerSecond(float(fps))
-    stage.SetStartTimeCode(frames[0])
-    stage.SetEndTimeCode(frames[-1])
-    root = UsdGeom.Xform.Define(stage, "/rig")
-    stage.SetDefaultPrim(root.GetPrim())
-    used = set()
-    for name, values in meshes.items():
-        prim_name = _prim_name(name)
-        while prim_name in used:
-            prim_name += "_"
-        used.add(prim_name)
-        first = values[0]
-        mesh = UsdGeom.Mesh.Define(stage, f"/rig/{prim_name}")
-        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
-        points_attr = mesh.CreatePointsAttr()
-        extent_attr = mesh.CreateExtentAttr()
-        primvars_api = UsdGeom.PrimvarsAPI(mesh)
-        primvars = {}
-        for key, array in first.primvars.items():
-            array = np.asarray(array)
-            if len(array) != len(first.points):
-                continue
-            primvars[key] = _create_primvar(primvars_api, key, array, Sdf)
-        constant = {key for key in primvars
-                    if all(value.primvars.get(key) is first.primvars[key] for value in values)}
-        for key in constant:
-            primvar, convert = primvars[key]
-            primvar.Set(convert(np.asarray(first.primvars[key])))
-        for frame, value in zip(frames, values):
-            code = Usd.TimeCode(frame)
+class UsdWriter(OutputWriter):
+    """The Mesh-valued outputs as time-sampled UsdGeomMeshes ``/rig/<name>``, and Curve-valued
+    ones as time-sampled linear BasisCurves (sampled densely), in one file whose format follows
+    the suffix (.usda text, .usdc/.usd binary). Samples are added to an in-memory stage as frames
+    come; ``commit`` exports it to a temporary and renames it into place. Per-vertex primvars
+    that keep the same array on every frame (bind-time weights) are written once, as default
+    values."""
+
+    def __init__(self, path, frames, fps, rig=None):
+        self.path = Path(path)
+        self.frames = [float(f) for f in frames]
+        self.fps = float(fps)
+        self.stage = None
+        self.written: list[float] = []
+        remove_stale_temporaries(self.path.parent)
+
+    def _open(self, outputs):
+        Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
+        meshes = [name for name, value in outputs.items() if isinstance(value, Mesh)]
+        curves = [name for name, value in outputs.items() if isinstance(value, Curve)]
+        if not meshes:
+            raise ValueError("the rig has no mesh output to write as USD")
+        stage = Usd.Stage.CreateInMemory()
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        stage.SetTimeCodesPerSecond(self.fps)
+        stage.SetFramesPerSecond(self.fps)
+        stage.SetStartTimeCode(self.frames[0])
+        stage.SetEndTimeCode(self.frames[-1])
+        root = UsdGeom.Xform.Define(stage, "/rig")
+        stage.SetDefaultPrim(root.GetPrim())
+        used = set()
+
+        def prim_name(name):
+            cleaned = _prim_name(name)
+            while cleaned in used:
+                cleaned += "_"
+            used.add(cleaned)
+            return cleaned
+
+        self.meshes = {}
+        for name in meshes:
+            first = outputs[name]
+            mesh = UsdGeom.Mesh.Define(stage, f"/rig/{prim_name(name)}")
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
+            api = UsdGeom.PrimvarsAPI(mesh)
+            primvars = {key: _create_primvar(api, key, np.asarray(array), Sdf)
+                        for key, array in first.primvars.items() if len(np.asarray(array)) == len(first.points)}
+            # key -> the array seen on every frame so far (None once it changed: time samples)
+            self.meshes[name] = (mesh.CreatePointsAttr(), mesh.CreateExtentAttr(), primvars,
+                                 {key: first.primvars[key] for key in primvars})
+        self.curves = {}
+        for name in curves:
+            basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{prim_name(name)}")
+            basis.CreateTypeAttr(UsdGeom.Tokens.linear)
+            basis.CreateCurveVertexCountsAttr(Vt.IntArray([CURVE_SAMPLES]))
+            basis.CreateWidthsAttr(Vt.FloatArray([0.005]))
+            self.curves[name] = basis.CreatePointsAttr()
+        self.stage = stage
+
+    def write(self, frame, outputs):
+        from pxr import Usd, Vt
+
+        if self.stage is None:
+            self._open(outputs)
+        code = Usd.TimeCode(float(frame))
+        for name, (points_attr, extent_attr, primvars, constant) in self.meshes.items():
+            value = outputs[name]
             points = np.asarray(value.points, dtype=np.float32)
             points_attr.Set(Vt.Vec3fArray.FromNumpy(points), code)
             if len(points):
                 extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), code)
             for key, (primvar, convert) in primvars.items():
-                if key in value.primvars and key not in constant:
-                    primvar.Set(convert(np.asarray(value.primvars[key])), code)
-    for name, values in curves.items():
-        prim_name = _prim_name(name)
-        while prim_name in used:
-            prim_name += "_"
-        used.add(prim_name)
-        basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{prim_name}")
-        basis.CreateTypeAttr(UsdGeom.Tokens.linear)
-        basis.CreateCurveVertexCountsAttr(Vt.IntArray([CURVE_SAMPLES]))
-        basis.CreateWidthsAttr(Vt.FloatArray([0.005]))
-        points_attr = basis.CreatePointsAttr()
-        for frame, value in zip(frames, values):
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(value.sample(CURVE_SAMPLES), dtype=np.float32)),
-                            Usd.TimeCode(frame))
-    with atomic_path(path) as temporary:
-        if not stage.GetRootLayer().Export(str(temporary)):
-            raise ValueError(f"cannot write USD file {str(path)!r}")
+                if key not in value.primvars:
+                    continue
+                kept = constant.get(key)
+                if kept is not None and value.primvars[key] is kept:
+                    continue
+                if kept is not None:  # it changed: the frames so far get the array they had
+                    for earlier in self.written:
+                        primvar.Set(convert(np.asarray(kept)), Usd.TimeCode(earlier))
+                    constant[key] = None
+                primvar.Set(convert(np.asarray(value.primvars[key])), code)
+        for name, points_attr in self.curves.items():
+            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(outputs[name].sample(CURVE_SAMPLES), dtype=np.float32)),
+                            code)
+        self.written.append(float(frame))
+
+    def commit(self):
+        if self.stage is None:
+            raise ValueError("no frame was evaluated: nothing to write")
+        for points_attr, extent_attr, primvars, constant in self.meshes.values():
+            for key, kept in constant.items():
+                if kept is not None:
+                    primvar, convert = primvars[key]
+                    primvar.Set(convert(np.asarray(kept)))
+        with atomic_path(self.path) as temporary:
+            if not self.stage.GetRootLayer().Export(str(temporary)):
+                raise ValueError(f"cannot write USD file {str(self.path)!r}")
+        self.stage = None
+
+    def abort(self):
+        self.stage = None
+
+
+def write_usd(path, frames, fps, outputs) -> None:
+    """Write already-evaluated ``outputs`` (name -> one value per frame) as one USD file."""
+    write_outputs(path, frames, fps, outputs)
 
 
 def _create_primvar(api, key, array, Sdf):
@@ -357,4 +396,4 @@ def _create_primvar(api, key, array, Sdf):
     return primvar, convert
 
 
-register_writer((".usd", ".usda", ".usdc"), write_usd)
+register_writer((".usd", ".usda", ".usdc"), UsdWriter)
