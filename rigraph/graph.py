@@ -1,22 +1,39 @@
-"""The dependency graph: nodes, connections, dirty propagation, lazy pull and the cache.
+"""The dependency graph: nodes, connections, per-output hashes, demand-driven pulls, one cache.
 
-How evaluation works:
+How evaluation works (Gaffer's model):
 
-- Every node keeps its computed outputs in a cache. A node whose outputs cannot change with the
-  frame (it is not ``time_dependent``, has no keyframed value, and nothing upstream of it
-  varies) caches them once; a *varying* node caches them per frame (a bounded number of frames).
-  A frame change therefore recomputes only varying nodes, and bind-time work is never redone.
-- An edit (a value set, a connection made or removed) clears the cache of the edited node and of
-  everything downstream of it, nothing else. ``with graph.batch():`` collects many edits and
-  propagates once.
-- Pulling a plug computes, in topological order, only the upstream nodes whose cache misses.
-- A ``stateful`` node receives its own state at the previous frame. States are cached per frame;
-  a missing one is re-simulated from the node's start frame, so a result never depends on the
-  order frames were evaluated in. Edits upstream clear the states as they clear the cache.
+- **Hashes.** Every output plug has a hash built from the node type, its ``version``, the
+  source of the package that defines it, the output's name and the hashes of the inputs that
+  affect it (``Out(..., depends_on=...)``; default: every input). An input's hash is its
+  value's content hash when it is set (or defaulted; a file path plug hashes the file's bytes),
+  or the hash of the upstream output it is connected from. An output *varies* when its node is
+  ``time_dependent`` or ``stateful`` or one of the inputs that affect it is keyframed or comes
+  from a varying output; its cache key is then ``(hash, frame)``, else ``(hash, None)``, so a
+  frame change recomputes only what varies and bind-time work is never redone.
+- **Edits** (a value set, a connection made or removed) only change hashes: of the edited node
+  and of everything downstream of it. Nothing is cleared; entries whose hash nobody asks for
+  any more simply age out of the cache. Setting a plug to the value it has changes no hash and
+  recomputes nothing. ``with graph.batch():`` makes many edits and recomputes hashes once.
+- **One cache.** Values live in one :class:`~rigraph.cache.MemoryCache` per graph, keyed by
+  hash, within a byte budget (least recently used out first). A pull is demand-driven: it asks
+  the cache for the key of what it needs and computes what is missing, recursively, keeping the
+  values of this pull in hand; nothing is read back from the cache after computing, so eviction
+  can never fail a pull. Bind-time outputs that took a while are also kept in the persistent
+  :class:`~rigraph.cache.DiskCache`, so a new process skips them.
+- **Pass-through.** A :class:`~rigraph.node.Deformer` that is disabled or at envelope 0 shares
+  its input mesh's hash and value: it is not computed at all.
+- **Stateful nodes** receive their own state at the previous frame. States are kept every
+  ``CHECKPOINT_EVERY`` frames from the start frame plus the most recent one, keyed by the node's
+  hash (an edit upstream starts them afresh); a missing state is re-simulated from the nearest
+  earlier checkpoint, so any frame costs at most ``CHECKPOINT_EVERY`` steps once a later one was
+  evaluated, and a result never depends on the order frames were evaluated in.
+- **Threads.** Several threads may pull at once; edits wait for running pulls and pulls wait
+  for a running edit (or batch), so no pull ever sees half an edit.
 """
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from typing import Any, Iterable
 
@@ -24,32 +41,62 @@ import networkx as nx
 import numpy as np
 
 from .animation import Animated
+from .cache import MISSING, PERSIST_SECONDS, DiskCache, MemoryCache, open_disk_cache, value_nbytes
 from .errors import ComputeError, GraphError
-from .node import Context, Inputs, Node, unknown_name_message
-from .plugs import REQUIRED, type_name, types_compatible
+from .hashing import code_digest, digest, file_digest, file_signature, value_digest
+from .node import Context, Deformer, Inputs, Node, unknown_name_message
+from .plugs import REQUIRED, is_file_path, type_name, types_compatible
 from .registry import get_node_type
 
+#: States of a stateful node are kept at every this many frames from its start frame.
+CHECKPOINT_EVERY = 16
+#: At most this many checkpoints per stateful node (65,536 frames at the default spacing);
+#: beyond it the oldest go (frames before them are re-simulated from the start).
+MAX_CHECKPOINTS = 4096
+
 _CONSTANT, _ANIMATED, _CONNECTED = 0, 1, 2
+
+
+class _States:
+    """Checkpointed states of one stateful node for one hash of its inputs."""
+
+    __slots__ = ("digest", "lock", "checkpoints", "latest_frame", "latest")
+
+    def __init__(self, node_digest: bytes):
+        self.digest = node_digest
+        self.lock = threading.RLock()
+        self.checkpoints: dict[float, Any] = {}
+        self.latest_frame: float | None = None
+        self.latest = None
 
 
 class _Entry:
     """The engine's bookkeeping for one node (kept apart from the node object itself)."""
 
-    __slots__ = ("node", "values", "sources", "cache", "states", "count", "seconds", "varying", "recipe",
-                 "first_output", "output_names")
+    __slots__ = ("node", "cls", "values", "value_digests", "sources", "count", "seconds", "recipe", "output_names",
+                 "digests", "varies", "input_digests", "input_varies", "node_digest", "type_digest",
+                 "passthrough", "states", "files")
 
     def __init__(self, node: Node):
         self.node = node
+        self.cls = type(node)
         self.values: dict[str, Any] = {}
+        self.value_digests: dict[str, bytes] = {}
         self.sources: dict[str, tuple[str, str]] = {}
-        self.cache: dict = {}
-        self.states: dict = {}
         self.count = 0
         self.seconds = 0.0
-        self.varying = False
-        self.recipe = None
-        self.output_names = tuple(type(node).outputs)
-        self.first_output = self.output_names[0] if self.output_names else "compute"
+        self.recipe: list = []
+        self.output_names = tuple(self.cls.outputs)
+        self.digests: dict[str, bytes] = {}
+        self.varies: dict[str, bool] = {}
+        self.input_digests: dict[str, bytes] = {}
+        self.input_varies: dict[str, bool] = {}
+        self.node_digest = b""
+        self.type_digest = digest(b"type", self.cls.type_name.encode(), str(self.cls.version).encode(),
+                                  code_digest(self.cls), node.name.encode() if self.cls.uses_name else b"")
+        self.passthrough = None  # None, "always" (constant) or "check" (keyframed or connected switches)
+        self.states: _States | None = None
+        self.files: list[tuple[str, tuple | None]] = []
 
 
 def split_plug(path: str) -> tuple[str, str]:
@@ -60,96 +107,165 @@ def split_plug(path: str) -> tuple[str, str]:
     return node, plug
 
 
+class _ReadWriteLock:
+    """Many readers (pulls) or one writer (an edit or a batch); re-entrant for both, and a thread
+    that writes may also read. Waiting writers go first, so edits are never starved."""
+
+    def __init__(self):
+        self._condition = threading.Condition(threading.Lock())
+        self._readers = 0
+        self._writer = None
+        self._depth = 0
+        self._waiting = 0
+        self._local = threading.local()
+
+    @contextlib.contextmanager
+    def reading(self):
+        me = threading.get_ident()
+        nested = getattr(self._local, "reads", 0)
+        if self._writer == me or nested:
+            self._local.reads = nested + 1
+            try:
+                yield
+            finally:
+                self._local.reads = nested
+            return
+        with self._condition:
+            while self._writer is not None or self._waiting:
+                self._condition.wait()
+            self._readers += 1
+        self._local.reads = 1
+        try:
+            yield
+        finally:
+            self._local.reads = 0
+            with self._condition:
+                self._readers -= 1
+                if self._readers == 0:
+                    self._condition.notify_all()
+
+    @contextlib.contextmanager
+    def writing(self):
+        me = threading.get_ident()
+        with self._condition:
+            if self._writer == me:
+                self._depth += 1
+            else:
+                if getattr(self._local, "reads", 0):
+                    raise GraphError("a graph cannot be edited from inside one of its own computes")
+                self._waiting += 1
+                while self._writer is not None or self._readers:
+                    self._condition.wait()
+                self._waiting -= 1
+                self._writer = me
+                self._depth = 1
+        try:
+            yield
+        finally:
+            with self._condition:
+                self._depth -= 1
+                if self._depth == 0:
+                    self._writer = None
+                    self._condition.notify_all()
+
+
 class Graph:
     """A directed acyclic graph of nodes.
 
     - ``fps``: frames per second of the evaluation context (``time = frame / fps``).
-    - ``cache_frames``: how many frames of a varying node's outputs stay cached.
+    - ``cache_bytes``: the in-memory cache's budget (default: ``RIGRAPH_CACHE_MEMORY`` or 1 GiB).
+    - ``persistent``: a :class:`~rigraph.cache.DiskCache` for bind-time results, True for the
+      process's default one (``RIGRAPH_CACHE``), or False/None for none.
     """
 
-    def __init__(self, fps: float = 24.0, cache_frames: int = 24):
+    def __init__(self, fps: float = 24.0, cache_bytes: int | None = None, persistent: DiskCache | bool | None = None):
         self.fps = float(fps)
-        self.cache_frames = int(cache_frames)
+        self.cache = MemoryCache(cache_bytes)
+        self.persistent = open_disk_cache() if persistent is True else (persistent or None)
         self._entries: dict[str, _Entry] = {}
         self._dag = nx.DiGraph()
-        self._plans: dict[str, list[_Entry]] = {}
-        self._structure_dirty = True
-        self._batch_depth = 0
-        self._pending: set[str] = set()
+        self._order: list[str] | None = None
+        self._stale: set[str] = set()
+        self._structure_stale = True
+        self._lock = _ReadWriteLock()
+        self._refresh_lock = threading.Lock()
+        self.refreshes = 0
 
     # ------------------------------------------------------------------ structure
 
     def add_node(self, name: str, node_type, params: dict | None = None) -> Node:
         """Add a node named ``name`` of ``node_type`` (a registered type name or a Node class)."""
-        if name in self._entries:
-            raise GraphError(f"a node named {name!r} already exists")
-        if not name or "." in name or any(c.isspace() for c in name):
-            raise GraphError(f"invalid node name {name!r}: use letters, digits, '_' and '/', no dots or spaces")
-        cls = get_node_type(node_type) if isinstance(node_type, str) else node_type
-        entry = _Entry(cls(name))
-        self._entries[name] = entry
-        self._dag.add_node(name)
-        self._structure_changed()
-        for plug, value in (params or {}).items():
-            self.set(f"{name}.{plug}", value)
-        return entry.node
+        with self._lock.writing():
+            if name in self._entries:
+                raise GraphError(f"a node named {name!r} already exists")
+            if not name or "." in name or any(c.isspace() for c in name):
+                raise GraphError(f"invalid node name {name!r}: use letters, digits, '_' and '/', no dots or spaces")
+            cls = get_node_type(node_type) if isinstance(node_type, str) else node_type
+            entry = _Entry(cls(name))
+            self._entries[name] = entry
+            self._dag.add_node(name)
+            self._structure_changed()
+            for plug, value in (params or {}).items():
+                self.set(f"{name}.{plug}", value)
+            return entry.node
 
     def remove_node(self, name: str) -> None:
         """Remove node ``name``; inputs it fed fall back to their defaults."""
-        self._entry(name)
-        downstream = list(self._dag.successors(name))
-        for target in downstream:
-            target_entry = self._entries[target]
-            for plug, (source, _) in list(target_entry.sources.items()):
-                if source == name:
-                    del target_entry.sources[plug]
-        self._invalidate(downstream)
-        self._dag.remove_node(name)
-        del self._entries[name]
-        self._structure_changed()
+        with self._lock.writing():
+            self._entry(name)
+            for target in list(self._dag.successors(name)):
+                target_entry = self._entries[target]
+                for plug, (source, _) in list(target_entry.sources.items()):
+                    if source == name:
+                        del target_entry.sources[plug]
+                self._stale.add(target)
+            self._dag.remove_node(name)
+            del self._entries[name]
+            self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
         """Connect output plug ``source`` ("node.plug") to input plug ``target``; the connection
         replaces a value set on ``target`` (and any earlier connection into it)."""
-        source_name, source_plug = split_plug(source)
-        target_name, target_plug = split_plug(target)
-        source_entry, target_entry = self._entry(source_name), self._entry(target_name)
-        out = self._output(source_entry, source_plug)
-        inp = self._input(target_entry, target_plug)
-        if not types_compatible(out.tp, inp.tp):
-            raise GraphError(
-                f"cannot connect {source} ({type_name(out.tp)}) to {target} ({type_name(inp.tp)}): "
-                f"the types differ"
-            )
-        if source_name == target_name or nx.has_path(self._dag, target_name, source_name):
-            cycle = [source_name] if source_name == target_name else nx.shortest_path(self._dag, target_name, source_name)
-            loop = " -> ".join(cycle + [cycle[0]])
-            raise GraphError(f"connecting {source} to {target} would make a cycle: {loop}")
-        if target_plug in target_entry.sources:
-            self.disconnect(target)
-        target_entry.values.pop(target_plug, None)
-        target_entry.sources[target_plug] = (source_name, source_plug)
-        if self._dag.has_edge(source_name, target_name):
-            self._dag.edges[source_name, target_name]["plugs"].add((source_plug, target_plug))
-        else:
-            self._dag.add_edge(source_name, target_name, plugs={(source_plug, target_plug)})
-        self._structure_changed()
-        self._invalidate([target_name])
+        with self._lock.writing():
+            source_name, source_plug = split_plug(source)
+            target_name, target_plug = split_plug(target)
+            source_entry, target_entry = self._entry(source_name), self._entry(target_name)
+            out = self._output(source_entry, source_plug)
+            inp = self._input(target_entry, target_plug)
+            if not types_compatible(out.tp, inp.tp):
+                raise GraphError(
+                    f"cannot connect {source} ({type_name(out.tp)}) to {target} ({type_name(inp.tp)}): "
+                    f"the types differ"
+                )
+            if source_name == target_name or nx.has_path(self._dag, target_name, source_name):
+                cycle = [source_name] if source_name == target_name else nx.shortest_path(self._dag, target_name, source_name)
+                loop = " -> ".join(cycle + [cycle[0]])
+                raise GraphError(f"connecting {source} to {target} would make a cycle: {loop}")
+            if target_plug in target_entry.sources:
+                self.disconnect(target)
+            target_entry.values.pop(target_plug, None)
+            target_entry.value_digests.pop(target_plug, None)
+            target_entry.sources[target_plug] = (source_name, source_plug)
+            if self._dag.has_edge(source_name, target_name):
+                self._dag.edges[source_name, target_name]["plugs"].add((source_plug, target_plug))
+            else:
+                self._dag.add_edge(source_name, target_name, plugs={(source_plug, target_plug)})
+            self._structure_changed()
 
     def disconnect(self, target: str) -> None:
         """Remove the connection into input plug ``target``; it falls back to its default."""
-        target_name, target_plug = split_plug(target)
-        entry = self._entry(target_name)
-        self._input(entry, target_plug)
-        if target_plug not in entry.sources:
-            raise GraphError(f"{target} is not connected")
-        source_name, source_plug = entry.sources.pop(target_plug)
-        plugs = self._dag.edges[source_name, target_name]["plugs"]
-        plugs.discard((source_plug, target_plug))
-        if not plugs:
-            self._dag.remove_edge(source_name, target_name)
-        self._structure_changed()
-        self._invalidate([target_name])
+        with self._lock.writing():
+            target_name, target_plug = split_plug(target)
+            entry = self._entry(target_name)
+            self._input(entry, target_plug)
+            if target_plug not in entry.sources:
+                raise GraphError(f"{target} is not connected")
+            source_name, source_plug = entry.sources.pop(target_plug)
+            plugs = self._dag.edges[source_name, target_name]["plugs"]
+            plugs.discard((source_plug, target_plug))
+            if not plugs:
+                self._dag.remove_edge(source_name, target_name)
+            self._structure_changed()
 
     def set(self, target: str, value) -> None:
         """Set input plug ``target`` to ``value`` (validated against the plug's declaration), or
@@ -173,33 +289,36 @@ class Graph:
                 value = inp.validate(value)
             except ValueError as error:
                 raise GraphError(f"{target}: {error}") from None
-        was_animated = isinstance(entry.values.get(plug), Animated)
-        entry.values[plug] = value
-        if was_animated or isinstance(value, Animated):
-            self._structure_changed()
-        else:
-            entry.recipe = None
-        self._invalidate([name])
+        try:
+            value_hash = value_digest(value)
+        except TypeError as error:
+            raise GraphError(f"{target}: {error}") from None
+        with self._lock.writing():
+            if plug in entry.sources:
+                raise GraphError(f"{target} is connected: disconnect it before setting a value")
+            if entry.value_digests.get(plug) == value_hash and plug in entry.values:
+                return
+            entry.values[plug] = value
+            entry.value_digests[plug] = value_hash
+            self._stale.add(name)
 
     def unset(self, target: str) -> None:
         """Return input plug ``target`` to its default."""
         name, plug = split_plug(target)
         entry = self._entry(name)
         self._input(entry, plug)
-        if entry.values.pop(plug, None) is not None:
-            self._structure_changed()
-            self._invalidate([name])
+        with self._lock.writing():
+            if plug in entry.values:
+                del entry.values[plug]
+                entry.value_digests.pop(plug, None)
+                self._stale.add(name)
 
     @contextlib.contextmanager
     def batch(self):
-        """Collect the edits made inside the block and propagate dirtiness once at its end."""
-        self._batch_depth += 1
-        try:
+        """Make many edits at once: pulls from other threads wait until the block ends, and
+        hashes are recomputed once, at the next pull."""
+        with self._lock.writing():
             yield self
-        finally:
-            self._batch_depth -= 1
-            if self._batch_depth == 0:
-                self._flush()
 
     # ------------------------------------------------------------------ queries
 
@@ -241,11 +360,27 @@ class Graph:
         return nx.descendants(self._dag, name)
 
     def topological_order(self) -> list[str]:
-        return list(nx.topological_sort(self._dag))
+        with self._lock.reading():
+            self._refresh()
+            return list(self._order)
 
     def is_varying(self, name: str) -> bool:
-        self._refresh()
-        return self._entries[name].varying
+        """Whether any output of node ``name`` changes with the frame."""
+        with self._lock.reading():
+            self._refresh()
+            return any(self._entry(name).varies.values())
+
+    def output_hash(self, plug: str, frame: float | None = None) -> str:
+        """The hash of output ``plug`` ("node.plug") as hex: at ``frame`` when it varies."""
+        name, output = split_plug(plug)
+        with self._lock.reading():
+            self._refresh()
+            entry = self._entry(name)
+            self._output(entry, output)
+            key = entry.digests[output]
+            if entry.varies[output] and frame is not None:
+                return key.hex() + f"@{float(frame):g}"
+            return key.hex()
 
     def compute_counts(self) -> dict[str, int]:
         return {name: entry.count for name, entry in self._entries.items()}
@@ -254,11 +389,12 @@ class Graph:
         return {name: entry.seconds for name, entry in self._entries.items()}
 
     def is_dirty(self, name: str, frame: float | None = None) -> bool:
-        """Whether pulling node ``name`` at ``frame`` would recompute it."""
-        self._flush()
-        self._refresh()
-        entry = self._entry(name)
-        return (frame if entry.varying else None) not in entry.cache
+        """Whether pulling node ``name``'s outputs at ``frame`` would compute it."""
+        with self._lock.reading():
+            self._refresh()
+            entry = self._entry(name)
+            return any((entry.digests[o], float(frame) if entry.varies[o] and frame is not None else None)
+                       not in self.cache for o in entry.output_names)
 
     # ------------------------------------------------------------------ evaluation
 
@@ -268,101 +404,209 @@ class Graph:
 
     def pull_many(self, plugs: Iterable[str], frame: float = 1.0) -> list:
         """The values of several output plugs at one frame (each node computed at most once)."""
-        self._flush()
-        self._refresh()
-        context = Context(float(frame), self.fps)
-        targets = []
-        for plug in plugs:
-            name, output = split_plug(plug)
-            entry = self._entry(name)
-            self._output(entry, output)
-            targets.append((entry, output))
-        for entry, _ in targets:
-            self._run(self._plan(entry.node.name), context)
-        return [entry.cache[context.frame if entry.varying else None][output] for entry, output in targets]
+        frame = float(frame)
+        if frame != frame or frame in (float("inf"), float("-inf")):
+            raise GraphError(f"frame must be a finite number, got {frame}")
+        with self._lock.reading():
+            self._refresh()
+            targets = []
+            for plug in plugs:
+                name, output = split_plug(plug)
+                entry = self._entry(name)
+                self._output(entry, output)
+                targets.append((entry, output))
+            context = Context(frame, self.fps)
+            memo: dict = {}
+            return [self._value(entry, output, context, memo) for entry, output in targets]
 
-    def _run(self, plan: list[_Entry], context: Context) -> None:
-        frame = context.frame
-        for entry in plan:
-            if (frame if entry.varying else None) not in entry.cache:
-                self._compute(entry, context)
+    def _value(self, entry: _Entry, output: str, context: Context, memo: dict):
+        passthrough = entry.passthrough
+        if passthrough is not None and output == "out":
+            if passthrough == "always" or self._passes_through(entry, context, memo):
+                return self._input_value(entry, "mesh", context, memo)
+        key = (entry.digests[output], context.frame if entry.varies[output] else None)
+        value = memo.get(key, MISSING)
+        if value is not MISSING:
+            return value
+        value = self.cache.get(key)
+        if value is MISSING and key[1] is None and self.persistent is not None:
+            value = self.persistent.get(key[0].hex())
+            if value is not MISSING:
+                self.cache.put(key, value)
+        if value is not MISSING:
+            memo[key] = value
+            return value
+        return self._compute(entry, output, context, memo)[output]
 
-    def _compute(self, entry: _Entry, context: Context) -> dict:
-        frame = context.frame
-        key = frame if entry.varying else None
+    def _input_value(self, entry: _Entry, plug: str, context: Context, memo: dict):
+        for name, kind, payload in entry.recipe:
+            if name == plug:
+                return self._resolve(kind, payload, context, memo)
+        raise GraphError(f"{entry.node.name} has no input {plug!r}")
+
+    def _resolve(self, kind, payload, context: Context, memo: dict):
+        if kind == _CONNECTED:
+            return self._value(payload[0], payload[1], context, memo)
+        if kind == _CONSTANT:
+            return payload
+        return payload(context.frame)
+
+    def _passes_through(self, entry: _Entry, context: Context, memo: dict) -> bool:
+        enabled = self._input_value(entry, "enabled", context, memo)
+        envelope = self._input_value(entry, "envelope", context, memo)
+        return not enabled or envelope == 0.0
+
+    def _inputs(self, entry: _Entry, context: Context, memo: dict) -> Inputs:
         inputs = Inputs()
+        value = self._value
         for plug, kind, payload in entry.recipe:
-            if kind == _CONNECTED:
-                source, output = payload
-                cached = source.cache.get(frame if source.varying else None)
-                if cached is None:  # evicted meanwhile (a stateful node re-simulated many frames)
-                    cached = self._compute(source, context)
-                inputs[plug] = cached[output]
-            elif kind == _CONSTANT:
+            if kind == _CONSTANT:
                 inputs[plug] = payload
+            elif kind == _CONNECTED:
+                inputs[plug] = value(payload[0], payload[1], context, memo)
             else:
-                inputs[plug] = payload(frame)
+                inputs[plug] = payload(context.frame)
         inputs["context"] = context
+        inputs._engine = (self, entry, context)
+        return inputs
+
+    def _compute(self, entry: _Entry, output: str, context: Context, memo: dict) -> dict:
         node = entry.node
+        frame = context.frame
+        inputs = self._inputs(entry, context, memo)
         started = time.perf_counter()
         try:
-            if node.stateful:
-                previous = self._previous_state(entry, inputs, context)
-                outputs, state = node.compute(inputs, previous)
+            if entry.cls.stateful:
+                outputs = self._compute_stateful(entry, inputs, context, memo)
             else:
                 outputs = node.compute(inputs)
         except ComputeError:
             raise
         except Exception as error:
-            raise ComputeError(f"{node.name}.{entry.first_output}: {type(error).__name__}: {error}") from error
-        entry.seconds += time.perf_counter() - started
-        entry.count += 1
+            raise ComputeError(node.name, output, frame, error) from error
+        elapsed = time.perf_counter() - started
+        entry.count += 1  # statistics: a lost increment between threads is harmless
+        entry.seconds += elapsed
         if type(outputs) is not dict or len(outputs) != len(entry.output_names):
-            self._check_outputs(entry, outputs)
-        for value in outputs.values():
+            self._check_outputs(entry, output, frame, outputs)
+        persistent = self.persistent if elapsed >= PERSIST_SECONDS else None
+        digests, varies, put = entry.digests, entry.varies, self.cache.put
+        for name, value in outputs.items():
             if type(value) is np.ndarray and value.flags.writeable:
                 value.flags.writeable = False
-        if node.stateful:
-            entry.states[frame] = state
-        cache = entry.cache
-        if key is not None and len(cache) >= self.cache_frames:
-            del cache[next(iter(cache))]
-        cache[key] = outputs
+            key = (digests[name], frame if varies[name] else None)
+            memo[key] = value
+            put(key, value)
+            if persistent is not None and key[1] is None:
+                persistent.put(key[0].hex(), value)
         return outputs
 
-    def _check_outputs(self, entry: _Entry, outputs) -> None:
-        where = f"{entry.node.name}.{entry.first_output}"
+    def _check_outputs(self, entry: _Entry, output: str, frame: float, outputs) -> None:
+        name = entry.node.name
         if not isinstance(outputs, dict):
-            raise ComputeError(f"{where}: compute returned {type(outputs).__name__}, expected a dict of outputs")
-        missing = [name for name in entry.output_names if name not in outputs]
+            raise ComputeError(name, output, frame, TypeError(
+                f"compute returned {type(outputs).__name__}, expected a dict of outputs"))
+        missing = [o for o in entry.output_names if o not in outputs]
         if missing:
-            raise ComputeError(f"{entry.node.name}.{missing[0]}: compute did not return output {missing[0]!r}")
-        extra = [name for name in outputs if name not in entry.output_names]
+            raise ComputeError(name, missing[0], frame, TypeError(f"compute did not return output {missing[0]!r}"))
+        extra = [o for o in outputs if o not in entry.output_names]
         if extra:
-            raise ComputeError(f"{where}: compute returned undeclared outputs {extra}")
+            raise ComputeError(name, output, frame, TypeError(f"compute returned undeclared outputs {extra}"))
 
-    def _previous_state(self, entry: _Entry, inputs: Inputs, context: Context):
-        """The node's state at ``frame - 1``, re-simulating forward from the last known state (or
-        the start frame) when it is missing. None at or before the start frame."""
-        start = float(inputs["start_frame"] if "start_frame" in inputs else entry.node.simulation_start(inputs))
-        previous = context.frame - 1.0
-        if previous < start:
+    # -- stateful nodes
+
+    def _compute_stateful(self, entry: _Entry, inputs: Inputs, context: Context, memo: dict) -> dict:
+        states = entry.states
+        with states.lock:
+            previous = self._state_before(entry, states, inputs, context.frame)
+            outputs, state = entry.node.compute(inputs, previous)
+            self._keep_state(entry, states, inputs, context.frame, state)
+        return outputs
+
+    def _start_frame(self, entry: _Entry, inputs: Inputs) -> float:
+        if "start_frame" in inputs:
+            return float(inputs["start_frame"])
+        return float(entry.node.simulation_start(inputs))
+
+    def _keep_state(self, entry: _Entry, states: _States, inputs: Inputs, frame: float, state) -> None:
+        start = self._start_frame(entry, inputs)
+        offset = frame - start
+        if offset >= 0 and offset.is_integer() and int(offset) % CHECKPOINT_EVERY == 0:
+            states.checkpoints[frame] = state
+            if len(states.checkpoints) > MAX_CHECKPOINTS:
+                del states.checkpoints[min(states.checkpoints)]
+        states.latest_frame, states.latest = frame, state
+
+    def _state_before(self, entry: _Entry, states: _States, inputs: Inputs, frame: float):
+        """The node's state at ``frame - 1`` (None at or before its start frame), re-simulated
+        from the nearest earlier checkpoint (or the start) when it is not kept."""
+        start = self._start_frame(entry, inputs)
+        wanted = frame - 1.0
+        if wanted < start:
             return None
-        if previous in entry.states:
-            return entry.states[previous]
-        missing = []
-        frame = previous
-        while frame >= start and frame not in entry.states:
-            missing.append(frame)
-            frame -= 1.0
-        plan = self._plan(entry.node.name)
-        for frame in reversed(missing):
-            at = context.at(frame)
-            self._run(plan, at)
-            if frame not in entry.states:  # cached outputs survived but the state did not
-                entry.cache.pop(frame, None)
-                self._compute(entry, at)
-        return entry.states[previous]
+        if states.latest_frame == wanted:
+            return states.latest
+        # Frames of this chain are wanted - k for whole k; find the latest kept one.
+        base_frame, base_state = None, None
+        for kept, state in states.checkpoints.items():
+            if kept <= wanted and float(wanted - kept).is_integer() and (base_frame is None or kept > base_frame):
+                base_frame, base_state = kept, state
+        latest = states.latest_frame
+        if latest is not None and latest <= wanted and float(wanted - latest).is_integer() and (
+                base_frame is None or latest > base_frame):
+            base_frame, base_state = latest, states.latest
+        if base_frame is None:
+            steps = int(np.floor(wanted - start))
+            current, state = wanted - steps, None
+        else:
+            current, state = base_frame + 1.0, base_state
+        node = entry.node
+        while current <= wanted:
+            at = Context(current, self.fps)
+            step_memo: dict = {}
+            step_inputs = self._inputs(entry, at, step_memo)
+            previous = state if current - 1.0 >= self._start_frame(entry, step_inputs) else None
+            started = time.perf_counter()
+            try:
+                outputs, state = node.compute(step_inputs, previous)
+            except ComputeError:
+                raise
+            except Exception as error:
+                raise ComputeError(node.name, entry.output_names[0], current, error) from error
+            entry.count += 1
+            entry.seconds += time.perf_counter() - started
+            if type(outputs) is not dict or len(outputs) != len(entry.output_names):
+                self._check_outputs(entry, entry.output_names[0], current, outputs)
+            for name, value in outputs.items():
+                self.cache.put((entry.digests[name], current), value)
+            self._keep_state(entry, states, step_inputs, current, state)
+            current += 1.0
+        return state
+
+    # -- bind-time entries of nodes (Inputs.memo)
+
+    def _memo(self, entry: _Entry, context: Context, name: str, build, plugs, persist: bool):
+        plugs = plugs or tuple(entry.cls.inputs)
+        for plug in plugs:
+            if plug not in entry.input_digests:
+                raise GraphError(f"{entry.node.name}: memo {name!r} names unknown input plug {plug!r}")
+        varies = any(entry.input_varies[p] for p in plugs)
+        key = (digest(b"memo", entry.type_digest, name.encode(), *(entry.input_digests[p] for p in plugs)),
+               context.frame if varies else None)
+        value = self.cache.get(key)
+        if value is MISSING and not varies and persist and self.persistent is not None:
+            value = self.persistent.get(key[0].hex())
+            if value is not MISSING:
+                self.cache.put(key, value)
+        if value is not MISSING:
+            return value
+        started = time.perf_counter()
+        value = build()
+        elapsed = time.perf_counter() - started
+        self.cache.put(key, value)
+        if persist and not varies and self.persistent is not None and elapsed >= PERSIST_SECONDS:
+            self.persistent.put(key[0].hex(), value)
+        return value
 
     # ------------------------------------------------------------------ bookkeeping
 
@@ -375,94 +619,139 @@ class Graph:
     @staticmethod
     def _input(entry: _Entry, plug: str):
         try:
-            return type(entry.node).input(plug)
+            return entry.cls.input(plug)
         except KeyError as error:
             raise GraphError(f"{entry.node.name}: {error.args[0]}") from None
 
     @staticmethod
     def _output(entry: _Entry, plug: str):
         try:
-            return type(entry.node).output(plug)
+            return entry.cls.output(plug)
         except KeyError as error:
             raise GraphError(f"{entry.node.name}: {error.args[0]}") from None
 
     def _structure_changed(self) -> None:
-        self._structure_dirty = True
-
-    def _invalidate(self, names: Iterable[str]) -> None:
-        self._pending.update(names)
-        if self._batch_depth == 0:
-            self._flush()
-
-    def _flush(self) -> None:
-        if not self._pending:
-            return
-        roots = [name for name in self._pending if name in self._entries]
-        self._pending = set()
-        dirty = set(roots)
-        for name in roots:
-            dirty |= nx.descendants(self._dag, name)
-        for name in dirty:
-            entry = self._entries[name]
-            entry.cache.clear()
-            entry.states.clear()
+        self._structure_stale = True
 
     def _refresh(self) -> None:
-        """Recompute what derives from the structure: varying flags, input recipes, plans."""
-        if not self._structure_dirty:
-            for entry in self._entries.values():
-                if entry.recipe is None:
-                    entry.recipe = self._recipe(entry)
+        """Bring hashes up to date with edits and with the files that file plugs name."""
+        for entry in self._file_entries():
+            for path, signature in entry.files:
+                if file_signature(path) != signature:
+                    self._stale.add(entry.node.name)
+                    break
+        if not self._stale and not self._structure_stale:
             return
-        order = list(nx.topological_sort(self._dag))
-        for name in order:
-            entry = self._entries[name]
-            node_type = type(entry.node)
-            entry.varying = bool(
-                node_type.time_dependent
-                or node_type.stateful
-                or any(isinstance(v, Animated) for v in entry.values.values())
-                or any(self._entries[s].varying for s, _ in entry.sources.values())
-            )
-        for entry in self._entries.values():
-            entry.recipe = self._recipe(entry)
-        self._plans = {}
-        self._structure_dirty = False
+        with self._refresh_lock:
+            if not self._stale and not self._structure_stale:
+                return
+            if self._structure_stale:
+                self._order = list(nx.topological_sort(self._dag))
+                affected = set(self._entries)
+            else:
+                affected = set()
+                for name in self._stale:
+                    if name in self._entries:
+                        affected.add(name)
+                        affected |= nx.descendants(self._dag, name)
+            for name in self._order:
+                if name in affected:
+                    self._rehash(self._entries[name])
+            self._stale = set()
+            self._structure_stale = False
+            self._file_list = [e for e in self._entries.values() if e.files]
+            self.refreshes += 1
 
-    def _recipe(self, entry: _Entry) -> list:
-        recipe = []
-        for plug, declaration in type(entry.node).inputs.items():
+    def _file_entries(self):
+        return getattr(self, "_file_list", ())
+
+    def _rehash(self, entry: _Entry) -> None:
+        cls = entry.cls
+        recipe, input_digests, input_varies, files = [], {}, {}, []
+        for plug, declaration in cls.inputs.items():
             if plug in entry.sources:
-                source, output = entry.sources[plug]
-                recipe.append((plug, _CONNECTED, (self._entries[source], output)))
-            elif plug in entry.values:
+                source_name, output = entry.sources[plug]
+                source = self._entries[source_name]
+                recipe.append((plug, _CONNECTED, (source, output)))
+                input_digests[plug] = source.digests[output]
+                input_varies[plug] = source.varies[output]
+                continue
+            if plug in entry.values:
                 value = entry.values[plug]
-                recipe.append((plug, _ANIMATED, value) if isinstance(value, Animated) else (plug, _CONSTANT, value))
+                value_hash = entry.value_digests[plug]
             elif declaration.default is not REQUIRED:
-                recipe.append((plug, _CONSTANT, declaration.default))
-            else:  # read as a callable, like a keyframed value, so the compute raises
-                recipe.append((plug, _ANIMATED, _Missing(f"{entry.node.name}.{plug}")))
-        return recipe
+                value = declaration.default
+                value_hash = _default_digest(cls, plug, value)
+            else:
+                missing = _Missing(entry.node.name, plug)
+                recipe.append((plug, _ANIMATED, missing))
+                input_digests[plug] = digest(b"missing")
+                input_varies[plug] = False
+                continue
+            if isinstance(value, Animated):
+                recipe.append((plug, _ANIMATED, value))
+                input_varies[plug] = True
+            else:
+                recipe.append((plug, _CONSTANT, value))
+                input_varies[plug] = False
+            if is_file_path(declaration.tp) and isinstance(value, str) and value:
+                files.append((value, file_signature(value)))
+                value_hash = digest(b"file", value_hash, file_digest(value))
+            input_digests[plug] = value_hash
+        entry.recipe, entry.input_digests, entry.input_varies, entry.files = recipe, input_digests, input_varies, files
+        node_varies = cls.time_dependent or cls.stateful
+        entry.node_digest = digest(b"node", entry.type_digest,
+                                   *(p.encode() + input_digests[p] for p in cls.inputs))
+        for output, declaration in cls.outputs.items():
+            depends = declaration.depends_on if declaration.depends_on is not None else tuple(cls.inputs)
+            entry.digests[output] = digest(b"out", entry.type_digest, output.encode(),
+                                           *(p.encode() + input_digests[p] for p in depends))
+            entry.varies[output] = bool(node_varies or any(input_varies[p] for p in depends))
+        entry.passthrough = None
+        if issubclass(cls, Deformer) and "out" in cls.outputs:
+            switches = [(kind, payload) for plug, kind, payload in recipe if plug in ("enabled", "envelope")]
+            if all(kind == _CONSTANT for kind, _ in switches):
+                enabled = self._constant(recipe, "enabled")
+                envelope = self._constant(recipe, "envelope")
+                if not enabled or envelope == 0.0:
+                    entry.passthrough = "always"
+                    entry.digests["out"] = input_digests["mesh"]
+                    entry.varies["out"] = input_varies["mesh"]
+            else:
+                entry.passthrough = "check"
+        if cls.stateful and (entry.states is None or entry.states.digest != entry.node_digest):
+            entry.states = _States(entry.node_digest)
 
-    def _plan(self, name: str) -> list[_Entry]:
-        plan = self._plans.get(name)
-        if plan is None:
-            members = nx.ancestors(self._dag, name) | {name}
-            plan = [self._entries[n] for n in nx.topological_sort(self._dag.subgraph(members))]
-            self._plans[name] = plan
-        return plan
+    @staticmethod
+    def _constant(recipe, plug):
+        for name, kind, payload in recipe:
+            if name == plug:
+                return payload
+        return None
+
+
+_default_digests: dict[tuple, bytes] = {}
+
+
+def _default_digest(cls, plug, value) -> bytes:
+    key = (cls, plug)
+    known = _default_digests.get(key)
+    if known is None:
+        known = _default_digests[key] = value_digest(value)
+    return known
 
 
 class _Missing:
     """Stands for a required input that is neither connected nor set; raises when read."""
 
-    __slots__ = ("where",)
+    __slots__ = ("node", "plug")
 
-    def __init__(self, where: str):
-        self.where = where
+    def __init__(self, node: str, plug: str):
+        self.node, self.plug = node, plug
 
     def __call__(self, frame):
-        raise ComputeError(f"{self.where}: required input is neither connected nor set")
+        raise ComputeError(self.node, self.plug, frame,
+                           ValueError("required input is neither connected nor set"))
 
     def __repr__(self):
-        return f"<missing {self.where}>"
+        return f"<missing {self.node}.{self.plug}>"

@@ -35,13 +35,29 @@ class Context:
 class Inputs(dict):
     """The input values of one compute, readable as attributes (``i.iterations``)."""
 
-    __slots__ = ()
+    __slots__ = ("_engine",)  # set by the engine: (graph, entry, context)
 
     def __getattr__(self, name):
         try:
             return self[name]
         except KeyError:
             raise AttributeError(f"no input plug {name!r}") from None
+
+    def memo(self, name: str, build, *plugs: str, persist: bool = True):
+        """Bind-time data derived from some inputs, computed once and kept in the engine's cache.
+
+        ``build()`` makes the value; ``plugs`` name the inputs it depends on (default: all), and
+        their hashes key it, so it is rebuilt exactly when their content changes (never by
+        identity). Use it for what several computes of a node share and that is not an output
+        of its own: a solver's mesh data, a file's parsed document. ``persist`` lets the
+        persistent cache keep it between processes (needs a picklable value). Outside an engine
+        (a node called directly) it just builds.
+        """
+        engine = getattr(self, "_engine", None)
+        if engine is None:
+            return build()
+        graph, entry, context = engine
+        return graph._memo(entry, context, name, build, plugs, persist)
 
 
 class Node:
@@ -54,14 +70,20 @@ class Node:
     - ``stateful``: its output at frame ``f`` depends on its own state at ``f - 1`` (dynamics).
       Such a node defines ``compute(self, i, previous)`` returning ``(outputs, state)``;
       ``previous`` is None at or before its start frame: the ``start_frame`` input when the
-      node declares one, else ``simulation_start(i)`` (frame 1 by default). The engine re-simulates from the
-      start frame whenever a state is missing, so results never depend on evaluation order.
+      node declares one, else ``simulation_start(i)`` (frame 1 by default). The engine keeps
+      checkpoints of the state and re-simulates from the nearest one when a state is missing, so
+      results never depend on evaluation order.
+    - ``uses_name``: its results depend on the node's name (a mesh named after its node, primvars
+      named after it). Results are cached by content, and the name is not content unless this
+      says so.
+    - ``version``: part of every cache key of the type; bump it when results change.
     """
 
     type_name: str = ""
     version: int = 1
     time_dependent: bool = False
     stateful: bool = False
+    uses_name: bool = False
     inputs: dict[str, In] = {}
     outputs: dict[str, Out] = {}
 
@@ -81,6 +103,11 @@ class Node:
             raise TypeError(f"{cls.__name__}: plugs {sorted(clash)} are both inputs and outputs")
         if "context" in inputs:
             raise TypeError(f"{cls.__name__}: 'context' is reserved for the evaluation context")
+        for output in outputs.values():
+            unknown = [p for p in output.depends_on or () if p not in inputs]
+            if unknown:
+                raise TypeError(f"{cls.__name__}.{output.name}: depends_on names {unknown}, which are not "
+                                f"input plugs of {cls.__name__}")
         cls.inputs, cls.outputs = inputs, outputs
 
     def __init__(self, name: str):

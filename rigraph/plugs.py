@@ -163,17 +163,23 @@ class In:
 
 
 class Out:
-    """An output plug: a value that ``compute`` returns under the plug's name."""
+    """An output plug: a value that ``compute`` returns under the plug's name.
 
-    __slots__ = ("tp", "doc", "name", "owner")
+    ``depends_on``: the input plugs whose values affect this output (default: every input). Its
+    cache key is built from those inputs only, so an edit of another input does not recompute it
+    and nodes that agree on those inputs share it.
+    """
 
-    def __init__(self, tp, *, doc: str):
+    __slots__ = ("tp", "doc", "name", "owner", "depends_on")
+
+    def __init__(self, tp, *, doc: str, depends_on: tuple[str, ...] | None = None):
         if not doc:
             raise TypeError("every plug needs a doc")
         self.tp = tp
         self.doc = doc
         self.name = None
         self.owner = None
+        self.depends_on = tuple(depends_on) if depends_on is not None else None
 
     def __set_name__(self, owner, name):
         self.name = name

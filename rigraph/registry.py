@@ -24,9 +24,11 @@ def register_node(type_name: str, version: int = 1):
         if not (isinstance(cls, type) and issubclass(cls, Node)):
             raise TypeError(f"@register_node({type_name!r}) decorates Node subclasses, not {cls!r}")
         existing = _types.get(type_name)
-        if existing is not None and existing.__qualname__ != cls.__qualname__:
+        if existing is not None and (existing.__module__, existing.__qualname__) != (cls.__module__, cls.__qualname__):
             raise ValueError(
-                f"node type {type_name!r} is already registered by {existing.__module__}.{existing.__qualname__}"
+                f"node type {type_name!r} is already registered by {existing.__module__}.{existing.__qualname__}; "
+                f"{cls.__module__}.{cls.__qualname__} cannot take the name too: give one of them another type "
+                f"name (plugins usually prefix theirs)"
             )
         cls.type_name = type_name
         cls.version = int(version)

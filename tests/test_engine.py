@@ -74,25 +74,30 @@ def test_connection_change_recomputes_only_downstream_of_the_target():
     assert graph.compute_counts()["n1"] == 1
 
 
-def test_batch_propagates_once_and_gives_the_same_result():
+def test_batch_recomputes_hashes_once_and_gives_the_same_result():
     graph, last = chain(4)
     graph.pull(f"{last}.out")
-    calls = []
-    original = graph._flush
-
-    def counting_flush():
-        if graph._pending:
-            calls.append(set(graph._pending))
-        original()
-
-    graph._flush = counting_flush
+    before = graph.refreshes
     with graph.batch():
         graph.set("n1.b", 5.0)
         graph.set("n3.b", 7.0)
         graph.set("n2.b", 2.0)
-    assert len(calls) == 1 and calls[0] == {"n1", "n2", "n3"}
     assert graph.pull(f"{last}.out") == 3.0 + 5.0 + 2.0 + 7.0
+    assert graph.refreshes == before + 1
     assert graph.compute_counts()["n1"] == 2 and graph.compute_counts()["n0"] == 1
+
+
+def test_setting_a_plug_to_its_current_value_recomputes_nothing():
+    graph, last = chain(4)
+    graph.pull(f"{last}.out")
+    graph.set("n2.b", 1.0)
+    graph.pull(f"{last}.out")
+    assert set(graph.compute_counts().values()) <= {0, 1}
+    graph.set("n2.b", 4.0)
+    graph.pull(f"{last}.out")
+    graph.set("n2.b", 1.0)  # back to a value computed before: its results are still cached
+    assert graph.pull(f"{last}.out") == 6.0
+    assert graph.compute_counts()["n3"] == 2
 
 
 def test_cycles_are_refused_naming_the_cycle():
@@ -196,7 +201,7 @@ def test_remove_node_drops_its_connections():
 
 
 def test_a_long_re_simulation_does_not_lose_the_frame_being_evaluated():
-    graph = Graph(cache_frames=4)
+    graph = Graph(cache_bytes=300)  # room for about four values
     graph.add_node("clock", "test_clock")
     graph.add_node("lift", "test_add")
     graph.connect("clock.out", "lift.a")

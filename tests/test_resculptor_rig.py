@@ -70,15 +70,17 @@ def test_bind_is_cached_across_frames_and_redone_only_for_bind_params():
     counts = rig.compute_counts()
     assert counts["first/bind"] == 1 and counts["first/wrap_bind"] == 1 and counts["tube"] == 1
     assert counts["first/apply"] == 3 and counts["skin"] == 3
-    rig.set("first.falloff_distance", 0.25)  # reaches first/bind
+    # second binds the same curve to the same mesh with the same params: one hash, one compute
+    assert counts["second/bind"] == 0 and counts["second/wrap_bind"] == 0
+    rig.set("first.falloff_distance", 0.25)  # reaches first/bind only
     rig.evaluate(9)
     counts = rig.compute_counts()
     assert counts["first/bind"] == 2 and counts["first/wrap_bind"] == 1 and counts["skin"] == 3
-    assert counts["first/apply"] == 4 and counts["second/apply"] == 4 and counts["second/bind"] == 1
+    assert counts["first/apply"] == 4 and counts["second/apply"] == 4 and counts["second/bind"] == 0
     rig.set("second.envelope", 0.5)
     rig.evaluate(9)
     counts = rig.compute_counts()
-    assert counts["first/apply"] == 4 and counts["second/apply"] == 5 and counts["second/bind"] == 1
+    assert counts["first/apply"] == 4 and counts["second/apply"] == 5 and counts["second/bind"] == 0
 
 
 def test_zero_envelope_passes_the_input_mesh_through_bit_for_bit():

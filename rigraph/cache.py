@@ -1,0 +1,309 @@
+"""The engine's caches: one bounded in-memory cache keyed by hash, and a persistent bind cache.
+
+**Memory.** Every computed output (and every bind-time entry a node stores through
+``i.memo``) lives in one :class:`MemoryCache` per graph, keyed by its hash, with a byte budget;
+the least recently used entries leave first. The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
+is set per graph (``Graph(cache_bytes=...)``, ``rigraph.load(path, cache_bytes=...)``) or for
+every graph of a process by the environment variable ``RIGRAPH_CACHE_MEMORY`` (bytes, or with a
+unit: ``512MB``, ``2GiB``). Sizes are estimated from the arrays a value holds.
+
+**Disk.** Outputs whose hash does not depend on the frame (bind-time work) and that took at
+least ``PERSIST_SECONDS`` to compute are also written to a :class:`DiskCache`, so a new process
+evaluating an unchanged rig reads them instead of recomputing. Its folder is ``RIGRAPH_CACHE``,
+by default the user's cache folder (``$XDG_CACHE_HOME/rigraph`` or ``~/.cache/rigraph``);
+``RIGRAPH_CACHE=off`` (or ``--no-cache`` on the command line) turns it off. Entries are pickles
+with a header and a checksum, written to a temporary and renamed into place, so concurrent
+processes share the folder safely and a truncated or corrupt entry is ignored (and rewritten).
+The folder is kept under ``RIGRAPH_CACHE_DISK`` bytes (default 4 GiB), oldest entries removed
+first. Entries are pickles: point ``RIGRAPH_CACHE`` only at a folder you own.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import pickle
+import re
+import secrets
+import struct
+import sys
+import threading
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_MEMORY = 1 << 30
+DEFAULT_DISK = 4 << 30
+#: Bind-time outputs that took at least this long to compute are written to the disk cache.
+PERSIST_SECONDS = 0.02
+
+MISSING = object()
+
+_UNITS = {"": 1, "b": 1, "k": 1e3, "kb": 1e3, "kib": 1 << 10, "m": 1e6, "mb": 1e6, "mib": 1 << 20,
+          "g": 1e9, "gb": 1e9, "gib": 1 << 30, "t": 1e12, "tb": 1e12, "tib": 1 << 40}
+
+
+def parse_bytes(text: str, what: str) -> int:
+    """``"512MB"`` -> 512000000; ``ValueError`` naming ``what`` (the variable) otherwise."""
+    match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([a-zA-Z]*)\s*", str(text))
+    if not match or match.group(2).lower() not in _UNITS:
+        raise ValueError(f"{what}={text!r}: give a number of bytes, optionally with a unit (512MB, 2GiB)")
+    return int(float(match.group(1)) * _UNITS[match.group(2).lower()])
+
+
+def memory_budget(requested: int | None = None) -> int:
+    """The in-memory budget: ``requested``, else ``RIGRAPH_CACHE_MEMORY``, else the default."""
+    if requested is not None:
+        return int(requested)
+    text = os.environ.get("RIGRAPH_CACHE_MEMORY")
+    return parse_bytes(text, "RIGRAPH_CACHE_MEMORY") if text else DEFAULT_MEMORY
+
+
+_SCALAR_TYPES = frozenset((bool, int, float, type(None), np.float64, np.int64))
+
+
+def value_nbytes(value, depth: int = 0) -> int:
+    """An estimate of the memory a value holds (its arrays' bytes, plus a little per object)."""
+    if type(value) in _SCALAR_TYPES:
+        return 64
+    if isinstance(value, np.ndarray):
+        return value.nbytes + 112
+    if depth > 4 or value is None or isinstance(value, (bool, int, float, str, bytes)):
+        return 64 if not isinstance(value, (str, bytes)) else 64 + len(value)
+    if isinstance(value, (list, tuple)):
+        if len(value) > 64:
+            return 64 + sum(value_nbytes(v, depth + 1) for v in value[:64]) * len(value) // 64
+        return 64 + sum(value_nbytes(v, depth + 1) for v in value)
+    if isinstance(value, dict):
+        return 64 + sum(value_nbytes(v, depth + 1) for v in value.values())
+    if dataclasses.is_dataclass(value):
+        return 64 + sum(value_nbytes(getattr(value, f.name), depth + 1) for f in dataclasses.fields(value))
+    state = getattr(value, "__dict__", None)
+    if state is not None:
+        return 64 + sum(value_nbytes(v, depth + 1) for v in state.values())
+    nbytes = getattr(value, "nbytes", None)  # scipy sparse matrices and friends
+    if isinstance(nbytes, int):
+        return nbytes
+    data = getattr(value, "data", None)
+    if isinstance(data, np.ndarray):
+        return data.nbytes + 112
+    return sys.getsizeof(value)
+
+
+class MemoryCache:
+    """A thread-safe least-recently-used map of hash -> value within a byte budget."""
+
+    def __init__(self, budget: int | None = None):
+        self.budget = memory_budget(budget)
+        self._entries: OrderedDict = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        # Lock-free: each OrderedDict operation is atomic; a concurrent eviction between the two
+        # only means the entry was not refreshed.
+        entry = self._entries.get(key)
+        if entry is None:
+            return MISSING
+        try:
+            self._entries.move_to_end(key)
+        except KeyError:
+            pass
+        return entry[0]
+
+    def put(self, key, value, nbytes: int | None = None) -> None:
+        size = value_nbytes(value) if nbytes is None else nbytes
+        if size > self.budget:
+            return
+        entries = self._entries
+        with self._lock:
+            old = entries.pop(key, None)
+            if old is not None:
+                self._bytes -= old[1]
+            entries[key] = (value, size)
+            self._bytes += size
+            if self._bytes > self.budget:
+                while self._bytes > self.budget and entries:
+                    _, (_, dropped) = entries.popitem(last=False)
+                    self._bytes -= dropped
+
+    def clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+            self._bytes = 0
+
+    @property
+    def nbytes(self) -> int:
+        return self._bytes
+
+    def __len__(self):
+        return len(self._entries)
+
+    def __contains__(self, key):
+        return key in self._entries
+
+
+# ----------------------------------------------------------------------------------------------
+# Disk
+
+_MAGIC = b"RIGRAPH-CACHE-1\n"
+_HEADER = struct.Struct("<Q32s")  # payload length, blake2b-256 of the payload
+
+
+def default_cache_folder() -> Path | None:
+    """The folder of the persistent cache, or None when ``RIGRAPH_CACHE`` turns it off."""
+    text = os.environ.get("RIGRAPH_CACHE")
+    if text is not None:
+        if text.strip().lower() in ("", "off", "0", "none", "false", "no"):
+            return None
+        return Path(text).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "rigraph"
+
+
+class DiskCache:
+    """Pickled values in ``folder``, one file per hash (``ab/abcdef....pkl``).
+
+    Safe to share between processes: a value is written to a temporary beside its entry and
+    renamed into place, and readers check a header and checksum, so a partial or corrupt entry
+    reads as a miss (and is replaced by the next write).
+    """
+
+    def __init__(self, folder, max_bytes: int | None = None):
+        self.folder = Path(folder)
+        if max_bytes is None:
+            text = os.environ.get("RIGRAPH_CACHE_DISK")
+            max_bytes = parse_bytes(text, "RIGRAPH_CACHE_DISK") if text else DEFAULT_DISK
+        self.max_bytes = int(max_bytes)
+        self.reads = 0
+        self.writes = 0
+        self.errors = 0
+        self._written_since_prune = 0
+
+    def path(self, key: str) -> Path:
+        return self.folder / key[:2] / f"{key}.pkl"
+
+    def get(self, key: str):
+        path = self.path(key)
+        try:
+            with open(path, "rb") as stream:
+                data = stream.read()
+        except OSError:
+            return MISSING
+        value = _decode(data)
+        if value is MISSING:
+            self.errors += 1
+            return MISSING
+        self.reads += 1
+        try:
+            os.utime(path)  # recently used: pruned last
+        except OSError:
+            pass
+        return value
+
+    def put(self, key: str, value) -> bool:
+        """Write ``value`` under ``key``; False (and nothing written) when it cannot be pickled or
+        the folder cannot be written: the cache is an optimisation, never a failure."""
+        try:
+            payload = pickle.dumps(value, protocol=5)
+        except Exception:
+            return False
+        data = _MAGIC + _HEADER.pack(len(payload), hashlib.blake2b(payload, digest_size=32).digest()) + payload
+        path = self.path(key)
+        temporary = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(temporary, "wb") as stream:
+                stream.write(data)
+            os.replace(temporary, path)
+        except OSError:
+            try:
+                os.unlink(temporary)
+            except OSError:
+                pass
+            return False
+        self.writes += 1
+        self._written_since_prune += len(data)
+        if self._written_since_prune > self.max_bytes // 16:
+            self._written_since_prune = 0
+            self.prune()
+        return True
+
+    def entries(self) -> list[tuple[Path, int, float]]:
+        """Every entry: (path, bytes, last use)."""
+        found = []
+        if not self.folder.is_dir():
+            return found
+        for path in self.folder.glob("*/*.pkl"):
+            try:
+                stat = path.stat()
+            except OSError:
+                continue
+            found.append((path, stat.st_size, stat.st_mtime))
+        return found
+
+    def prune(self) -> int:
+        """Remove the least recently used entries until the folder holds at most ``max_bytes``,
+        and temporaries older than an hour (left by killed processes); returns bytes removed."""
+        removed = 0
+        now = time.time()
+        for path in self.folder.glob("*/.*.tmp") if self.folder.is_dir() else []:
+            try:
+                if now - path.stat().st_mtime > 3600:
+                    removed += path.stat().st_size
+                    path.unlink()
+            except OSError:
+                pass
+        entries = sorted(self.entries(), key=lambda entry: entry[2])
+        total = sum(size for _, size, _ in entries)
+        for path, size, _ in entries:
+            if total <= self.max_bytes:
+                break
+            try:
+                path.unlink()
+            except OSError:
+                continue
+            total -= size
+            removed += size
+        return removed
+
+    def clear(self) -> tuple[int, int]:
+        """Remove every entry; returns (entries, bytes) removed."""
+        count = size = 0
+        for path, nbytes, _ in self.entries():
+            try:
+                path.unlink()
+            except OSError:
+                continue
+            count += 1
+            size += nbytes
+        for path in self.folder.glob("*/.*.tmp") if self.folder.is_dir() else []:
+            try:
+                path.unlink()
+            except OSError:
+                pass
+        return count, size
+
+
+def _decode(data: bytes):
+    head = len(_MAGIC) + _HEADER.size
+    if len(data) < head or not data.startswith(_MAGIC):
+        return MISSING
+    length, checksum = _HEADER.unpack_from(data, len(_MAGIC))
+    payload = data[head:]
+    if len(payload) != length or hashlib.blake2b(payload, digest_size=32).digest() != checksum:
+        return MISSING
+    try:
+        return pickle.loads(payload)
+    except Exception:
+        return MISSING
+
+
+def open_disk_cache(enabled: bool = True) -> DiskCache | None:
+    """The process's persistent cache (per ``RIGRAPH_CACHE``), or None when it is off."""
+    if not enabled:
+        return None
+    folder = default_cache_folder()
+    return DiskCache(folder) if folder is not None else None

@@ -1,0 +1,193 @@
+"""Content hashes: what the engine's cache keys are made of.
+
+A value's digest depends on its content only, never on object identity: two equal meshes hash
+alike, and writing to an array after hashing cannot make a stale key valid again (values handed
+to the engine are immutable, see :mod:`rigraph.values`). Digests are 16-byte BLAKE2b, stable
+across processes and machines, so they also key the persistent cache.
+
+- :func:`value_digest`: numbers, strings, lists, dicts, numpy arrays, frozen dataclasses (the
+  node library's values: meshes, curves, bindings...) and :class:`~rigraph.animation.Animated`.
+- :func:`file_digest`: a file's bytes (re-read only when its size, modification time or inode
+  change).
+- :func:`code_digest`: the source of the package that defines a node type, so that a developer
+  who edits a node's math without bumping its ``version`` never reads a stale cached result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import pickle
+import struct
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from .animation import Animated
+
+DIGEST_SIZE = 16
+
+
+def digest(*parts: bytes) -> bytes:
+    """The digest of byte strings (their lengths are hashed too, so parts cannot run together)."""
+    hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+    for part in parts:
+        hasher.update(struct.pack("<Q", len(part)))
+        hasher.update(part)
+    return hasher.digest()
+
+
+def value_digest(value) -> bytes:
+    """The digest of a value by content; ``TypeError`` naming the type when it cannot be hashed."""
+    hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+    _feed(hasher, value, 0)
+    return hasher.digest()
+
+
+def _feed(hasher, value, depth):
+    if depth > 64:
+        raise TypeError("a value nested more than 64 levels deep cannot be hashed")
+    update = hasher.update
+    if value is None:
+        update(b"N")
+    elif value is True or value is False:
+        update(b"T" if value else b"F")
+    elif isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        text = str(int(value)).encode()
+        update(b"i%d:" % len(text) + text)
+    elif isinstance(value, (float, np.floating)):
+        update(b"f" + struct.pack("<d", float(value)))
+    elif isinstance(value, str):
+        data = value.encode("utf-8", "surrogatepass")
+        update(b"s%d:" % len(data) + data)
+    elif isinstance(value, bytes):
+        update(b"b%d:" % len(value) + value)
+    elif isinstance(value, np.ndarray):
+        if value.dtype == object:
+            update(b"O%d:" % value.size)
+            for item in value.ravel():
+                _feed(hasher, item, depth + 1)
+            return
+        array = np.ascontiguousarray(value)
+        header = f"{array.dtype.str}{array.shape}".encode()
+        update(b"a%d:" % len(header) + header)
+        update(array.view(np.uint8).data if array.size else b"")
+    elif isinstance(value, (list, tuple)):
+        update(b"l" if isinstance(value, list) else b"t")
+        update(b"%d:" % len(value))
+        for item in value:
+            _feed(hasher, item, depth + 1)
+    elif isinstance(value, (dict,)) or _is_mapping(value):
+        items = list(value.items())
+        update(b"d%d:" % len(items))
+        for key, item in sorted(items, key=lambda pair: repr(pair[0])):
+            _feed(hasher, key, depth + 1)
+            _feed(hasher, item, depth + 1)
+    elif isinstance(value, Animated):
+        update(b"A")
+        _feed(hasher, value.interpolation, depth + 1)
+        _feed(hasher, value.frames, depth + 1)
+        _feed(hasher, value.values, depth + 1)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        cls = type(value)
+        _feed(hasher, f"{cls.__module__}.{cls.__qualname__}", depth + 1)
+        for field in dataclasses.fields(value):
+            _feed(hasher, field.name, depth + 1)
+            _feed(hasher, getattr(value, field.name), depth + 1)
+    elif isinstance(value, (set, frozenset)):
+        update(b"S%d:" % len(value))
+        for item in sorted(value, key=repr):
+            _feed(hasher, item, depth + 1)
+    else:
+        cls = type(value)
+        try:
+            data = pickle.dumps(value, protocol=5)
+        except Exception:
+            raise TypeError(f"a {cls.__module__}.{cls.__qualname__} value cannot be hashed by content "
+                            f"(make it a frozen dataclass of arrays and plain values)") from None
+        update(b"p%d:" % len(data) + data)
+
+
+def _is_mapping(value) -> bool:
+    from collections.abc import Mapping
+
+    return isinstance(value, Mapping)
+
+
+_file_digests: dict[str, tuple[tuple, bytes]] = {}
+_file_lock = threading.Lock()
+
+#: Bytes read at a time while hashing a file.
+_CHUNK = 1 << 20
+
+
+def file_signature(path: str) -> tuple | None:
+    """(size, modification time, inode) of ``path``, or None when it cannot be stat-ed."""
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return None
+    return (stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_dev)
+
+
+def file_digest(path: str) -> bytes:
+    """The digest of ``path``'s bytes (a missing or unreadable file has its own digest, so the
+    reading node is computed and reports the problem)."""
+    path = os.fspath(path)
+    signature = file_signature(path)
+    if signature is None:
+        return digest(b"missing-file", path.encode("utf-8", "surrogatepass"))
+    with _file_lock:
+        known = _file_digests.get(path)
+        if known is not None and known[0] == signature:
+            return known[1]
+    hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+    try:
+        if not os.path.isfile(path):
+            return digest(b"not-a-file", path.encode("utf-8", "surrogatepass"), repr(signature).encode())
+        with open(path, "rb") as stream:
+            while True:
+                chunk = stream.read(_CHUNK)
+                if not chunk:
+                    break
+                hasher.update(chunk)
+    except OSError:
+        return digest(b"unreadable-file", path.encode("utf-8", "surrogatepass"), repr(signature).encode())
+    result = hasher.digest()
+    with _file_lock:
+        _file_digests[path] = (signature, result)
+    return result
+
+
+_code_digests: dict[str, bytes] = {}
+
+
+def code_digest(cls) -> bytes:
+    """The digest of the source files of the top-level package that defines ``cls`` (computed
+    once per process). Classes defined outside a file (a notebook) get the digest of their
+    qualified name only."""
+    package = cls.__module__.split(".", 1)[0]
+    known = _code_digests.get(package)
+    if known is not None:
+        return known
+    module = sys.modules.get(package)
+    files, root = [], None
+    location = getattr(module, "__file__", None)
+    if location:
+        location = Path(location)
+        root = location.parent
+        files = sorted(root.rglob("*.py")) if location.name == "__init__.py" else [location]
+    hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
+    hasher.update(package.encode())
+    for path in files:
+        try:
+            data = path.read_bytes()
+        except OSError:
+            continue
+        hasher.update(str(path.relative_to(root)).encode())
+        hasher.update(struct.pack("<Q", len(data)))
+        hasher.update(data)
+    result = _code_digests[package] = hasher.digest()
+    return result
