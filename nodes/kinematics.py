@@ -17,7 +17,7 @@ import numpy as np
 from rigraph.node import Deformer, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh
+from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import interpolate_keys, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
@@ -272,4 +272,4 @@ class Skin(Deformer):
             points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
-        return {"out": mesh.with_points(points)}
+        return {"out": mesh.with_points(frozen(points))}

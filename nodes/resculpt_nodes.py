@@ -15,7 +15,7 @@ from typing import Literal
 from rigraph.node import Deformer, Node
 from rigraph.plugs import In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh, readonly
+from rigraph.values import Mesh, frozen
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor
@@ -120,4 +120,4 @@ class ResculptorApply(Deformer):
         primvars[f"{stem}_volume_weight"] = binding.volume_weights
         if points is mesh.points:
             return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name)}
-        return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name)}
+        return {"out": Mesh(frozen(points), mesh.faces, primvars, mesh.name)}

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plugs import In, Out
-from .values import Mesh
+from .values import Mesh, frozen
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,7 @@ class Deformer(Node):
         if not self.applies_envelope and i.envelope != 1.0:
             base = i.mesh.points
             blended = base + i.envelope * (result["out"].points - base)
-            result = dict(result, out=result["out"].with_points(blended))
+            result = dict(result, out=result["out"].with_points(frozen(blended)))
         return result
 
     def passthrough(self, i) -> dict:

@@ -14,16 +14,39 @@ import numpy as np
 
 
 def readonly(array, dtype=None) -> np.ndarray:
-    """A read-only view of ``array`` (copied only when the dtype must change).
+    """``array`` as a read-only array that nobody can write to afterwards.
 
-    A non-writeable array passed in is returned as it is, so values can share memory safely.
+    An array that is already read-only all the way down (it and every array it views) is
+    returned as it is, so values share memory safely. Anything else, including a read-only view
+    of an array someone could still write to, is copied first: a caller that keeps writing its
+    own array never changes a value behind the cache's back. Code that builds a fresh array and
+    hands it over can avoid the copy with :func:`frozen`.
     """
     result = np.asarray(array, dtype=dtype)
-    if result.flags.writeable:
-        if result is array:  # leave the caller's array as it was
-            result = result.view()
-        result.flags.writeable = False
+    if result is array and not _frozen_all_the_way(result):
+        result = result.copy()
+    elif result is not array and not _frozen_all_the_way(result):
+        # A conversion made a new array, unless it only wrapped a writable one.
+        if result.base is not None or not result.flags.owndata:
+            result = result.copy()
+    result.flags.writeable = False
     return result
+
+
+def frozen(array) -> np.ndarray:
+    """Make a freshly built array read-only in place and return it (no copy). Only for arrays
+    the caller just made and holds no other reference to."""
+    array.flags.writeable = False
+    return array
+
+
+def _frozen_all_the_way(array) -> bool:
+    """Whether neither ``array`` nor any array it is a view of can be written."""
+    while isinstance(array, np.ndarray):
+        if array.flags.writeable:
+            return False
+        array = array.base
+    return True  # a base that is not an array: bytes, a memory map opened read-only...
 
 
 _EMPTY = MappingProxyType({})
