@@ -29,10 +29,11 @@ def main(out: Path) -> None:
         resculpted = outputs["mesh"].points
         skinned = rig.pull("skin.out", frame).points
         largest = max(largest, float(np.linalg.norm(resculpted - skinned, axis=1).max()))
-    counts = rig.compute_counts()
+    counts, reads = rig.compute_counts(), rig.read_counts()
     print(f"{rig.name}: {rig.frame_range[1] - rig.frame_range[0] + 1} frames; the resculptors moved the skin "
           f"by up to {largest:.4f} units")
-    print(f"  binds computed {counts['bicep/bind']} time(s), applies {counts['bicep/apply']}: bind-time work is not redone")
+    print(f"  binds computed or read from the persistent cache {counts['bicep/bind'] + reads['bicep/bind']} time(s), "
+          f"applies computed {counts['bicep/apply']}: bind-time work is not redone")
 
     out.mkdir(parents=True, exist_ok=True)
     write_obj(out / "arm_full_bend.obj", rig.evaluate(18)["mesh"])

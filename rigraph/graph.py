@@ -75,7 +75,7 @@ class _Entry:
 
     __slots__ = ("node", "cls", "values", "value_digests", "sources", "count", "seconds", "recipe", "output_names",
                  "digests", "varies", "input_digests", "input_varies", "node_digest", "type_digest",
-                 "passthrough", "states", "files")
+                 "passthrough", "states", "files", "reads")
 
     def __init__(self, node: Node):
         self.node = node
@@ -84,6 +84,7 @@ class _Entry:
         self.value_digests: dict[str, bytes] = {}
         self.sources: dict[str, tuple[str, str]] = {}
         self.count = 0
+        self.reads = 0
         self.seconds = 0.0
         self.recipe: list = []
         self.output_names = tuple(self.cls.outputs)
@@ -385,6 +386,10 @@ class Graph:
     def compute_counts(self) -> dict[str, int]:
         return {name: entry.count for name, entry in self._entries.items()}
 
+    def read_counts(self) -> dict[str, int]:
+        """Per node: outputs read from the persistent cache instead of computed."""
+        return {name: entry.reads for name, entry in self._entries.items()}
+
     def compute_seconds(self) -> dict[str, float]:
         return {name: entry.seconds for name, entry in self._entries.items()}
 
@@ -432,6 +437,7 @@ class Graph:
         if value is MISSING and key[1] is None and self.persistent is not None:
             value = self.persistent.get(key[0].hex())
             if value is not MISSING:
+                entry.reads += 1
                 self.cache.put(key, value)
         if value is not MISSING:
             memo[key] = value

@@ -18,18 +18,27 @@ from .plugs import is_file_path
 from .rigfile import Built, build_rig, read_rig_file
 
 
-def load(path, check_files: bool = True) -> "Rig":
+def load(path, check_files: bool = True, cache_bytes: int | None = None, persistent=True) -> "Rig":
     """Read, check and build the rig file at ``path``.
+
+    - ``cache_bytes``: the in-memory cache's budget (default ``RIGRAPH_CACHE_MEMORY``, or 1 GiB).
+    - ``persistent``: keep bind-time results on disk between processes (True: the folder that
+      ``RIGRAPH_CACHE`` names, by default the user's cache folder; False: off; or a
+      :class:`~rigraph.cache.DiskCache`).
 
     Raises :class:`~rigraph.errors.RigFileError` listing every problem of the file, each as
     ``file:line: dotted.path: message``.
     """
-    return Rig(read_rig_file(path, check_files=check_files))
+    options = {"cache_bytes": cache_bytes, "persistent": persistent}
+    return Rig(read_rig_file(path, check_files=check_files, graph_options=options))
 
 
-def loads(text: str, base=None, filename: str = "<string>") -> "Rig":
-    """Build a rig from rig-file text; relative paths resolve against ``base`` (default: cwd)."""
-    return Rig(build_rig(text, filename, Path(base) if base else None))
+def loads(text: str, base=None, filename: str = "<string>", cache_bytes: int | None = None,
+          persistent=True) -> "Rig":
+    """Build a rig from rig-file text; relative paths resolve against ``base`` (default: cwd).
+    ``cache_bytes`` and ``persistent`` as for :func:`load`."""
+    options = {"cache_bytes": cache_bytes, "persistent": persistent}
+    return Rig(build_rig(text, filename, Path(base) if base else None, graph_options=options))
 
 
 class Rig:
@@ -90,6 +99,14 @@ class Rig:
     def compute_counts(self) -> dict[str, int]:
         """Computes since load per node; a composite entry also gets the sum of its inner nodes."""
         counts = self.graph.compute_counts()
+        for entry, members in self._built.groups.items():
+            counts[entry] = sum(counts.get(member, 0) for member in members)
+        return counts
+
+    def read_counts(self) -> dict[str, int]:
+        """Outputs read from the persistent cache (not computed) since load, per node; a composite
+        entry also gets the sum of its inner nodes."""
+        counts = self.graph.read_counts()
         for entry, members in self._built.groups.items():
             counts[entry] = sum(counts.get(member, 0) for member in members)
         return counts

@@ -167,7 +167,8 @@ class Built:
 
 
 class _Builder:
-    def __init__(self, filename: str, base: Path, lines: dict, check_files: bool):
+    def __init__(self, filename: str, base: Path, lines: dict, check_files: bool, graph_options: dict | None = None):
+        self.graph_options = dict(graph_options or {})
         self.filename = filename
         self.base = base
         self.lines = lines
@@ -191,7 +192,7 @@ class _Builder:
             for item in error.errors():
                 self.problem(tuple(item["loc"]), _shape_message(item))
             raise RigFileError(self.problems) from None
-        graph = Graph(fps=spec.fps)
+        graph = Graph(fps=spec.fps, **self.graph_options)
         built = Built(graph, data, self.base, self.filename)
         built.lines = self.lines
         built.frames = spec.frames
@@ -510,7 +511,7 @@ def _shape_message(item) -> str:
     return message[0].lower() + message[1:]
 
 
-def read_rig_file(path, check_files: bool = True) -> Built:
+def read_rig_file(path, check_files: bool = True, graph_options: dict | None = None) -> Built:
     """Read, check and build a rig file; raise :class:`RigFileError` listing every problem."""
     path = Path(path)
     filename = str(path)
@@ -520,12 +521,15 @@ def read_rig_file(path, check_files: bool = True) -> Built:
         raise RigFileError([Problem(filename, None, "", f"rig file not found (resolved to {path.resolve()})")]) from None
     except (OSError, UnicodeDecodeError) as error:
         raise RigFileError([Problem(filename, None, "", f"cannot read the rig file: {error}")]) from None
-    return build_rig(text, filename, path.resolve().parent, check_files=check_files)
+    return build_rig(text, filename, path.resolve().parent, check_files=check_files, graph_options=graph_options)
 
 
-def build_rig(text: str, filename: str = "<string>", base: Path | None = None, check_files: bool = True) -> Built:
+def build_rig(text: str, filename: str = "<string>", base: Path | None = None, check_files: bool = True,
+              graph_options: dict | None = None) -> Built:
+    """Build a rig from rig-file text; ``graph_options`` go to :class:`~rigraph.graph.Graph`
+    (``cache_bytes``, ``persistent``)."""
     data, lines = load_yaml(text, filename)
-    builder = _Builder(filename, Path(base or Path.cwd()), lines, check_files)
+    builder = _Builder(filename, Path(base or Path.cwd()), lines, check_files, graph_options)
     if isinstance(data, dict) and isinstance(data.get("stacks"), dict):
         builder.stack_names = tuple(data["stacks"])
     return builder.build(data)

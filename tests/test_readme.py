@@ -42,7 +42,7 @@ def test_the_scripting_example_runs(tmp_path):
 
     result = subprocess.run([sys.executable, str(ROOT / "examples" / "scripting.py"), str(tmp_path)],
                             capture_output=True, text=True, check=True)
-    assert "binds computed 1 time(s), applies 36" in result.stdout
+    assert "binds computed or read from the persistent cache 1 time(s), applies computed 36" in result.stdout
     import rigraph
 
     assert rigraph.load(tmp_path / "arm_edited.yaml").get("bicep.volume_envelope") == 1.5
