@@ -63,7 +63,7 @@ class Progress:
 def _load(path, args=None):
     from .rig import load
 
-    rig = load(path)
+    rig = load(path, persistent=not getattr(args, "no_cache", False))
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
     return rig
@@ -205,6 +205,36 @@ def command_validate(args) -> int:
     return status
 
 
+def command_cache(args) -> int:
+    from .cache import DiskCache, default_cache_folder
+
+    folder = default_cache_folder()
+    if folder is None:
+        print("the persistent cache is off (RIGRAPH_CACHE=off)")
+        return 0
+    cache = DiskCache(folder)
+    if args.action == "clear":
+        count, size = cache.clear()
+        print(f"removed {count} entries ({_size(size)}) from {folder}")
+        return 0
+    entries = cache.entries()
+    total = sum(size for _, size, _ in entries)
+    print(f"folder: {folder} (RIGRAPH_CACHE)")
+    print(f"entries: {len(entries)}, {_size(total)} of at most {_size(cache.max_bytes)} (RIGRAPH_CACHE_DISK)")
+    if entries:
+        newest = max(used for _, _, used in entries)
+        print(f"last used: {time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(newest))}")
+    return 0
+
+
+def _size(nbytes: int) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB"):
+        if nbytes < 1024 or unit == "GiB":
+            return f"{nbytes:.0f} {unit}" if unit == "bytes" else f"{nbytes:.1f} {unit}"
+        nbytes /= 1024
+    return f"{nbytes} bytes"
+
+
 def command_schema(args) -> int:
     from .rigfile import json_schema
 
@@ -252,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
     run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
     run.add_argument("--profile", action="store_true", help="print time and compute count per node")
+    run.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     run.set_defaults(handler=command_run)
 
     render = verbs.add_parser("render", help="draw reference, kinematic and resculpted meshes side by side")
@@ -261,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", required=True, help="x.png or x.gif")
     render.add_argument("--stack", help="the stack to draw (default: the first)")
     render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
+    render.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     render.set_defaults(handler=command_render)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")
@@ -275,17 +307,25 @@ def build_parser() -> argparse.ArgumentParser:
     schema = verbs.add_parser("schema", help="print the JSON Schema of rig files")
     schema.set_defaults(handler=command_schema)
 
+    cache = verbs.add_parser("cache", help="the persistent bind cache: where it is and what it holds, or clear it")
+    cache.add_argument("action", choices=["info", "clear"])
+    cache.set_defaults(handler=command_cache)
+
     nodes = verbs.add_parser("nodes", help="list node types with their plugs and docs")
     nodes.add_argument("names", nargs="*", help="only these types")
     nodes.set_defaults(handler=command_nodes)
     return parser
 
 
-def _where(args, error) -> str | None:
-    """Where in the rig file the node of a failed compute (``node.plug: ...``) was written."""
-    rig = getattr(args, "loaded_rig", None)
-    node = str(error).split(":", 1)[0].rpartition(".")[0]
-    return rig.where(node) if rig is not None and node else None
+def compute_error_lines(error: ComputeError, rig=None) -> list[str]:
+    """A failed compute as a user reads it: what failed where and when, then where the node is
+    written in the rig file."""
+    when = f" at frame {error.frame:g}" if error.frame is not None else ""
+    lines = [f"{error.node}.{error.plug}{when}: {error.message}"]
+    where = rig.where(error.node) if rig is not None else None
+    if where:
+        lines.append(f"  the node is defined at {where}")
+    return lines
 
 
 def quiet_blas_threads() -> None:
@@ -311,10 +351,10 @@ def main(argv=None) -> int:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
     except ComputeError as error:
-        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
-        where = _where(args, error)
-        if where:
-            print(f"  the node is defined at {where}", file=sys.stderr)
+        first, *rest = compute_error_lines(error, getattr(args, "loaded_rig", None))
+        print(f"rigraph {args.verb}: {first}", file=sys.stderr)
+        for line in rest:
+            print(line, file=sys.stderr)
         return 1
     except (GraphError, RigError) as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)

@@ -71,7 +71,7 @@ def test_a_failed_run_leaves_no_output(tmp_path, capsys):
     out = tmp_path / "never.####.obj"
     assert main(["run", str(rig), "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    assert "boom.out: RuntimeError: Eeek!" in err
+    assert "rigraph run: boom.out at frame 1: RuntimeError: Eeek!" in err
     assert f"the node is defined at {rig}:5: nodes.boom" in err
     assert list(tmp_path.iterdir()) == [rig]
 
