@@ -215,26 +215,22 @@ def bench_synthetic(repeats=30):
 
 
 def bench_cesium_man():
-    from nodes.io import gltf
-    from nodes.kinematics import GltfAnimation, GltfMesh, Skin
-    from rigraph.node import Context, Inputs
+    import rigraph
 
     path = MODELS / "CesiumMan" / "glTF-Binary" / "CesiumMan.glb"
     if not path.is_file():
         print(f"CesiumMan not found at {path}; skipped")
         return
-    gltf._cache.clear()
+    text = (f"rigraph: 1\nname: cesium\nnodes:\n  body: {{type: gltf_mesh, params: {{path: '{path}'}}}}\n"
+            f"  walk: {{type: gltf_animation, params: {{path: '{path}'}}}}\n"
+            f"  skin: {{type: skin, inputs: {{mesh: body.mesh, binding: body.binding, pose: walk.pose}}, "
+            f"params: {{method: dual_quaternion}}}}\noutputs: {{mesh: skin.out}}\n")
     start = time.perf_counter()
-    mesh = GltfMesh("body").compute(Inputs(path=str(path), name="", skin=0, context=Context(0)))
-    clip = gltf.load_gltf(path).clip(0)
-    frames = np.arange(int(np.floor(clip.start * 24)), int(np.ceil(clip.end * 24)) + 1)
-    for frame in frames:
-        context = Context(float(frame), 24.0)
-        pose = GltfAnimation("anim").compute(Inputs(path=str(path), clip=0, offset=0.0, context=context))["pose"]
-        Skin("skin").compute(Inputs(mesh=mesh["mesh"], binding=mesh["binding"], pose=pose, method="dual_quaternion",
-                                    parallel=False, enabled=True, envelope=1.0, context=context))
+    rig = rigraph.loads(text, persistent=False)
+    for frame in range(0, 48):
+        rig.evaluate(frame)
     elapsed = time.perf_counter() - start
-    print(f"CesiumMan: load and {len(frames)} frames at 24 fps (DQS) in {elapsed * 1e3:.0f} ms")
+    print(f"CesiumMan: load and 48 frames at 24 fps (DQS) in {elapsed * 1e3:.0f} ms")
 
 
 if __name__ == "__main__":

@@ -12,8 +12,8 @@ The wrap's bind (closest faces, barycentrics, offsets) depends only on the refer
 curve. ``curve_wrap_bind`` computes it as a value the engine caches once (it is not
 time-dependent), and ``curve_wrap`` with its ``binding`` connected only rebuilds per frame. When
 ``curve_wrap`` is given ``curve`` and ``reference`` instead, it binds them itself and keeps the
-result in a small module-level cache keyed by the identity of those (immutable) values, so it
-too binds once while the engine hands it the same reference values frame after frame.
+binding in the engine's cache (``i.memo``, keyed by the hashes of those inputs), so it too binds
+once.
 """
 from __future__ import annotations
 
@@ -30,7 +30,6 @@ from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh
 
-from ._memo import IdentityMemo
 from .algo import curve as curves
 from .algo.surface_path import surface_path
 from .algo.wrap import WrapBinding, apply_wrap, bind_wrap
@@ -269,16 +268,6 @@ class CurveWrapBind(Node):
                                      i.blend_radius, i.curve.degree)}
 
 
-#: Bindings of curve_wrap used without curve_wrap_bind, per (reference, curve) arrays.
-_BINDINGS = IdentityMemo(32)
-
-
-def _cached_wrap_binding(curve: Curve, reference: Mesh, blend_radius: float) -> WrapBinding:
-    return _BINDINGS.get((reference.points, reference.faces, curve.points), (curve.degree, float(blend_radius)),
-                         lambda: bind_wrap(reference.points, reference.faces, curve.points, blend_radius,
-                                           curve.degree))
-
-
 @register_node("curve_wrap", version=1)
 class CurveWrap(Node):
     """A curve bound to a reference mesh, rebuilt on the deformed mesh every frame (for curves on,
@@ -298,7 +287,9 @@ class CurveWrap(Node):
             if i.curve is None or i.reference is None:
                 raise ValueError("connect `binding` (from curve_wrap_bind), or both `curve` and `reference`")
             _check_wrap_inputs(i.curve, i.reference)
-            binding = _cached_wrap_binding(i.curve, i.reference, i.blend_radius)
+            binding = i.memo("wrap_binding", lambda: bind_wrap(i.reference.points, i.reference.faces, i.curve.points,
+                                                               i.blend_radius, i.curve.degree),
+                             "curve", "reference", "blend_radius")
         if i.mesh.vertex_count != binding.vertex_count:
             raise ValueError(
                 f"mesh: {i.mesh.name!r} has {i.mesh.vertex_count} vertices but the curve was bound to a mesh of "

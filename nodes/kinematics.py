@@ -1,16 +1,14 @@
 """Kinematic nodes: characters from glTF, USD and OBJ files, poses, and skinning.
 
-Loading is bind-time work: the mesh nodes are not time-dependent, and files are parsed once per
-(resolved path, modification time) in module-level caches (:mod:`nodes.io.gltf`,
-:mod:`nodes.io.usd`), so the animation nodes only sample their clip each frame.
+Loading is bind-time work: the mesh nodes are not time-dependent, and a file is parsed once per
+content (an entry of the engine's cache keyed by the file's bytes, see :func:`_gltf` and
+:func:`_usd`), so the animation nodes only sample their clip each frame.
 Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``).
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Literal
-
-import weakref
 
 import numpy as np
 
@@ -31,6 +29,16 @@ from .values import Binding, Pose, Skeleton
 Method = Literal["linear", "dual_quaternion"]
 
 
+def _gltf(i):
+    """The parsed glTF file of a node's ``path`` input, once per file content."""
+    return i.memo("gltf_document", lambda: load_gltf(i.path), "path", persist=False, shared=True)
+
+
+def _usd(i):
+    """The opened UsdSkel stage of a node's ``path`` input, once per file content."""
+    return i.memo("usd_document", lambda: load_usd_skel(i.path), "path", persist=False, shared=True)
+
+
 @register_node("gltf_mesh", version=1)
 class GltfMesh(Node):
     """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
@@ -43,7 +51,7 @@ class GltfMesh(Node):
     skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
 
     def compute(self, i):
-        document = load_gltf(i.path)
+        document = _gltf(i)
         index = document.find_mesh(i.name)
         return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
                 "skeleton": document.skeleton()}
@@ -61,7 +69,7 @@ class GltfAnimation(Node):
     pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
 
     def compute(self, i):
-        document = load_gltf(i.path)
+        document = _gltf(i)
         return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
 
 
@@ -77,7 +85,7 @@ class UsdMesh(Node):
     method = Out(Method, doc="The mesh's skel:skinningMethod, connectable to skin.method.")
 
     def compute(self, i):
-        document = load_usd_skel(i.path)
+        document = _usd(i)
         mesh, binding, method = document.mesh_and_binding(i.name)
         return {"mesh": mesh, "binding": binding, "method": method,
                 "skeleton": document.skeleton(document.skeleton_path(i.name))}
@@ -95,7 +103,7 @@ class UsdAnimation(Node):
     pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
 
     def compute(self, i):
-        document = load_usd_skel(i.path)
+        document = _usd(i)
         return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
 
 
@@ -111,7 +119,7 @@ class MeshFile(Node):
         if suffix == ".obj":
             return {"mesh": read_obj(i.path)}
         if suffix in (".glb", ".gltf"):
-            document = load_gltf(i.path)
+            document = _gltf(i)
             index = document.find_mesh(None)
             mesh = document.mesh(index)
             nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == index]
@@ -223,19 +231,6 @@ class PoseNode(Node):
         return problems
 
 
-#: Bind-time work of the skin node: each Binding's influences in compact types (uint8/uint16
-#: indices), computed once per Binding value (a pure function of an immutable
-#: value, so a memo rather than node state) and dropped with it.
-_compact_influences: "weakref.WeakKeyDictionary[Binding, tuple]" = weakref.WeakKeyDictionary()
-
-
-def _compact(binding: Binding) -> tuple:
-    compact = _compact_influences.get(binding)
-    if compact is None:
-        compact = _compact_influences[binding] = compact_influences(binding.indices, binding.weights)
-    return compact
-
-
 #: From this many vertices the skin node uses numba's threads when ``parallel`` is on.
 PARALLEL_VERTICES = 20_000
 
@@ -269,7 +264,10 @@ class Skin(Deformer):
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
-            points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
+            # The binding's influences in compact types (uint8/uint16 indices): bind-time work.
+            compact = i.memo("compact_influences", lambda: compact_influences(binding.indices, binding.weights),
+                             "binding")
+            points = skin(mesh.points, matrices, *compact, parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(frozen(points))}

@@ -296,8 +296,6 @@ class PoseSpaceOffset(Node):
     out = Out(Curve, doc="The offset curve (same degree and control point count).")
     driver_vector = Out(list[float], doc="The driver values this frame (copy them into an example's pose).")
 
-    _memo = None  # (examples object, kernel, radius, bound weights): the bind, reused while unchanged
-
     @classmethod
     def check(cls, values):
         problems = []
@@ -318,15 +316,13 @@ class PoseSpaceOffset(Node):
         return problems
 
     def _bound(self, i):
-        memo = self._memo
-        if memo is not None and memo[0] is i.examples and memo[1] == i.kernel and memo[2] == i.radius:
-            return memo[3]
-        try:
-            rbf = _bind_examples(i.examples, i.kernel, i.radius)
-        except RBFError as error:
-            raise ValueError(f"pose_space_offset {self.name!r}: {error}") from None
-        self._memo = (i.examples, i.kernel, i.radius, rbf)
-        return rbf
+        """The RBF solve of the examples: bind-time work, kept in the engine's cache."""
+        def solve():
+            try:
+                return _bind_examples(i.examples, i.kernel, i.radius)
+            except RBFError as error:
+                raise ValueError(f"pose_space_offset {self.name!r}: {error}") from None
+        return i.memo("rbf", solve, "examples", "kernel", "radius")
 
     def _drivers(self, i) -> np.ndarray:
         if not i.drivers:

@@ -2,10 +2,9 @@
 
 ``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
 when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
-alone (the geodesic solver: adjacency, normals, k-d tree) is kept in a small module-level cache
-keyed by the identity of the mesh's read-only ``points`` and ``faces`` arrays (held by weak
-references, so a cached solver never outlives its mesh or answers for another one that reused the
-address): changing ``falloff_distance`` re-binds without rebuilding it.
+alone (the geodesic solver: adjacency, normals, k-d tree) is an entry of the engine's cache keyed
+by the reference mesh's hash (``i.memo``): changing ``falloff_distance`` re-binds without
+rebuilding it, and every bind of the same mesh content shares it.
 """
 from __future__ import annotations
 
@@ -19,21 +18,10 @@ from rigraph.values import Mesh, frozen
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor
-from nodes._memo import IdentityMemo
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.values import Curve
 
 import numpy as np
-
-#: Reference meshes whose geodesic solver is kept (most recently used last).
-SOLVER_CACHE_SIZE = 8
-_solvers = IdentityMemo(SOLVER_CACHE_SIZE)
-
-
-def cached_solver(mesh: Mesh) -> GeodesicSolver:
-    """The :class:`GeodesicSolver` of ``mesh``, built once per (points, faces) array pair."""
-    return _solvers.get((mesh.points, mesh.faces), (), lambda: GeodesicSolver(mesh.points, mesh.faces))
-
 
 @register_node("resculptor_bind", version=1)
 class ResculptorBind(Node):
@@ -63,7 +51,9 @@ class ResculptorBind(Node):
 
     def compute(self, i):
         mesh = i.reference
-        solver = cached_solver(mesh) if i.distance_metric == "geodesic" else None
+        solver = None
+        if i.distance_metric == "geodesic":  # mesh-only data, shared by every bind of this mesh
+            solver = i.memo("geodesic_solver", lambda: GeodesicSolver(mesh.points, mesh.faces), "reference")
         try:
             binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance,
                                       i.falloff_curvature, i.distance_metric, i.volume_distance,

@@ -591,13 +591,14 @@ class Graph:
 
     # -- bind-time entries of nodes (Inputs.memo)
 
-    def _memo(self, entry: _Entry, context: Context, name: str, build, plugs, persist: bool):
+    def _memo(self, entry: _Entry, context: Context, name: str, build, plugs, persist: bool, shared: bool = False):
         plugs = plugs or tuple(entry.cls.inputs)
         for plug in plugs:
             if plug not in entry.input_digests:
                 raise GraphError(f"{entry.node.name}: memo {name!r} names unknown input plug {plug!r}")
         varies = any(entry.input_varies[p] for p in plugs)
-        key = (digest(b"memo", entry.type_digest, name.encode(), *(entry.input_digests[p] for p in plugs)),
+        scope = code_digest(entry.cls) if shared else entry.type_digest
+        key = (digest(b"memo", scope, name.encode(), *(entry.input_digests[p] for p in plugs)),
                context.frame if varies else None)
         value = self.cache.get(key)
         if value is MISSING and not varies and persist and self.persistent is not None:

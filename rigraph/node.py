@@ -43,21 +43,23 @@ class Inputs(dict):
         except KeyError:
             raise AttributeError(f"no input plug {name!r}") from None
 
-    def memo(self, name: str, build, *plugs: str, persist: bool = True):
+    def memo(self, name: str, build, *plugs: str, persist: bool = True, shared: bool = False):
         """Bind-time data derived from some inputs, computed once and kept in the engine's cache.
 
         ``build()`` makes the value; ``plugs`` name the inputs it depends on (default: all), and
         their hashes key it, so it is rebuilt exactly when their content changes (never by
         identity). Use it for what several computes of a node share and that is not an output
         of its own: a solver's mesh data, a file's parsed document. ``persist`` lets the
-        persistent cache keep it between processes (needs a picklable value). Outside an engine
-        (a node called directly) it just builds.
+        persistent cache keep it between processes (needs a picklable value). ``shared`` lets
+        every node type of the same package share the entry (a file parsed once for the mesh
+        node and the animation node); ``name`` must then say what it is across the package
+        (``"gltf_document"``). Outside an engine (a node called directly) it just builds.
         """
         engine = getattr(self, "_engine", None)
         if engine is None:
             return build()
         graph, entry, context = engine
-        return graph._memo(entry, context, name, build, plugs, persist)
+        return graph._memo(entry, context, name, build, plugs, persist, shared)
 
 
 class Node:

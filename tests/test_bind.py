@@ -120,24 +120,35 @@ def test_no_vertex_inside_the_falloff_gives_an_empty_active_set():
 # The resculptor_bind node
 
 
-def test_bind_node_outputs_and_reuses_the_mesh_solver():
+def test_bind_node_outputs_and_reuses_the_mesh_solver(monkeypatch):
+    from rigraph import Graph
     from rigraph.values import Mesh
     from nodes import resculpt_nodes
-    from nodes.resculpt_nodes import ResculptorBind
-    from tests.helpers import run_node
 
+    built = []
+    original = resculpt_nodes.GeodesicSolver
+
+    def counting(*args):
+        built.append(1)
+        return original(*args)
+
+    monkeypatch.setattr(resculpt_nodes, "GeodesicSolver", counting)
     points, faces = sphere(3000)
-    mesh = Mesh(points, faces, name="ball")
-    curve = Curve([[1, 0, 0], [0.9, 0.4, 0.1], [0.6, 0.8, 0.0], [0.3, 0.95, -0.1]], 3)
-    out = run_node(ResculptorBind, reference=mesh, curve=curve, falloff_distance=0.4)
-    solver = resculpt_nodes.cached_solver(mesh)
-    again = run_node(ResculptorBind, reference=mesh, curve=curve, falloff_distance=0.6)
-    assert resculpt_nodes.cached_solver(mesh) is solver
-    assert out["weights"] is out["binding"].weights and not out["weights"].flags.writeable
-    assert again["binding"].active_count > 0 and np.count_nonzero(again["weights"]) > np.count_nonzero(out["weights"])
-    # a different mesh with the same shape gets its own solver
-    other = Mesh(points * 2.0, faces, name="big")
-    assert resculpt_nodes.cached_solver(other) is not solver
+    graph = Graph()
+    graph.add_node("bind", "resculptor_bind", {"falloff_distance": 0.4})
+    graph.set("bind.reference", Mesh(points, faces, name="ball"))
+    graph.set("bind.curve", Curve([[1, 0, 0], [0.9, 0.4, 0.1], [0.6, 0.8, 0.0], [0.3, 0.95, -0.1]], 3))
+    binding, weights = graph.pull_many(["bind.binding", "bind.weights"])
+    assert weights is binding.weights and not weights.flags.writeable and len(built) == 1
+    graph.set("bind.falloff_distance", 0.6)  # a bind param: re-bind, same mesh data
+    wider = graph.pull("bind.weights")
+    assert len(built) == 1 and np.count_nonzero(wider) > np.count_nonzero(weights)
+    graph.set("bind.reference", Mesh(points * 2.0, faces, name="big"))  # other content: its own solver
+    graph.pull("bind.weights")
+    assert len(built) == 2
+    graph.set("bind.reference", Mesh(points.copy(), faces.copy(), name="ball"))  # equal content, new arrays
+    graph.pull("bind.weights")
+    assert len(built) == 2
 
 
 def test_bind_node_warns_when_nothing_is_in_reach():

@@ -13,6 +13,7 @@ from nodes.algo.surface_path import surface_path
 from nodes.curves import CurveNode, CurveOnMesh, CurveWrap, CurveWrapBind
 from nodes.values import Curve
 from rigraph.values import Mesh
+import tests.engine_nodes  # noqa: F401  (test_clock)
 from tests.helpers import run_node
 from tests.test_wrap import sheet, tube
 
@@ -141,15 +142,25 @@ def test_curve_wrap_split_and_convenience_agree(blend_radius):
 
 
 def test_curve_wrap_binds_once_per_reference(monkeypatch):
+    from rigraph import Animated, Graph
+
     mesh, curve, moved, _ = _wrap_setup()
     calls = []
     original = curve_nodes.bind_wrap
     monkeypatch.setattr(curve_nodes, "bind_wrap", lambda *a, **k: calls.append(1) or original(*a, **k))
+    graph = Graph()
+    graph.add_node("lift", "test_lift", {"amount": Animated([[0, 0.0], [10, 1.0]])})  # a moving mesh
+    graph.set("lift.mesh", moved)
+    graph.add_node("wrap", "curve_wrap")
+    graph.set("wrap.curve", curve)
+    graph.set("wrap.reference", mesh)
+    graph.connect("lift.out", "wrap.mesh")
     for frame in range(3):
-        run_node(CurveWrap, frame=frame, curve=curve, reference=mesh, mesh=moved)
-    assert len(calls) == 1
-    # A different reference curve (a new value) binds again.
-    run_node(CurveWrap, curve=curve.with_points(curve.points + 0.01), reference=mesh, mesh=moved)
+        graph.pull("wrap.out", frame)
+    assert graph.compute_counts()["wrap"] == 3 and len(calls) == 1
+    # A different reference curve (another content) binds again.
+    graph.set("wrap.curve", curve.with_points(curve.points + 0.01))
+    graph.pull("wrap.out")
     assert len(calls) == 2
 
 

@@ -1,7 +1,7 @@
 """glTF 2.0 reading (``.glb``, and ``.gltf`` with external or data-URI buffers) with pygltflib.
 
-:func:`load_gltf` parses a file once per (resolved path, modification time) and returns a
-:class:`GltfFile`, which reads on demand (and keeps) meshes, skin bindings and clips:
+:func:`load_gltf` parses a file and returns a :class:`GltfFile`, which reads on demand (and
+keeps) meshes, skin bindings and clips:
 
 - Nodes are reordered parents first (:attr:`GltfFile.node_names` etc. use that order); a
   :class:`~nodes.values.Pose` of the file holds the world matrices of all its nodes.
@@ -41,19 +41,10 @@ _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5
 _WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORMALIZERS = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
 
-_cache: dict = {}
-
-
 def load_gltf(path) -> "GltfFile":
-    """The parsed file at ``path``, cached by path and modification time (one ``stat`` per call,
-    so per-frame nodes can call this cheaply)."""
-    key, resolved = file_key(path, GltfError, "glTF")
-    loaded = _cache.get(key)
-    if loaded is None:
-        for stale in [k for k in _cache if k[0] == key[0]]:
-            del _cache[stale]
-        loaded = _cache[key] = GltfFile(resolved)
-    return loaded
+    """The parsed file at ``path`` (nodes keep it in the engine's cache, per file content)."""
+    _, resolved = file_key(path, GltfError, "glTF")
+    return GltfFile(resolved)
 
 
 def file_key(path, error, kind) -> tuple:

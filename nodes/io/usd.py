@@ -202,17 +202,10 @@ class UsdSkelFile:
         return Pose(self.joint_names(skel_path), self._skel_world(skel_path, time) @ skel)
 
 
-_cache: dict = {}
-
-
 def load_usd_skel(path) -> UsdSkelFile:
-    """The opened stage at ``path``, cached by path and modification time."""
-    key, resolved = file_key(path, UsdError, "USD")
-    if key not in _cache:
-        for stale in [k for k in _cache if k[0] == key[0]]:
-            del _cache[stale]
-        _cache[key] = UsdSkelFile(resolved)
-    return _cache[key]
+    """The opened stage at ``path`` (nodes keep it in the engine's cache, per file content)."""
+    _, resolved = file_key(path, UsdError, "USD")
+    return UsdSkelFile(resolved)
 
 
 def _triangulate(counts, corners, point_count, where) -> np.ndarray:
