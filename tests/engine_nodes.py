@@ -98,3 +98,17 @@ class TestFile(Node):
     def compute(self, i):
         with open(i.path) as stream:
             return {"out": float(stream.read().split()[0])}
+
+
+@register_node("test_slow_square")
+class TestSlowSquare(Node):
+    """x squared, slowly (long enough for the persistent cache to keep it)."""
+
+    x = In(float, default=0.0, doc="The number.")
+    out = Out(float, doc="x * x.")
+
+    def compute(self, i):
+        import time
+
+        time.sleep(0.05)
+        return {"out": i.x * i.x}

@@ -1,0 +1,457 @@
+"""The engine's hashes and cache: eviction, checkpointed states, threads, the persistent cache."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import rigraph
+import tests.engine_nodes  # noqa: F401  (registers the test node types)
+from rigraph import Animated, Graph, GraphError, Mesh
+from rigraph.cache import DiskCache, MemoryCache
+from rigraph.graph import CHECKPOINT_EVERY
+from rigraph.node import Node
+from rigraph.plugs import In, Out
+from rigraph.registry import register_node
+
+from .helpers import ROOT
+
+NAMES = [f"n{k}" for k in range(6)]
+
+
+def build(edits, cache_bytes=None):
+    """A graph of a clock, a stateful sum and six adders, with ``edits`` replayed."""
+    graph = Graph(cache_bytes=cache_bytes)
+    graph.add_node("clock", "test_clock")
+    graph.add_node("sum", "test_accumulate", {"start_frame": 2.0})
+    graph.connect("clock.out", "sum.x")
+    for name in NAMES:
+        graph.add_node(name, "test_add")
+    for edit in edits:
+        apply_edit(graph, edit)
+    return graph
+
+
+def apply_edit(graph, edit):
+    kind, target, plug, source, number = edit
+    target_name = NAMES[target]
+    if kind == "set":
+        if graph.source(f"{target_name}.{plug}") is None:
+            graph.set(f"{target_name}.{plug}", float(number))
+    elif kind == "key":
+        if graph.source(f"{target_name}.{plug}") is None:
+            graph.set(f"{target_name}.{plug}", Animated([[1, 0.0], [9, float(number)]], "smooth"))
+    elif kind == "connect":
+        sources = ["clock", "sum"] + NAMES[:target]  # sources come first: no cycles
+        graph.connect(f"{sources[source % len(sources)]}.out", f"{target_name}.{plug}")
+    elif kind == "disconnect" and graph.source(f"{target_name}.{plug}") is not None:
+        graph.disconnect(f"{target_name}.{plug}")
+
+
+edits = st.tuples(st.sampled_from(["set", "key", "connect", "disconnect"]), st.integers(0, 5),
+                  st.sampled_from(["a", "b"]), st.integers(0, 7), st.integers(-4, 4))
+steps = st.lists(st.one_of(edits.map(lambda e: ("edit", e)),
+                           st.tuples(st.just("pull"), st.integers(-2, 30), st.lists(st.integers(0, 7), min_size=1,
+                                                                                    max_size=8))),
+                 min_size=1, max_size=30)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(steps, st.sampled_from([200, 600, None]))
+def test_any_edits_and_frames_with_a_tiny_cache_equal_a_fresh_graph(history, cache_bytes):
+    """Random edits, frames in random order, a stateful node, pull_many of many outputs and a
+    cache too small to hold a frame: every pull is bitwise what a fresh graph gives."""
+    graph = build([], cache_bytes)
+    done = []
+    plugs = ["clock.out", "sum.out"] + [f"{name}.out" for name in NAMES]
+    for step in history:
+        if step[0] == "edit":
+            apply_edit(graph, step[1])
+            done.append(step[1])
+            continue
+        _, frame, which = step
+        wanted = [plugs[k] for k in which]
+        assert graph.pull_many(wanted, frame) == build(done).pull_many(wanted, frame)
+
+
+def test_an_evicted_value_is_recomputed_and_never_read_back():
+    graph = Graph(cache_bytes=1)  # nothing fits: every pull computes what it needs, once
+    graph.add_node("clock", "test_clock")
+    graph.add_node("a", "test_add", {"b": 1.0})
+    graph.connect("clock.out", "a.a")
+    graph.add_node("b", "test_add")
+    graph.connect("a.out", "b.a")
+    graph.connect("a.out", "b.b")  # a read twice in one pull: computed once
+    assert graph.pull_many(["b.out", "a.out"], 5) == [12.0, 6.0]
+    assert graph.compute_counts()["a"] == 1 and len(graph.cache) == 0
+
+
+def test_the_layered_rig_with_curve_outputs_runs_from_the_command_line(tmp_path):
+    """The repro of a crash: a stateful node re-simulating pushed the pulled frame out of a
+    per-frame cache before it was read back."""
+    text = (ROOT / "rigs" / "layered.yaml").read_text()
+    text = text.replace("outputs: {mesh: body.out}",
+                        "outputs: {kin: jiggle.kinematic_curve, res: jiggle.resculpted_curve, mesh: body.out}")
+    rig_path = ROOT / "rigs" / "layered_curves_test.yaml"  # beside the original: relative paths hold
+    rig_path.write_text(text)
+    try:
+        result = subprocess.run([sys.executable, "-m", "rigraph", "run", str(rig_path), "--frames", "40-41",
+                                 "--out", str(tmp_path / "y.####.obj")], capture_output=True, text=True)
+    finally:
+        rig_path.unlink()
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["y.0040.obj", "y.0041.obj"]
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpointed states
+
+
+def test_checkpoints_bound_the_steps_of_any_jump():
+    graph = Graph()
+    graph.add_node("clock", "test_clock")
+    graph.add_node("sum", "test_accumulate", {"start_frame": 1.0})
+    graph.connect("clock.out", "sum.x")
+    assert graph.pull("sum.out", 3000) == sum(range(1, 3001))
+    for frame in (2990, 3001, 1500, 17, 2999):
+        before = graph.compute_counts()["sum"]
+        assert graph.pull("sum.out", frame) == sum(range(1, frame + 1))
+        assert graph.compute_counts()["sum"] - before <= CHECKPOINT_EVERY
+    kept = graph._entries["sum"].states.checkpoints
+    assert len(kept) <= 3000 // CHECKPOINT_EVERY + 1
+
+
+def test_states_start_afresh_after_an_upstream_edit_and_come_back_with_the_value():
+    graph = Graph()
+    graph.add_node("clock", "test_clock")
+    graph.add_node("scale", "test_add", {"b": 0.0})
+    graph.connect("clock.out", "scale.a")
+    graph.add_node("sum", "test_accumulate")
+    graph.connect("scale.out", "sum.x")
+    first = graph.pull("sum.out", 50)
+    graph.set("scale.b", 1.0)
+    assert graph.pull("sum.out", 50) == first + 50
+    graph.set("scale.b", 0.0)
+    assert graph.pull("sum.out", 50) == first
+
+
+# ----------------------------------------------------------------------------------------------
+# Hashes
+
+
+def test_hashes_follow_content_not_identity():
+    graph = Graph()
+    graph.add_node("lift", "test_lift", {"amount": 1.0})
+    points = np.zeros((4, 3))
+    graph.set("lift.mesh", Mesh(points, [[0, 1, 2], [1, 2, 3]]))
+    first = graph.output_hash("lift.out")
+    graph.set("lift.mesh", Mesh(points.copy(), [[0, 1, 2], [1, 2, 3]]))
+    assert graph.output_hash("lift.out") == first  # equal content, new arrays
+    points[0, 0] = 1.0  # the caller writes its own array: the mesh set before does not change
+    assert graph.output_hash("lift.out") == first
+    assert np.all(graph.pull("lift.out").points[:, 2] == 1.0) and graph.pull("lift.out").points[0, 0] == 0.0
+    graph.set("lift.mesh", Mesh(points, [[0, 1, 2], [1, 2, 3]]))
+    assert graph.output_hash("lift.out") != first
+
+
+def test_a_disabled_deformer_shares_its_input_hash_and_is_not_computed():
+    graph = Graph()
+    graph.add_node("grid", "test_grid")
+    graph.add_node("lift", "test_lift", {"amount": 1.0, "enabled": False})
+    graph.connect("grid.mesh", "lift.mesh")
+    assert graph.output_hash("lift.out") == graph.output_hash("grid.mesh")
+    assert graph.pull("lift.out") is graph.pull("grid.mesh")
+    graph.set("lift.envelope", Animated([[1, 0.0], [3, 1.0]]))
+    graph.set("lift.enabled", True)
+    assert graph.pull("lift.out", 1) is graph.pull("grid.mesh", 1)
+    assert graph.pull("lift.out", 3).points[0, 2] == 1.0
+    assert graph.compute_counts()["lift"] == 1
+
+
+def test_outputs_that_do_not_depend_on_an_input_keep_their_hash():
+    @register_node("test_two_outputs")
+    class TwoOutputs(Node):
+        """Doubles a and b separately."""
+
+        a = In(float, default=0.0, doc="First.")
+        b = In(float, default=0.0, doc="Second.")
+        twice_a = Out(float, doc="2a.", depends_on=("a",))
+        twice_b = Out(float, doc="2b.", depends_on=("b",))
+
+        def compute(self, i):
+            return {"twice_a": 2 * i.a, "twice_b": 2 * i.b}
+
+    graph = Graph()
+    graph.add_node("two", "test_two_outputs")
+    graph.add_node("after", "test_add")
+    graph.connect("two.twice_a", "after.a")
+    graph.pull("after.out")
+    before = graph.output_hash("two.twice_a")
+    graph.set("two.b", 5.0)
+    assert graph.output_hash("two.twice_a") == before
+    assert graph.pull("after.out") == 0.0 and graph.compute_counts()["after"] == 1
+    assert graph.pull("two.twice_b") == 10.0
+
+
+def test_a_node_types_version_is_part_of_its_hash():
+    graph = Graph()
+    graph.add_node("add", "test_add", {"a": 1.0})
+    before = graph.output_hash("add.out")
+    cls = type(graph.node("add"))
+    try:
+        cls.version += 1
+        bumped = Graph()
+        bumped.add_node("add", "test_add", {"a": 1.0})
+        assert bumped.output_hash("add.out") != before
+    finally:
+        cls.version -= 1
+
+
+def test_a_file_plug_hashes_the_files_bytes(tmp_path):
+    path = tmp_path / "number.txt"
+    path.write_text("2.5")
+    graph = Graph()
+    graph.add_node("read", "test_file", {"path": str(path)})
+    assert graph.pull("read.out") == 2.5
+    path.write_text("7.25")
+    assert graph.pull("read.out") == 7.25
+    path.write_text("2.5")
+    assert graph.pull("read.out") == 2.5 and graph.compute_counts()["read"] == 2  # 2.5 was still cached
+
+
+def test_two_node_types_of_one_name_from_different_modules_are_refused():
+    class Imposter(Node):
+        """Another test_add."""
+
+        out = Out(float, doc="Nothing.")
+
+    Imposter.__module__ = "someone_elses_plugin"
+    with pytest.raises(ValueError, match=r"test_add.*already registered by tests\.engine_nodes\.TestAdd.*someone_elses_plugin"):
+        register_node("test_add")(Imposter)
+
+
+# ----------------------------------------------------------------------------------------------
+# Threads
+
+
+def test_threads_evaluating_while_another_edits_agree_with_a_fresh_graph():
+    def make():
+        graph = Graph()
+        graph.add_node("grid", "test_grid", {"size": 30})
+        graph.add_node("clock", "test_clock")
+        graph.add_node("lift", "test_lift")
+        graph.connect("grid.mesh", "lift.mesh")
+        graph.connect("clock.out", "lift.amount")
+        graph.add_node("scale", "test_scale", {"factor": 2.0})
+        graph.connect("lift.out", "scale.mesh")
+        graph.add_node("sum", "test_accumulate")
+        graph.connect("clock.out", "sum.x")
+        return graph
+
+    graph = make()
+    errors = []
+    stop = threading.Event()
+
+    def evaluate(seed):
+        rng = np.random.default_rng(seed)
+        try:
+            while not stop.is_set():
+                frame = int(rng.integers(1, 60))
+                mesh, total = graph.pull_many(["scale.out", "sum.out"], frame)
+                factor = mesh.points[1, 0]  # grid x of vertex 1 is 1: this is the factor of this pull
+                if factor not in (2.0, 3.0) or not np.all(mesh.points[:, 2] == factor * frame):
+                    errors.append(f"half an edit seen at frame {frame}: factor {factor}")
+                if total != frame * (frame + 1) / 2:
+                    errors.append(f"sum at {frame} is {total}")
+        except Exception as error:  # noqa: BLE001 - any failure is the test's news
+            errors.append(repr(error))
+
+    def edit():
+        try:
+            for k in range(201):  # ends where it started: factor 2
+                with graph.batch():
+                    graph.set("scale.factor", 3.0 if k % 2 else 2.0)
+                    graph.set("lift.enabled", True)
+        except Exception as error:  # noqa: BLE001
+            errors.append(repr(error))
+
+    workers = [threading.Thread(target=evaluate, args=(seed,)) for seed in range(4)]
+    for worker in workers:
+        worker.start()
+    editor = threading.Thread(target=edit)
+    editor.start()
+    editor.join()
+    stop.set()
+    for worker in workers:
+        worker.join()
+    assert not errors, errors[:5]
+    fresh = make()
+    for frame in (1, 17, 59):
+        ours, theirs = graph.pull_many(["scale.out", "sum.out"], frame), fresh.pull_many(["scale.out", "sum.out"], frame)
+        assert np.array_equal(ours[0].points, theirs[0].points) and ours[1] == theirs[1]
+
+
+def test_a_compute_cannot_edit_its_own_graph():
+    graph = Graph()
+
+    @register_node("test_meddler")
+    class Meddler(Node):
+        """Edits the graph it runs in."""
+
+        out = Out(float, doc="Nothing.")
+
+        def compute(self, i):
+            graph.set("other.a", 1.0)
+            return {"out": 0.0}
+
+    graph.add_node("other", "test_add")
+    graph.add_node("meddler", "test_meddler")
+    with pytest.raises(rigraph.ComputeError, match="cannot be edited from inside one of its own computes"):
+        graph.pull("meddler.out")
+
+
+# ----------------------------------------------------------------------------------------------
+# Memory cache and persistent cache
+
+
+def test_memory_cache_keeps_within_its_budget_least_recently_used_first():
+    cache = MemoryCache(1000)
+    for k in range(5):
+        cache.put(k, np.zeros(10), nbytes=300)
+    assert len(cache) == 3 and cache.nbytes <= 1000 and 0 not in cache and 4 in cache
+    cache.get(2)  # recently used: stays
+    cache.put(5, np.zeros(10), nbytes=300)
+    assert 2 in cache and 3 not in cache
+
+
+SCRIPT = textwrap.dedent("""\
+    import json, sys
+    sys.path.insert(0, {root!r})
+    from rigraph import Graph
+    from tests.engine_nodes import TestAdd, TestClock, TestSlowSquare
+    graph = Graph(persistent=True)  # the folder RIGRAPH_CACHE names
+    graph.add_node("slow", TestSlowSquare, {{"x": float(sys.argv[1])}})
+    graph.add_node("clock", TestClock)
+    graph.add_node("after", TestAdd)
+    graph.connect("slow.out", "after.a")
+    graph.connect("clock.out", "after.b")
+    values = [graph.pull("after.out", frame) for frame in (1, 2)]
+    print(json.dumps({{"values": values, "computed": graph.compute_counts()["slow"],
+                      "read": graph.read_counts()["slow"]}}))
+    """)
+
+
+def slow_graph(folder, x=3.0):
+    from tests.engine_nodes import TestAdd, TestClock, TestSlowSquare
+
+    graph = Graph(persistent=DiskCache(folder))
+    graph.add_node("slow", TestSlowSquare, {"x": x})
+    graph.add_node("clock", TestClock)
+    graph.add_node("after", TestAdd)
+    graph.connect("slow.out", "after.a")
+    graph.connect("clock.out", "after.b")
+    return graph
+
+
+def outcome(graph):
+    values = [graph.pull("after.out", frame) for frame in (1, 2)]
+    return {"values": values, "computed": graph.compute_counts()["slow"], "read": graph.read_counts()["slow"]}
+
+
+def start_process(tmp_path, folder, x=3.0):
+    script = tmp_path / "run.py"
+    script.write_text(SCRIPT.format(root=str(ROOT)))
+    env = dict(os.environ, RIGRAPH_CACHE=str(folder))
+    return subprocess.Popen([sys.executable, str(script), str(x)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+
+
+def finish(process):
+    import json
+
+    out, err = process.communicate()
+    assert process.returncode == 0, err
+    return json.loads(out)
+
+
+def test_a_second_process_reads_bind_time_results_and_an_edit_misses(tmp_path):
+    folder = tmp_path / "cache"
+    assert finish(start_process(tmp_path, folder)) == {"values": [10.0, 11.0], "computed": 1, "read": 0}
+    assert finish(start_process(tmp_path, folder)) == {"values": [10.0, 11.0], "computed": 0, "read": 1}
+    assert outcome(slow_graph(folder, 4.0)) == {"values": [17.0, 18.0], "computed": 1, "read": 0}
+    assert outcome(slow_graph(folder, 3.0)) == {"values": [10.0, 11.0], "computed": 0, "read": 1}
+
+
+def test_a_corrupt_or_truncated_entry_is_ignored_and_rewritten(tmp_path):
+    folder = tmp_path / "cache"
+    outcome(slow_graph(folder))
+    (entry,) = folder.glob("*/*.pkl")
+    data = entry.read_bytes()
+    for broken in (data[: len(data) // 2], data[:-5] + b"xxxxx", b"", b"RIGRAPH-CACHE-1\n" + bytes(40)):
+        entry.write_bytes(broken)
+        assert outcome(slow_graph(folder)) == {"values": [10.0, 11.0], "computed": 1, "read": 0}
+        assert entry.read_bytes() == data  # rewritten
+    assert outcome(slow_graph(folder))["read"] == 1
+
+
+def test_two_processes_filling_one_cache_at_once(tmp_path):
+    folder = tmp_path / "cache"
+    running = [start_process(tmp_path, folder) for _ in range(2)]
+    assert all(finish(process)["values"] == [10.0, 11.0] for process in running)
+    assert len(list(folder.glob("*/*.pkl"))) == 1 and not list(folder.glob("*/.*.tmp"))
+    assert outcome(slow_graph(folder))["read"] == 1
+
+
+def test_a_file_change_misses_the_persistent_cache(tmp_path):
+    from tests.engine_nodes import TestFile
+
+    path = tmp_path / "number.txt"
+    path.write_text("2.5")
+    folder = tmp_path / "cache"
+
+    def graph():
+        made = Graph(persistent=DiskCache(folder))
+        made.add_node("read", TestFile, {"path": str(path)})
+        made.add_node("slow", "test_slow_square")
+        made.connect("read.out", "slow.x")
+        return made
+
+    first = graph()
+    assert first.pull("slow.out") == 6.25
+    again = graph()
+    assert again.pull("slow.out") == 6.25 and again.compute_counts()["slow"] == 0
+    path.write_text("3.0")
+    changed = graph()
+    assert changed.pull("slow.out") == 9.0 and changed.compute_counts()["slow"] == 1
+
+
+def test_disk_cache_prunes_the_least_recently_used_entries(tmp_path):
+    cache = DiskCache(tmp_path, max_bytes=10_000)
+    for k in range(8):
+        assert cache.put(f"{k:032x}", np.zeros(300))
+        os.utime(cache.path(f"{k:032x}"), (1000 + k, 1000 + k))
+    cache.prune()
+    kept = sorted(path.stem for path, _, _ in cache.entries())
+    assert sum(size for _, size, _ in cache.entries()) <= 10_000
+    assert kept == [f"{k:032x}" for k in range(8)][-len(kept):]
+
+
+def test_a_value_that_cannot_be_hashed_by_content_says_what_it_is():
+    from rigraph.hashing import value_digest
+
+    class Opaque:
+        def __reduce__(self):
+            raise TypeError("no")
+
+    with pytest.raises(TypeError, match="Opaque value cannot be hashed by content"):
+        value_digest([1.0, Opaque()])
+    assert value_digest({"b": [1, 2.0], "a": "x"}) == value_digest({"a": "x", "b": [1, 2.0]})
+    assert value_digest(1) != value_digest(1.0) and value_digest([1]) != value_digest((1,))
