@@ -121,25 +121,48 @@ class Rig:
 
     def set(self, target: str, value) -> None:
         """Set a param: ``node.plug``, or ``entry.param`` of a composite entry (which reaches the
-        inner nodes that own it). ``value`` may be keyframes ``{keys: [...], interpolation}``."""
-        plugs, home = self._owners(target)
-        with self.graph.batch():
-            for plug in plugs:
-                declaration = type(self.graph.node(split_plug(plug)[0])).input(split_plug(plug)[1])
-                graph_value = value
-                if is_animation_spec(value):
+        inner nodes that own it). ``value`` may be keyframes ``{keys: [...], interpolation}``.
+
+        The same checks as loading a rig file run first (the plug's type and bounds, keyframes,
+        that a named file exists, the node type's cross-plug checks); on a problem a
+        :class:`~rigraph.errors.GraphError` says what, and nothing changes."""
+        plugs = self._owners(target)
+        prepared = []
+        for plug in plugs:
+            name, plug_name = split_plug(plug)
+            cls = type(self.graph.node(name))
+            declaration = cls.input(plug_name)
+            graph_value = value
+            if is_animation_spec(value):
+                try:
                     graph_value = Animated(value["keys"], value.get("interpolation", "linear"))
-                elif is_file_path(declaration.tp) and isinstance(value, (str, os.PathLike)):
-                    graph_value = str((Path(self._built.base) / value).resolve())
+                except ValueError as error:
+                    raise GraphError(f"{target}: {error}") from None
+            elif is_file_path(declaration.tp) and isinstance(value, (str, os.PathLike)) and str(value):
+                resolved = Path(self._built.base) / os.path.expanduser(os.fspath(value))
+                if not resolved.exists():
+                    raise GraphError(f"{target}: file not found: {os.fspath(value)!r} (resolved to {resolved.resolve()})")
+                graph_value = str(resolved.resolve())
+            if not isinstance(graph_value, Animated):
+                try:
+                    graph_value = declaration.validate(graph_value)
+                except ValueError as error:
+                    raise GraphError(f"{target}: {error}") from None
+                values = {p: d.default for p, d in cls.inputs.items() if d.settable and self.graph.source(f"{name}.{p}") is None}
+                values.update({p: v for p, v in self.graph.set_values(name).items() if not isinstance(v, Animated)})
+                values[plug_name] = graph_value
+                problems = cls.check(values)
+                if problems:
+                    raise GraphError(f"{target}: " + "; ".join(f"{p}: {message}" if p != plug_name else message
+                                                             for p, message in problems))
+            prepared.append((plug, graph_value))
+        with self.graph.batch():
+            for plug, graph_value in prepared:
                 self.graph.set(plug, graph_value)
-        if home is not None:
-            params = self._spec_at(home[0], create=True)
-            params[home[1]] = _plain(value)
 
     def get(self, target: str):
         """The value set on a param (keyframes as an Animated), or its default."""
-        plugs, _ = self._owners(target)
-        return self.graph.value(plugs[0])
+        return self.graph.value(self._owners(target)[0])
 
     @contextmanager
     def batch(self):
@@ -149,22 +172,18 @@ class Rig:
 
     def connect(self, source: str, target: str) -> None:
         """Connect ``source`` (``node.plug`` or ``stack.out``) to input ``target`` of a top-level
-        node or plain stack entry; the rig-file document follows, so ``save`` keeps it."""
-        target_plugs, home = self._owners(target)
-        for plug in target_plugs:
-            self.graph.connect(self.resolve(source), plug)
-        if home is not None:
-            entry = self._spec_at(home[0][:-1])
-            entry.setdefault("inputs", {})[home[1]] = source
-            entry.get("params", {}).pop(home[1], None)
+        node or plain stack entry (``save`` writes it, as it writes every edit of the graph)."""
+        target_plugs = self._owners(target)
+        with self.graph.batch():
+            for plug in target_plugs:
+                self.graph.connect(self.resolve(source), plug)
 
     def disconnect(self, target: str) -> None:
-        target_plugs, home = self._owners(target)
-        for plug in target_plugs:
-            self.graph.disconnect(plug)
-        if home is not None:
-            entry = self._spec_at(home[0][:-1])
-            entry.get("inputs", {}).pop(home[1], None)
+        """Remove the connection into ``target``; it falls back to its default."""
+        target_plugs = self._owners(target)
+        with self.graph.batch():
+            for plug in target_plugs:
+                self.graph.disconnect(plug)
 
     def resolve(self, plug: str) -> str:
         """The graph plug a rig-level name stands for (``stack.out`` -> its last entry's out)."""
@@ -202,11 +221,12 @@ class Rig:
         """Each composite entry and its inner nodes."""
         return copy.deepcopy(self._built.groups)
 
-    def _owners(self, target: str):
+    def _owners(self, target: str) -> list[str]:
+        """The graph plugs a rig-level param name stands for (several for a composite's param
+        that reaches several inner nodes)."""
         aliases = self._built.aliases
         if target in aliases:
-            plugs = aliases[target]
-            return plugs, self._built.homes.get(plugs[0])
+            return aliases[target]
         name, plug = split_plug(target)
         if name in self._built.groups:
             known = [alias.split(".", 1)[1] for alias in aliases if alias.startswith(name + ".")]
@@ -216,75 +236,178 @@ class Rig:
             raise GraphError(unknown_name_message(f"{name} has no param", plug, known))
         home = self._built.homes.get(target)
         if home is not None:
-            entry_param = self._alias_for_home(home)
-            if entry_param is not None:
-                return aliases[entry_param], home
+            for alias, plugs in aliases.items():  # an inner plug of a param with several owners
+                if len(plugs) > 1 and self._built.homes.get(plugs[0]) == home:
+                    return plugs
         self.graph.value(target)  # raises a helpful error for unknown nodes and plugs
-        if home is None:
-            home = self._default_home(name, plug)
-        return [target], home
-
-    def _alias_for_home(self, home):
-        for alias, plugs in self._built.aliases.items():
-            if len(plugs) > 1 and self._built.homes.get(plugs[0]) == home:
-                return alias
-        return None
-
-    def _default_home(self, name, plug):
-        """Where in the rig-file document a node's params live, for a plug not set in the file."""
-        path = self._built.node_paths.get(name)
-        return (tuple(path) + ("params",), plug) if path is not None else None
-
-    def _spec_at(self, path, create: bool = False):
-        node = self._built.spec
-        for part in path:
-            if isinstance(node, dict) and part not in node and create:
-                node[part] = {}
-            node = node[part]
-        return node
+        return [target]
 
     # ------------------------------------------------------------------ files
 
-    def document(self) -> dict:
-        """The rig-file document as it stands after the edits made through this object."""
-        return copy.deepcopy(self._built.spec)
+    def document(self, folder=None) -> dict:
+        """The rig-file document of the graph as it stands: the file as loaded, with every node's
+        set values and connections read back from the graph, however they were edited
+        (``Rig.set``, ``Rig.connect`` or ``rig.graph`` directly). File paths are written
+        relative to ``folder`` (default: the rig file's folder).
+
+        Raises :class:`~rigraph.errors.GraphError` for a graph edit that a rig file cannot
+        hold (a connection into a resculptor's inner node, say), naming it."""
+        return _Document(self, Path(folder) if folder is not None else Path(self._built.base)).build()
 
     def save(self, path) -> None:
         """Write a rig file that loads back to the same graph (file paths re-relativized)."""
         from .formats import atomic_path
 
         path = Path(path)
-        document = self._relocated(path.resolve().parent)
+        document = self.document(path.resolve().parent)
         text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=100)
         with atomic_path(path) as temporary:
             temporary.write_text(text, encoding="utf-8")
-
-    def _relocated(self, folder: Path) -> dict:
-        document = self.document()
-        for plug, (params_path, key) in self._built.homes.items():
-            name, plug_name = split_plug(plug)
-            if name not in self.graph:
-                continue
-            declaration = type(self.graph.node(name)).inputs.get(plug_name)
-            if declaration is None or not is_file_path(declaration.tp):
-                continue
-            try:
-                params = _walk(document, params_path)
-            except (KeyError, IndexError, TypeError):
-                continue
-            if isinstance(params, dict) and isinstance(params.get(key), str):
-                absolute = (Path(self._built.base) / params[key]).resolve()
-                params[key] = os.path.relpath(absolute, folder)
-        return document
 
     def __repr__(self):
         return f"<Rig {self.name!r}: {len(self.graph.node_names)} nodes, outputs {list(self.outputs)}>"
 
 
-def _walk(document, path):
+def _walk(document, path, create: bool = False):
     for part in path:
+        if create and isinstance(document, dict) and part not in document:
+            document[part] = {}
         document = document[part]
     return document
+
+
+class _Document:
+    """Writes a rig's graph back into its rig-file document (see :meth:`Rig.document`)."""
+
+    def __init__(self, rig: Rig, folder: Path):
+        self.rig = rig
+        self.built = rig._built
+        self.graph = rig.graph
+        self.folder = folder
+        self.document = copy.deepcopy(self.built.spec)
+        composites = self.built.groups
+        entry_paths = {name: self.built.node_paths.get(members[0]) for name, members in composites.items() if members}
+        # Inner nodes that stand for the composite entry itself (not one of its methods).
+        self.core = {member for name, members in composites.items() for member in members
+                     if self.built.node_paths.get(member) == entry_paths.get(name)}
+        self.inner = {member for members in composites.values() for member in members}
+        self.names = self._source_names()
+
+    def build(self) -> dict:
+        graph, built = self.graph, self.built
+        written: set[tuple] = set()
+        for name in graph.node_names:
+            if name not in built.node_paths:
+                self._add_node(name)
+                continue
+            for plug, value in graph.set_values(name).items():
+                home = self._home(name, plug)
+                params = _walk(self.document, home[0], create=True)
+                params[home[1]] = self._plain(name, plug, value)
+                written.add((tuple(home[0]), home[1]))
+        for plug, (params_path, key) in built.homes.items():  # set in the file, since unset
+            name, plug_name = split_plug(plug)
+            if (tuple(params_path), key) in written or name not in graph:
+                continue
+            if plug_name not in graph.set_values(name) and graph.source(plug) is None:
+                try:
+                    _walk(self.document, params_path).pop(key, None)
+                except (KeyError, IndexError, TypeError):
+                    pass
+        self._connections()
+        for name in list(self.document.get("nodes") or {}):
+            if name not in graph:
+                del self.document["nodes"][name]
+        return self.document
+
+    def _home(self, name, plug):
+        target = f"{name}.{plug}"
+        home = self.built.homes.get(target)
+        if home is not None:
+            return home
+        if name in self.core:
+            raise GraphError(f"{target} was set on an inner node of a composite entry, which a rig file cannot "
+                             f"hold; set one of the entry's params instead (rigraph nodes lists them)")
+        return tuple(self.built.node_paths[name]) + ("params",), plug
+
+    def _plain(self, name, plug, value):
+        declaration = type(self.graph.node(name)).inputs[plug]
+        if is_file_path(declaration.tp) and isinstance(value, str) and value:
+            return os.path.relpath(value, self.folder)
+        return _plain(value)
+
+    def _source_names(self) -> dict:
+        """Graph output plug -> how a rig file names it (entry.out, stack.out, entry.view...)."""
+        names = {}
+        for alias, plugs in self.built.aliases.items():
+            if len(plugs) == 1 and alias.endswith(".out"):
+                names.setdefault(plugs[0], alias)
+        for entry, views in self.built.views.items():
+            for view, plug in views.items():
+                names.setdefault(plug, f"{entry}.{view}")
+        return names
+
+    def _spelling(self, target, source):
+        spelled = self.built.spelled.get(target)
+        if spelled is not None and self.rig.resolve(spelled) == source:
+            return spelled
+        name = split_plug(source)[0]
+        if source in self.names:
+            return self.names[source]
+        if name in self.inner:
+            raise GraphError(f"{target} is connected from {source}, an inner node of a composite entry, which a "
+                             f"rig file cannot name; connect the entry's output ({name.split('/')[0]}.out) instead")
+        return source
+
+    def _connections(self):
+        graph, built = self.graph, self.built
+        current = set(graph.connections())
+        for source, target in current - built.wired:
+            name = split_plug(target)[0]
+            if name in self.inner:
+                raise GraphError(f"the connection {source} -> {target} goes into an inner node of a composite entry, "
+                                 f"which a rig file cannot hold; edit the rig file instead")
+        for source, target in built.wired - current:
+            name = split_plug(target)[0]
+            if name in self.inner and name in graph:
+                raise GraphError(f"the connection {source} -> {target} inside a composite entry was removed, which a "
+                                 f"rig file cannot hold; edit the rig file instead")
+        for name in graph.node_names:
+            path = built.node_paths.get(name)
+            if path is None or name in self.inner:
+                continue
+            node_spec = _walk(self.document, path)
+            inputs = {}
+            for plug in type(graph.node(name)).inputs:
+                target = f"{name}.{plug}"
+                source = graph.source(target)
+                if source is None or (plug == "mesh" and path[0] == "stacks"):
+                    continue
+                inputs[plug] = self._spelling(target, source)
+            if inputs:
+                node_spec["inputs"] = inputs
+                for plug in inputs:
+                    node_spec.get("params", {}).pop(plug, None)
+            else:
+                node_spec.pop("inputs", None)
+            if not node_spec.get("params"):
+                node_spec.pop("params", None)
+
+    def _add_node(self, name):
+        graph = self.graph
+        if "/" in name:
+            raise GraphError(f"node {name!r} was added to the graph with a '/' in its name, which a rig file's "
+                             f"nodes cannot have")
+        node = graph.node(name)
+        spec = {"type": node.type_name}
+        params = {plug: self._plain(name, plug, value) for plug, value in graph.set_values(name).items()}
+        inputs = {plug: self._spelling(f"{name}.{plug}", graph.source(f"{name}.{plug}"))
+                  for plug in type(node).inputs if graph.source(f"{name}.{plug}")}
+        if inputs:
+            spec["inputs"] = inputs
+        if params:
+            spec["params"] = params
+        self.document.setdefault("nodes", {})[name] = spec
 
 
 def _plain(value):

@@ -164,6 +164,8 @@ class Built:
         self.frames: tuple[int, int] | None = None
         self.view: dict | None = None
         self.lines: dict = {}  # document path -> line
+        self.spelled: dict[str, str] = {}  # graph input plug -> the source as the file wrote it
+        self.wired: set = set()  # every connection the file made, (source, target) graph plugs
 
 
 class _Builder:
@@ -242,6 +244,7 @@ class _Builder:
                 built.outputs[name] = resolved
         if self.problems:
             raise RigFileError(sorted(self.problems, key=lambda p: p.line or 0))
+        built.wired = set(graph.connections())
         return built
 
     def plain(self, name, node: NodeSpec, path) -> InnerNode:
@@ -435,6 +438,8 @@ class _Builder:
             graph.connect(resolved, target)
         except GraphError as error:
             self.problem(path, error.args[0])
+            return
+        built.spelled[target] = source
 
     def resolve_source(self, graph: Graph, built: Built, source: str, path) -> str | None:
         """An output plug named in the file (``node.plug``, or ``stack.out``) as a graph plug."""
