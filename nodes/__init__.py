@@ -1,12 +1,18 @@
 """The built-in node library of rigraph.
 
 Importing this package registers every built-in node type (each module of this package
-registers its own); rigraph finds it through the ``rigraph.nodes`` entry point, exactly as it
-finds a third party's library.
+registers its own) and the file writers it brings; rigraph finds it through the
+``rigraph.nodes`` entry point, exactly as it finds a third party's library.
 """
 import importlib as _importlib
 import pkgutil as _pkgutil
 
+from rigraph.formats import register_writer as _register_writer
+
+from .io.usd import UsdWriter as _UsdWriter
+
 for _module in sorted(m.name for m in _pkgutil.iter_modules(__path__) if not m.name.startswith("_")):
     if _module not in ("algo", "values", "io"):
         _importlib.import_module(f"{__name__}.{_module}")
+
+_register_writer((".usd", ".usda", ".usdc"), _UsdWriter)

@@ -3,7 +3,6 @@
 Loading is bind-time work: the mesh nodes are not time-dependent, and a file is parsed once per
 content (an entry of the engine's cache keyed by the file's bytes, see :func:`_gltf` and
 :func:`_usd`), so the animation nodes only sample their clip each frame.
-Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``).
 """
 from __future__ import annotations
 
@@ -20,7 +19,6 @@ from rigraph.values import Mesh, frozen
 from .algo.keyframes import interpolate_keys, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
-from .io import usd as _usd  # noqa: F401  (registers the USD writer)
 from .io.gltf import load_gltf
 from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh

@@ -1,4 +1,5 @@
-"""Value types of the node library: curves, skin bindings, skeletons and poses.
+"""Value types of the node library: skin bindings, skeletons and poses (curves and meshes are
+the core's: :class:`rigraph.values.Curve`, re-exported here).
 
 All are frozen, with read-only arrays; build new ones with ``with_points(...)``.
 """
@@ -8,45 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigraph.values import readonly
-
-
-@dataclass(frozen=True, eq=False)
-class Curve:
-    """A curve given by control points.
-
-    - ``points``: #P by 3 control points (world space unless a node says otherwise).
-    - ``degree``: 1 (a polyline through the points) or 3 (a cubic B-spline with clamped,
-      uniform knots: it starts at the first point and ends at the last). Parameter ``u`` in [0, 1].
-    """
-
-    points: np.ndarray
-    degree: int = 3
-
-    def __post_init__(self):
-        points = readonly(self.points, np.float64)
-        if points.ndim != 2 or points.shape[1] != 3:
-            raise ValueError(f"curve points must be #P by 3, got shape {points.shape}")
-        if self.degree not in (1, 3):
-            raise ValueError(f"curve degree must be 1 or 3, got {self.degree}")
-        if len(points) < self.degree + 1:
-            raise ValueError(f"a degree-{self.degree} curve needs at least {self.degree + 1} points, got {len(points)}")
-        object.__setattr__(self, "points", points)
-
-    def with_points(self, points) -> "Curve":
-        points = np.asarray(points, dtype=np.float64)
-        if points.shape != self.points.shape:
-            raise ValueError(f"new curve points have shape {points.shape}, expected {self.points.shape}")
-        return Curve(points, self.degree)
-
-    def sample(self, count: int = 64):
-        """#count by 3 points of the curve at evenly spaced parameters (for drawing and export)."""
-        from .algo.curve import evaluate
-
-        return evaluate(self, np.linspace(0.0, 1.0, int(count)))
-
-    def __repr__(self):
-        return f"Curve(degree {self.degree}, {len(self.points)} points)"
+from rigraph.values import Curve, readonly  # noqa: F401  (Curve lives in the core; re-exported)
 
 
 @dataclass(frozen=True, eq=False)

@@ -21,13 +21,13 @@ from .node import Context, Deformer, Inputs, Node
 from .plugs import REQUIRED, FilePath, In, Out
 from .registry import get_node_type, node_types, register_composite, register_node
 from .rig import Rig, load, loads
-from .values import Mesh, readonly
+from .values import Curve, Mesh, frozen, readonly, sample_curve
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Animated", "Composite", "ComputeError", "Context", "Deformer", "Expansion", "FilePath", "Graph",
+    "Animated", "Composite", "ComputeError", "Context", "Curve", "Deformer", "Expansion", "FilePath", "Graph",
     "GraphError", "In", "InnerNode", "Inputs", "Links", "Mesh", "Node", "Out", "Problem", "REQUIRED",
     "Rig", "RigError", "RigFileError", "get_node_type", "load", "loads", "node_types", "readonly",
-    "register_composite", "register_node",
+    "register_composite", "register_node", "frozen", "sample_curve",
 ]

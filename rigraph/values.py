@@ -1,8 +1,9 @@
 """Immutable values passed between nodes.
 
 Every array a value holds is read-only: a node never edits its inputs, it builds a new value
-with ``with_points(...)`` and friends. The core only knows :class:`Mesh` (deformers are part of
-the core); the node library defines its own value types the same way.
+with ``with_points(...)`` and friends. The core defines the two values that its deformers,
+writers and viewers handle, :class:`Mesh` and :class:`Curve`; the node library defines its own
+value types (bindings, skeletons...) the same way.
 """
 from __future__ import annotations
 
@@ -109,3 +110,58 @@ class Mesh:
 
     def __repr__(self):
         return f"Mesh({self.name!r}, {len(self.points)} points, {len(self.faces)} faces)"
+
+
+@dataclass(frozen=True, eq=False)
+class Curve:
+    """A curve given by control points.
+
+    - ``points``: #P by 3 control points (world space unless a node says otherwise).
+    - ``degree``: 1 (a polyline through the points) or 3 (a cubic B-spline with clamped,
+      uniform knots: it starts at the first point and ends at the last). Parameter ``u`` in [0, 1].
+
+    Evaluate it with :func:`sample_curve` here, or with the node library's curve algorithms
+    (``nodes.algo.curve``: derivatives, arclength, closest points, frames).
+    """
+
+    points: np.ndarray
+    degree: int = 3
+
+    def __post_init__(self):
+        points = readonly(self.points, np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"curve points must be #P by 3, got shape {points.shape}")
+        if self.degree not in (1, 3):
+            raise ValueError(f"curve degree must be 1 or 3, got {self.degree}")
+        if len(points) < self.degree + 1:
+            raise ValueError(f"a degree-{self.degree} curve needs at least {self.degree + 1} points, got {len(points)}")
+        object.__setattr__(self, "points", points)
+
+    def with_points(self, points) -> "Curve":
+        """The same kind of curve with new #P by 3 control ``points``."""
+        points = np.asarray(points, dtype=np.float64)
+        if points.shape != self.points.shape:
+            raise ValueError(f"new curve points have shape {points.shape}, expected {self.points.shape}")
+        return Curve(points, self.degree)
+
+    def __repr__(self):
+        return f"Curve(degree {self.degree}, {len(self.points)} points)"
+
+
+def sample_curve(curve: Curve, count: int = 64) -> np.ndarray:
+    """#count by 3 points of ``curve`` at evenly spaced parameters in [0, 1] (for drawing and
+    export), by de Boor's algorithm on the clamped uniform knots."""
+    points = curve.points
+    degree = curve.degree
+    u = np.linspace(0.0, 1.0, int(count))
+    spans = len(points) - degree
+    knots = np.concatenate([np.zeros(degree), np.linspace(0.0, 1.0, spans + 1), np.ones(degree)])
+    span = np.clip(np.floor(u * spans).astype(np.int64), 0, spans - 1) + degree  # knots[span] <= u < knots[span+1]
+    d = np.stack([points[span - degree + j] for j in range(degree + 1)], axis=1)  # #count by degree+1 by 3
+    for r in range(1, degree + 1):
+        for j in range(degree, r - 1, -1):
+            left = knots[span + j - degree]
+            right = knots[span + 1 + j - r]
+            alpha = np.where(right > left, (u - left) / np.where(right > left, right - left, 1.0), 0.0)
+            d[:, j] = (1.0 - alpha)[:, None] * d[:, j - 1] + alpha[:, None] * d[:, j]
+    return d[:, degree]

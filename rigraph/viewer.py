@@ -8,20 +8,21 @@ For one stack of a rig (the first, or the one named), each frame gives three pan
 - **resculpted**: the stack's result with the resculpted curves, coloured by how far each vertex
   moved away from the kinematic mesh.
 
-Curve values are drawn through their ``sample(count)`` method when they have one (the node
-library's curves do), else through their control points.
+Curves are drawn sampled densely (:func:`rigraph.values.sample_curve`); other values with
+``points`` through those points.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .values import Curve, sample_curve
+
 CURVE_SAMPLES = 96
 
 
 def _curve_points(value):
-    sample = getattr(value, "sample", None)
-    if callable(sample):
-        return np.asarray(sample(CURVE_SAMPLES))
+    if isinstance(value, Curve):
+        return sample_curve(value, CURVE_SAMPLES)
     return np.asarray(value.points)
 
 

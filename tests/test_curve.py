@@ -266,3 +266,12 @@ def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="finite"):
         cv.evaluate(CURVES["cubic4"], [0.5, np.nan])
     assert np.allclose(cv.evaluate(CURVES["cubic4"], [-1.0, 2.0]), CURVES["cubic4"].points[[0, -1]])
+
+
+@pytest.mark.parametrize("degree, count", [(3, 4), (3, 9), (1, 2), (1, 7)])
+def test_the_cores_sampling_agrees_with_the_curve_module(degree, count):
+    from rigraph.values import sample_curve
+
+    rng = np.random.default_rng(count)
+    curve = Curve(rng.normal(size=(count, 3)), degree)
+    assert np.allclose(sample_curve(curve, 101), cv.evaluate(curve, np.linspace(0, 1, 101)), atol=1e-12)

@@ -12,8 +12,8 @@ from nodes.algo import curve as cv
 from nodes.algo.surface_path import surface_path
 from nodes.curves import CurveNode, CurveOnMesh, CurveWrap, CurveWrapBind
 from nodes.values import Curve
-from rigraph.values import Mesh
-import tests.engine_nodes  # noqa: F401  (test_clock)
+from rigraph.values import Mesh, sample_curve
+import tests.engine_nodes  # noqa: F401  (test_lift)
 from tests.helpers import run_node
 from tests.test_wrap import sheet, tube
 
@@ -105,7 +105,7 @@ def test_curve_on_mesh_along_the_surface():
     cubic = run_node(CurveOnMesh, mesh=mesh, vertices=picks, surface_path=True)["out"]
     assert len(cubic.points) == 7
     # The fitted cubic stays near the tube's wall (radius 0.5) and near the path.
-    samples = cubic.sample(200)
+    samples = sample_curve(cubic, 200)
     assert np.abs(np.linalg.norm(samples[:, :2], axis=1) - 0.5).max() < 0.08
     _, distance = cv.closest_parameters(Curve(mesh.points[path], 1), samples)
     assert distance.max() < 0.1

@@ -2,6 +2,8 @@
 from pathlib import Path
 
 import numpy as np
+
+from rigraph.values import sample_curve
 import pytest
 import yaml
 
@@ -97,7 +99,7 @@ def test_run_writes_usd_with_curves_and_each_resculptors_weights(tmp_path):
         written = np.asarray(mesh.GetPointsAttr().Get(frame))
         assert np.allclose(written, expected["mesh"].points, atol=1e-6)
         curve = np.asarray(UsdGeom.BasisCurves(stage.GetPrimAtPath("/rig/bulge_curve")).GetPointsAttr().Get(frame))
-        assert np.allclose(curve, expected["bulge_curve"].sample(len(curve)), atol=1e-6)
+        assert np.allclose(curve, sample_curve(expected["bulge_curve"], len(curve)), atol=1e-6)
 
 
 @pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries, write_outputs
-from rigraph.values import Mesh
+from rigraph.formats import OutputWriter, atomic_path, remove_stale_temporaries, write_outputs
+from rigraph.values import Mesh, sample_curve
 
 from ..values import Binding, Curve, Pose, Skeleton
 from .gltf import file_key, normalize_weights
@@ -346,7 +346,7 @@ class UsdWriter(OutputWriter):
                     constant[key] = None
                 primvar.Set(convert(np.asarray(value.primvars[key])), code)
         for name, points_attr in self.curves.items():
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(outputs[name].sample(CURVE_SAMPLES), dtype=np.float32)),
+            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(sample_curve(outputs[name], CURVE_SAMPLES), dtype=np.float32)),
                             code)
         self.written.append(float(frame))
 
@@ -389,4 +389,3 @@ def _create_primvar(api, key, array, Sdf):
     return primvar, convert
 
 
-register_writer((".usd", ".usda", ".usdc"), UsdWriter)
