@@ -55,6 +55,8 @@ class CapsuleCharacter(Node):
     """A capsule (a tube with round caps) on a chain of evenly spaced joints: the simplest part
     that shows linear blend skinning's creasing when a joint bends."""
 
+    uses_name = True  # the mesh is named after the node
+
     radius = In(float, default=0.1, animatable=False, gt=0.0, doc="Radius of the tube and its caps.")
     length = In(float, default=1.0, animatable=False, gt=0.0, doc="Length of the tube between the caps' centres.")
     joints = In(int, default=2, animatable=False, ge=1, le=64,
@@ -79,6 +81,8 @@ class ArmCharacter(Node):
     """A straight arm along +X (shoulder at the origin, then elbow and wrist) with a tapering
     upper arm and forearm and a rounded hand. Bending the elbow by +angle about Z raises the
     forearm, creasing the inside of the elbow and stretching its back under LBS."""
+
+    uses_name = True  # the mesh is named after the node
 
     radius = In(float, default=0.08, animatable=False, gt=0.0,
                 doc="Radius of the upper arm near the shoulder; the rest scales with it.")
@@ -106,6 +110,8 @@ class HeadCharacter(Node):
     """A bust: shoulders, a neck rising from y = 0, and a head with a jaw and a nose (+Z) on the
     chain torso, neck_0 ... neck_{n-1}, head. Tilting the head by +angle about X nods it forward
     and compresses the front of the neck; turning it about Y twists the neck."""
+
+    uses_name = True  # the mesh is named after the node
 
     neck_radius = In(float, default=0.09, animatable=False, gt=0.0, doc="Radius of the neck.")
     neck_length = In(float, default=0.3, animatable=False, gt=0.0,

@@ -81,6 +81,8 @@ class ResculptorApply(Deformer):
     weights as primvars ``<entry>_weight`` and ``<entry>_volume_weight`` (``bulge_weight`` for the
     apply node ``bulge/apply`` of a resculptor entry ``bulge``), so stacked resculptors keep theirs."""
 
+    uses_name = True  # the weight primvars are named after the entry
+
     applies_envelope = True
 
     binding = In(ResculptorBinding, doc="The bind data, from resculptor_bind.")
