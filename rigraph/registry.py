@@ -46,8 +46,17 @@ def register_composite(type_name: str, composite) -> None:
     _composites[type_name] = composite
 
 
-def load_plugins() -> None:
-    """Import every module registered under the ``rigraph.nodes`` entry-point group (once)."""
+_scanned = False
+
+
+def load_plugins(rescan: bool = False) -> None:
+    """Import every module registered under the ``rigraph.nodes`` entry-point group (once per
+    process: reading the installed packages' metadata is slow; ``rescan`` looks again, for a
+    plugin installed meanwhile)."""
+    global _scanned
+    if _scanned and not rescan:
+        return
+    _scanned = True
     for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         key = f"{entry_point.name}={entry_point.value}"
         if key in _loaded_entry_points:
