@@ -24,9 +24,11 @@ def register_node(type_name: str, version: int = 1):
         if not (isinstance(cls, type) and issubclass(cls, Node)):
             raise TypeError(f"@register_node({type_name!r}) decorates Node subclasses, not {cls!r}")
         existing = _types.get(type_name)
-        if existing is not None and existing.__qualname__ != cls.__qualname__:
+        if existing is not None and (existing.__module__, existing.__qualname__) != (cls.__module__, cls.__qualname__):
             raise ValueError(
-                f"node type {type_name!r} is already registered by {existing.__module__}.{existing.__qualname__}"
+                f"node type {type_name!r} is already registered by {existing.__module__}.{existing.__qualname__}; "
+                f"{cls.__module__}.{cls.__qualname__} cannot take the name too: give one of them another type "
+                f"name (plugins usually prefix theirs)"
             )
         cls.type_name = type_name
         cls.version = int(version)
@@ -44,8 +46,17 @@ def register_composite(type_name: str, composite) -> None:
     _composites[type_name] = composite
 
 
-def load_plugins() -> None:
-    """Import every module registered under the ``rigraph.nodes`` entry-point group (once)."""
+_scanned = False
+
+
+def load_plugins(rescan: bool = False) -> None:
+    """Import every module registered under the ``rigraph.nodes`` entry-point group (once per
+    process: reading the installed packages' metadata is slow; ``rescan`` looks again, for a
+    plugin installed meanwhile)."""
+    global _scanned
+    if _scanned and not rescan:
+        return
+    _scanned = True
     for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         key = f"{entry_point.name}={entry_point.value}"
         if key in _loaded_entry_points:
