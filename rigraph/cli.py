@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import open_writer
+from .formats import check_output_path, frame_path, open_writer, writer_for
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -73,6 +75,12 @@ def command_run(args) -> int:
     rig = _load(args.rig, args)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
+    if args.out:
+        try:
+            writer_for(args.out)
+            check_output_path(frame_path(args.out, start))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
@@ -127,6 +135,10 @@ def command_render(args) -> int:
         raise UsageError(f"--out {args.out}: an animation (--frames) is written as .gif")
     if suffix not in (".png", ".gif"):
         raise UsageError(f"--out {args.out}: render writes .png (one frame) or .gif (frames)")
+    try:
+        check_output_path(args.out)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
     render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
     print(f"wrote {args.out}")
     return 0
@@ -244,6 +256,12 @@ def command_schema(args) -> int:
 
 def command_nodes(args) -> int:
     types = node_types()
+    known = {**types, **composite_types()}
+    unknown = [name for name in args.names if name not in known]
+    if unknown:
+        from .node import unknown_name_message
+
+        raise UsageError("; ".join(unknown_name_message("unknown node type", name, known) for name in unknown))
     for name, cls in types.items():
         if args.names and name not in args.names:
             continue
@@ -336,11 +354,41 @@ def quiet_blas_threads() -> None:
     threadpool_limits(1, user_api="blas")
 
 
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--frames -5-3`` as ``--frames=-5-3``: argparse takes a value that starts with '-' for
+    an option."""
+    joined, index = [], 0
+    while index < len(argv):
+        item = argv[index]
+        if item == "--frames" and index + 1 < len(argv) and argv[index + 1].startswith("-"):
+            joined.append(f"--frames={argv[index + 1]}")
+            index += 2
+            continue
+        joined.append(item)
+        index += 1
+    return joined
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def describe_os_error(error: OSError) -> str:
+    """An operating-system error in one line: what, on which file."""
+    reason = error.strerror or str(error) or type(error).__name__
+    names = [name for name in (error.filename, getattr(error, "filename2", None)) if name]
+    hints = {28: " (the disk is full)", 13: " (check the folder's permissions)", 30: " (a read-only file system)"}
+    where = f"{names[0]!s}: " if names else ""
+    return f"{where}{reason}{hints.get(error.errno, '')}"
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_values(list(sys.argv[1:] if argv is None else argv)))
     quiet_blas_threads()
     load_plugins()
+    previous_warning = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         return args.handler(args)
     except RigFileError as error:
@@ -362,9 +410,30 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`rigraph nodes | head -1`): say nothing more, and do not let
+        # Python complain about flushing stdout at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    except OSError as error:
+        print(f"rigraph {args.verb}: {describe_os_error(error)}", file=sys.stderr)
+        return 1
+    except RecursionError:
+        print(f"rigraph {args.verb}: a value is nested too deeply to read", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as error:  # noqa: BLE001 - the last resort: one line, never a traceback
+        if os.environ.get("RIGRAPH_DEBUG"):
+            raise
+        text = (str(error).strip().splitlines() or [""])[0]
+        print(f"rigraph {args.verb}: unexpected {type(error).__name__}: {text} (set RIGRAPH_DEBUG=1 for the "
+              f"traceback, and please report it)", file=sys.stderr)
+        return 1
+    finally:
+        warnings.showwarning = previous_warning
 
 
 if __name__ == "__main__":

@@ -89,6 +89,23 @@ def write_outputs(path, frames: Sequence[float], fps: float, outputs: Mapping[st
             writer.write(frame, {name: values[index] for name, values in outputs.items()})
 
 
+def check_output_path(path) -> None:
+    """``ValueError`` saying why ``path`` cannot be written (its folder is a file, or cannot be
+    made or written), before anything is computed."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"--out {str(path)!r} is a folder: give a file name")
+    folder = path.parent
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"cannot write {str(path)!r}: {str(existing)!r} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        where = "its folder" if existing == folder else f"{str(existing)!r}, where its folder would be made,"
+        raise ValueError(f"cannot write {str(path)!r}: {where} is not writable")
+
+
 def writable_suffixes() -> list[str]:
     return sorted(_writers)
 

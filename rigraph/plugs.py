@@ -211,12 +211,21 @@ def _pydantic_message(error: pydantic.ValidationError) -> str:
         text = text[0].lower() + text[1:] if text else text
         if item.get("type") == "finite_number":
             text = f"must be a finite number, not {item.get('input')!r}"
+        elif item.get("type") in ("literal_error", "enum"):
+            text = f"{text}, got {item.get('input')!r}"
+        elif item.get("type", "").endswith(("_type", "_parsing")) and "input" in item:
+            text = f"{text}, got {_short_repr(item['input'])}"
         ctx = item.get("ctx") or {}
         for key, symbol in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             if key in ctx and item.get("type", "").startswith(("greater", "less")):
                 text = f"must be {symbol} {ctx[key]}"
         messages.append(f"{where}: {text}" if where else text)
     return "; ".join(messages)
+
+
+def _short_repr(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 class _FilePathTag:

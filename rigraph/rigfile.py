@@ -511,7 +511,8 @@ def _shape_message(item) -> str:
     if kind == "missing":
         return f"{loc[-1]!r} is required" if loc else "a value is required"
     if kind == "literal_error" and loc == ("rigraph",):
-        return "this reader knows rig-file format 1: write `rigraph: 1`"
+        return (f"this reader knows rig-file format {FORMAT_VERSION}, the file says {item.get('input')!r}: "
+                f"write `rigraph: {FORMAT_VERSION}` (a newer rigraph may read a newer format)")
     message = item.get("msg", "invalid")
     return message[0].lower() + message[1:]
 

@@ -359,12 +359,23 @@ class UsdWriter(OutputWriter):
                     primvar, convert = primvars[key]
                     primvar.Set(convert(np.asarray(kept)))
         with atomic_path(self.path) as temporary:
-            if not self.stage.GetRootLayer().Export(str(temporary)):
-                raise ValueError(f"cannot write USD file {str(self.path)!r}")
+            try:
+                exported = self.stage.GetRootLayer().Export(str(temporary))
+            except Exception as error:  # pxr.Tf.ErrorException: many lines of C++ context
+                raise OSError(None, f"USD could not write it: {_usd_reason(error)}", str(self.path)) from None
+            if not exported:
+                raise OSError(None, "USD could not write it", str(self.path))
         self.stage = None
 
     def abort(self):
         self.stage = None
+
+
+def _usd_reason(error) -> str:
+    """The human part of a usd-core error (its messages end "... : 'Unable to open ...'")."""
+    text = str(error).strip()
+    reason = text.rsplit(" : '", 1)[-1] if " : '" in text else (text.splitlines() or ["unknown error"])[-1]
+    return reason.rstrip("'").strip() or "unknown error"
 
 
 def write_usd(path, frames, fps, outputs) -> None:
