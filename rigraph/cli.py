@@ -37,6 +37,19 @@ def parse_frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
     return start, end
 
 
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"1200x500"`` -> (1200, 500); None -> None (the default size)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not match:
+        raise UsageError(f"--size {text!r}: write WxH in pixels (for example 1200x500)")
+    width, height = int(match.group(1)), int(match.group(2))
+    if not (16 <= width <= 16384 and 16 <= height <= 16384):
+        raise UsageError(f"--size {text!r}: width and height must be 16 to 16384 pixels")
+    return width, height
+
+
 class Progress:
     """A one-line progress bar on a terminal (stderr), silent otherwise."""
 
@@ -114,6 +127,7 @@ def print_profile(rig) -> None:
 def command_render(args) -> int:
     from .viewer import render_rig
 
+    size = parse_size(args.size)  # a bad size is refused before the rig is loaded
     rig = _load(args.rig, args)
     if args.frame is not None and args.frames is not None:
         raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
@@ -127,7 +141,8 @@ def command_render(args) -> int:
         raise UsageError(f"--out {args.out}: an animation (--frames) is written as .gif")
     if suffix not in (".png", ".gif"):
         raise UsageError(f"--out {args.out}: render writes .png (one frame) or .gif (frames)")
-    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
+    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights,
+               curves=not args.no_curves, ghost=args.ghost, size=size)
     print(f"wrote {args.out}")
     return 0
 
@@ -261,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", required=True, help="x.png or x.gif")
     render.add_argument("--stack", help="the stack to draw (default: the first)")
     render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
+    render.add_argument("--no-curves", action="store_true", help="leave the resculptors' curves out")
+    render.add_argument("--ghost", action="store_true",
+                        help="draw the kinematic silhouette behind the resculpted mesh, its outline dashed over it")
+    render.add_argument("--size", metavar="WxH", help="picture size in pixels (default 420 by 520 per panel, "
+                                                      "300 by 380 per panel for a .gif)")
     render.set_defaults(handler=command_render)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")

@@ -1,14 +1,19 @@
 """Pictures of meshes: shaded panels side by side, as a PNG or an animated GIF.
 
 Drawing uses matplotlib only (the Agg backend, no screen): each mesh is projected
-orthographically with one camera shared by all panels, shaded per vertex (two Lambert lights
-and an ambient term, averaged over each triangle), and drawn as a 2D ``PolyCollection`` with its
-triangles sorted back to front (the painter's algorithm; back faces are culled). Curves are drawn
-as thick lines over the mesh. Panels share their limits, so a difference between two panels is a
-difference between the meshes.
+orthographically with one camera shared by all panels (+Y up on the picture: rigraph's world is
+Y-up, as glTF is), shaded per vertex (two Lambert lights and an ambient term, averaged over each
+triangle), and drawn as a 2D ``PolyCollection`` with its triangles sorted back to front (the
+painter's algorithm; back faces are culled). Curves are drawn as lines over the mesh.
+
+Each panel is framed to its own mesh: panels with the same ``framing`` key share their limits
+(so a difference between two such panels is a difference between the meshes), and each group of
+panels gets the limits that hold its meshes and curves, with a margin.
 
 Per-vertex values (a resculptor's weights, or :func:`displacement` from another mesh) can colour
-a panel through a colormap, with a small colour bar under it.
+a panel through a colormap, with a small colour bar under it. A panel's ``ghost`` (the kinematic
+mesh behind a resculpted one) is drawn as a flat translucent silhouette behind the mesh, and its
+outline as a dashed line over it, so both a bulge and a loss of volume show.
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.cm import ScalarMappable  # noqa: E402
 from matplotlib.ticker import FormatStrFormatter, MaxNLocator  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
-from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap, Normalize, to_rgb  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from .formats import atomic_path  # noqa: E402
@@ -36,6 +41,12 @@ from .values import Mesh  # noqa: E402
 CLAY = (0.80, 0.75, 0.68)
 #: Colours of the curves of a panel, in turn.
 CURVE_COLORS = ("#1565c0", "#2e7d32", "#6a1b9a", "#00838f")
+#: Colour of a ghost: its silhouette behind the mesh, and its outline over it.
+GHOST_COLOR = "#3f6fb5"
+#: Opacity of a ghost's silhouette behind the mesh.
+GHOST_ALPHA = 0.35
+#: Room around the meshes of a panel, as a fraction of their extent on each side.
+MARGIN = 0.06
 #: Default colormap for per-vertex values: clay at 0, through orange, to a strong red at 1, so
 #: uncoloured parts of a mesh look like the other panels.
 WEIGHTS_COLORMAP = LinearSegmentedColormap.from_list("rigraph_weights", [CLAY, "#f0a030", "#c62828"])
@@ -53,6 +64,12 @@ class Panel:
       the largest value.
     - ``colormap``: a matplotlib colormap name, or None for :data:`WEIGHTS_COLORMAP`.
     - ``color_label``: what the colours show, written by the colour bar ("weight", "moved by").
+    - ``color_floor``: the least upper end of a default colour range, so that values below it
+      (numerical noise, such as 1e-17 of a resculptor that moves nothing) stay uncoloured.
+    - ``ghost``: a mesh drawn as a translucent silhouette behind ``mesh`` and as a dashed
+      outline over it (the kinematic mesh behind the resculpted one), or None.
+    - ``framing``: panels with the same key share their limits; each group is framed to its own
+      meshes (default: every panel in one group).
     """
 
     title: str
@@ -62,6 +79,9 @@ class Panel:
     color_range: tuple[float, float] | None = None
     colormap: str | None = None
     color_label: str = ""
+    color_floor: float = 0.0
+    ghost: Mesh | None = None
+    framing: str = ""
 
 
 def displacement(mesh: Mesh, reference: Mesh) -> np.ndarray:
@@ -140,24 +160,47 @@ def shade_mesh(mesh: Mesh, camera: Camera, values=None, value_range=None, colorm
             raise ValueError(f"panel colours for mesh {mesh.name!r}: expected {len(mesh.points)} values "
                              f"(one per vertex), got shape {values.shape}")
         low, high = value_range if value_range is not None else _default_range(values)
-        cmap = colormaps[colormap] if isinstance(colormap, str) else (colormap or WEIGHTS_COLORMAP)
-        base = cmap(Normalize(low, high, clip=True)(values[faces].mean(axis=1)))[:, :3]
+        base = _colormap(colormap)(Normalize(low, high, clip=True)(values[faces].mean(axis=1)))[:, :3]
     rgba = np.ones((len(faces), 4))
     rgba[:, :3] = np.clip(base * shade[:, None], 0.0, 1.0)
     return tri[:, :, :2], rgba
 
 
-def _default_range(values) -> tuple[float, float]:
+def _default_range(values, floor: float = 0.0) -> tuple[float, float]:
     finite = values[np.isfinite(values)]
-    high = float(finite.max()) if finite.size else 1.0
+    high = max(float(finite.max()) if finite.size else 0.0, float(floor))
     return 0.0, high if high > 0 else 1.0
+
+
+def _colormap(name):
+    return colormaps[name] if isinstance(name, str) else (name or WEIGHTS_COLORMAP)
+
+
+def silhouette(mesh: Mesh, camera: Camera, limits, shape) -> np.ndarray:
+    """How much of each pixel the projected ``mesh`` covers: an #H by #W array in [0, 1], row 0
+    at the top, for a picture of ``shape`` (#H, #W) pixels showing ``limits`` ((x0, x1), (y0, y1))
+    in picture coordinates. Drawn by Agg with antialiasing, so its 0.5 level follows the outline
+    to a fraction of a pixel."""
+    height, width = shape
+    verts, _ = shade_mesh(mesh, camera)
+    figure = Figure(figsize=(width / 100.0, height / 100.0), dpi=100.0, facecolor="white")
+    canvas = FigureCanvasAgg(figure)
+    ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
+    ax.set_axis_off()
+    ax.add_collection(PolyCollection(verts, closed=True, facecolors="black", edgecolors="black",
+                                     linewidths=0.35, antialiaseds=True))
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    return 1.0 - rgba[..., 0].astype(np.float64) / 255.0
 
 
 class _Picture:
     """A figure with one axes per panel; drawing a list of panels updates its artists in place,
     so an animation reuses one figure."""
 
-    def __init__(self, count: int, size, dpi: float, camera: Camera, bounds, caption: bool,
+    def __init__(self, count: int, size, dpi: float, camera: Camera, limits, caption: bool,
                  colorbars: Sequence[bool], title: str = ""):
         width, height = size
         self.camera = camera
@@ -177,20 +220,15 @@ class _Picture:
         self.caption = None
         if caption:
             self.caption = self.figure.text(0.01, 0.015, "", fontsize=0.75 * title_size, color="0.3")
-        (x0, x1), (y0, y1) = bounds
+        self.panel_pixels = (max(int(round(height * (top - bottom))), 1), max(int(round(width / count)), 1))
         panel_aspect = (width / count) / (height * (top - bottom))
-        span_x, span_y = (x1 - x0) * 1.08, (y1 - y0) * 1.08
-        if span_x / max(span_y, 1e-12) < panel_aspect:
-            span_x = span_y * panel_aspect
-        else:
-            span_y = span_x / panel_aspect
-        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         for index in range(count):
             ax = self.figure.add_axes((index / count, bottom, 1.0 / count, top - bottom))
-            ax.set_xlim(cx - span_x / 2, cx + span_x / 2)
-            ax.set_ylim(cy - span_y / 2, cy + span_y / 2)
+            (x0, x1), (y0, y1) = _fit(limits[index], panel_aspect)
+            ax.set_xlim(x0, x1)
+            ax.set_ylim(y0, y1)
             ax.set_axis_off()
-            collection = PolyCollection([], closed=True, linewidths=0.35, antialiaseds=True)
+            collection = PolyCollection([], closed=True, linewidths=0.35, antialiaseds=True, zorder=2)
             ax.add_collection(collection)
             self.axes.append(ax)
             self.collections.append(collection)
@@ -198,9 +236,10 @@ class _Picture:
             self.titles.append(self.figure.text((index + 0.5) / count, panel_title_y, "", ha="center", va="center",
                                                 fontsize=title_size, color="0.15"))
         self.colorbars = [None] * count
+        self.ghosts = [()] * count  # each panel's ghost artists (silhouette image, outline)
         self.drawn = [None] * count  # what each collection shows, to skip panels that did not change
         self.colorbar_wanted = list(colorbars)
-        self.line_width = max(1.5, min(width / count, height) / 110.0)
+        self.line_width = max(1.2, min(width / count, height) / 190.0)
 
     def draw(self, panels: Sequence[Panel], caption: str = ""):
         if len(panels) != len(self.axes):
@@ -208,13 +247,18 @@ class _Picture:
         basis = self.camera.basis()
         for index, panel in enumerate(panels):
             # the caller keeps every frame's panels alive while drawing, so ids are not reused
-            key = (id(panel.mesh), id(panel.colors), panel.color_range, panel.colormap)
+            key = (id(panel.mesh), id(panel.colors), panel.color_range, panel.colormap, panel.color_floor,
+                   id(panel.ghost))
             if key != self.drawn[index]:
-                verts, rgba = shade_mesh(panel.mesh, self.camera, panel.colors, panel.color_range, panel.colormap)
+                value_range = panel.color_range
+                if panel.colors is not None and value_range is None:
+                    value_range = _default_range(np.asarray(panel.colors, dtype=np.float64), panel.color_floor)
+                verts, rgba = shade_mesh(panel.mesh, self.camera, panel.colors, value_range, panel.colormap)
                 collection = self.collections[index]
                 collection.set_verts(verts)
                 collection.set_facecolor(rgba)
                 collection.set_edgecolor(rgba)  # hides the hairline seams between antialiased triangles
+                self._draw_ghost(index, panel.ghost)
                 self.drawn[index] = key
             self.titles[index].set_text(panel.title)
             self._draw_curves(index, panel, basis)
@@ -223,13 +267,37 @@ class _Picture:
         if self.caption is not None:
             self.caption.set_text(caption)
 
+    def _draw_ghost(self, index, ghost):
+        for artist in self.ghosts[index]:
+            artist.remove()
+        self.ghosts[index] = ()
+        if ghost is None or len(ghost.faces) == 0:
+            return
+        ax = self.axes[index]
+        limits = (ax.get_xlim(), ax.get_ylim())
+        coverage = silhouette(ghost, self.camera, limits, self.panel_pixels)
+        color = np.asarray(to_rgb(GHOST_COLOR))
+        image = np.empty(coverage.shape + (4,))
+        image[..., :3] = color
+        image[..., 3] = GHOST_ALPHA * coverage
+        extent = (*limits[0], *limits[1])
+        behind = ax.imshow(image, extent=extent, origin="upper", interpolation="bilinear", zorder=1, aspect="auto")
+        height, width = coverage.shape
+        xs = np.linspace(limits[0][0], limits[0][1], width, endpoint=False) + 0.5 * (limits[0][1] - limits[0][0]) / width
+        ys = np.linspace(limits[1][1], limits[1][0], height, endpoint=False) - 0.5 * (limits[1][1] - limits[1][0]) / height
+        outline = ax.contour(xs, ys, coverage, levels=[0.5], colors=[GHOST_COLOR], linewidths=1.0,
+                             linestyles="dashed", zorder=2.5)
+        ax.set_xlim(*limits[0])  # imshow and contour must not move the framing
+        ax.set_ylim(*limits[1])
+        self.ghosts[index] = (behind, outline)
+
     def _draw_curves(self, index, panel, basis):
         ax, lines = self.axes[index], self.lines[index]
         curves = [np.asarray(c, dtype=np.float64) for c in panel.curves]
         while len(lines) < len(curves):
             color = CURVE_COLORS[len(lines) % len(CURVE_COLORS)]
             (line,) = ax.plot([], [], color=color, linewidth=self.line_width, solid_capstyle="round", zorder=3)
-            line.set_path_effects([patheffects.Stroke(linewidth=self.line_width + 2.5, foreground="white"),
+            line.set_path_effects([patheffects.Stroke(linewidth=self.line_width + 1.5, foreground="white"),
                                    patheffects.Normal()])
             lines.append(line)
         for k, line in enumerate(lines):
@@ -244,9 +312,8 @@ class _Picture:
 
     def _colorbar(self, index, panel):
         values = np.asarray(panel.colors, dtype=np.float64)
-        low, high = panel.color_range if panel.color_range is not None else _default_range(values)
-        cmap = colormaps[panel.colormap] if isinstance(panel.colormap, str) else (panel.colormap or WEIGHTS_COLORMAP)
-        mappable = ScalarMappable(Normalize(low, high), cmap)
+        low, high = panel.color_range if panel.color_range is not None else _default_range(values, panel.color_floor)
+        mappable = ScalarMappable(Normalize(low, high), _colormap(panel.colormap))
         if self.colorbars[index] is None:
             count = len(self.axes)
             inset = self.figure.add_axes(((index + 0.25) / count, self.bar_bottom, 0.5 / count, 0.02))
@@ -263,22 +330,44 @@ class _Picture:
         bar.ax.set_title(panel.color_label, fontsize=8, pad=2, color="0.25")
 
 
+def _fit(bounds, aspect: float):
+    """Limits around ``bounds`` ((x0, x1), (y0, y1)) with :data:`MARGIN` on each side, widened
+    along one axis to the panel's ``aspect`` (width / height) so the scale is the same on both."""
+    (x0, x1), (y0, y1) = bounds
+    span_x, span_y = (x1 - x0) * (1 + 2 * MARGIN), (y1 - y0) * (1 + 2 * MARGIN)
+    if span_x / max(span_y, 1e-12) < aspect:
+        span_x = span_y * aspect
+    else:
+        span_y = span_x / aspect
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return (cx - span_x / 2, cx + span_x / 2), (cy - span_y / 2, cy + span_y / 2)
+
+
 def _bounds(frames: Sequence[Sequence[Panel]], camera: Camera):
-    """Picture-space (x, y) limits covering every mesh and curve of every frame."""
+    """Each panel's picture-space (x, y) limits: those covering every mesh, ghost and curve of
+    every frame of the panels that share its ``framing`` key."""
     basis = camera.basis()[:2]
-    low, high = np.full(2, np.inf), np.full(2, -np.inf)
+    low, high = {}, {}
     for panels in frames:
         for panel in panels:
-            for points in [panel.mesh.points, *panel.curves]:
+            group = panel.framing
+            low.setdefault(group, np.full(2, np.inf))
+            high.setdefault(group, np.full(2, -np.inf))
+            meshes = [panel.mesh] + ([panel.ghost] if panel.ghost is not None else [])
+            for points in [m.points for m in meshes] + list(panel.curves):
                 points = np.asarray(points, dtype=np.float64)
                 if len(points):
                     projected = points @ basis.T
-                    low = np.minimum(low, projected.min(axis=0))
-                    high = np.maximum(high, projected.max(axis=0))
-    if not np.all(np.isfinite(low)):
-        low, high = np.zeros(2), np.ones(2)
-    high = np.maximum(high, low + 1e-6)
-    return (low[0], high[0]), (low[1], high[1])
+                    low[group] = np.minimum(low[group], projected.min(axis=0))
+                    high[group] = np.maximum(high[group], projected.max(axis=0))
+    limits = {}
+    for group in low:
+        lo, hi = low[group], high[group]
+        if not np.all(np.isfinite(lo)):
+            lo, hi = np.zeros(2), np.ones(2)
+        hi = np.maximum(hi, lo + 1e-6)
+        limits[group] = ((lo[0], hi[0]), (lo[1], hi[1]))
+    return [limits[panel.framing] for panel in frames[0]]
 
 
 def _check_panels(panels, where: str) -> list[Panel]:
