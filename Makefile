@@ -11,6 +11,10 @@ $(STAMP): pyproject.toml examples/rigraph-noise-method/pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip setuptools wheel
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m pip install --quiet -e examples/rigraph-noise-method
+	@# headless Chromium for the viewer's browser test; skipped where apt-get is not there or fails
+	command -v chromium >/dev/null || ! command -v apt-get >/dev/null || \
+	  (DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1 || (apt-get update -q >/dev/null 2>&1 && \
+	   DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1)) || echo "chromium not installed: its test will skip"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,4 +1,4 @@
-"""The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
+"""The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
 
 Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
@@ -147,6 +147,21 @@ def command_render(args) -> int:
     return 0
 
 
+def command_view(args) -> int:
+    from .view import serve
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port}: give a port from 1 to 65535 (0: any free port)")
+    rig = _load(args.rig, args)
+    viewer = serve(rig, port=args.port, announce=lambda text: print(text, flush=True))
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
+        viewer.server.stop()
+    return 0
+
+
 def command_graph(args) -> int:
     rig = _load(args.rig)
     print(graph_dot(rig) if args.dot else graph_text(rig))
@@ -282,6 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--size", metavar="WxH", help="picture size in pixels (default 420 by 520 per panel, "
                                                       "300 by 380 per panel for a .gif)")
     render.set_defaults(handler=command_render)
+
+    view = verbs.add_parser("view", help="serve an interactive viewer of the rig in the browser")
+    view.add_argument("rig")
+    view.add_argument("--port", type=int, default=8080,
+                      help="port on 127.0.0.1 (default 8080; the next free one when taken; 0: any free port)")
+    view.set_defaults(handler=command_view)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")
     graph.add_argument("rig")
