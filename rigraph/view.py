@@ -28,6 +28,7 @@ resculptor's falloff re-binds once per pass, not once per pixel).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import math
 import queue
@@ -44,8 +45,9 @@ from .animation import Animated
 from .plugs import is_file_path
 from .registry import composite_types
 
-#: Colour of the result (the pictures' clay), its ghost and its reference, as RGB 0-255.
-CLAY = (204, 191, 173)
+#: Colour of the result (a clay a little darker than the pictures': three.js lights it brighter),
+#: its ghost and its reference, as RGB 0-255.
+CLAY = (178, 162, 142)
 GHOST = (63, 111, 181)
 REFERENCE = (190, 190, 196)
 #: Curve colours: kinematic, resculpted, reference.
@@ -81,7 +83,6 @@ def editable_params(rig) -> list[Group]:
     its inner nodes' own plugs (those that are not already the entry's params)."""
     graph = rig.graph
     composites = rig.composites
-    inside = {member for members in composites.values() for member in members}
     document = rig.document()
     entry_types = {}
     for stack in (document.get("stacks") or {}).values():
@@ -99,8 +100,8 @@ def editable_params(rig) -> list[Group]:
         return params
 
     groups = []
-    order = [n for n in graph.node_names if n not in inside]
-    order += [entry for entry in composites if entry not in order]
+    entry_of = {member: entry for entry, members in composites.items() for member in members}
+    order = list(dict.fromkeys(entry_of.get(name, name) for name in graph.node_names))  # the graph's order
     for name in order:
         if name in composites:
             composite = composite_types().get(entry_types.get(name, ""))
@@ -353,12 +354,16 @@ def _beside(reference, result, turn) -> np.ndarray:
 
 def colors_of(values: np.ndarray, floor: float) -> np.ndarray:
     """#V by 4 RGBA bytes of ``values`` through the pictures' weights colormap, from 0 to their
-    largest value (at least ``floor``)."""
+    largest value (at least ``floor``), in linear light as glTF's vertex colours are (the
+    colormap's sRGB colours would show washed out)."""
     from .render import WEIGHTS_COLORMAP
 
     finite = values[np.isfinite(values)]
     high = max(float(finite.max()) if finite.size else 0.0, floor) or 1.0
-    return (WEIGHTS_COLORMAP(np.clip(values / high, 0.0, 1.0)) * 255).astype(np.uint8)
+    rgba = WEIGHTS_COLORMAP(np.clip(np.nan_to_num(values) / high, 0.0, 1.0))
+    rgb = rgba[:, :3]
+    rgba[:, :3] = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    return np.round(rgba * 255).astype(np.uint8)
 
 
 def status_line(picture: Picture) -> str:
@@ -386,6 +391,7 @@ class Viewer:
         self.session = Session(rig)
         self.server = server
         self.shown = Shown()
+        self.shown_lock = threading.Lock()  # the toggles change on viser's threads, the worker reads them
         self.requests: queue.Queue = queue.Queue()
         self.quiet = threading.local()  # set while the server itself assigns a widget's value
         self.controls: dict[str, _Control] = {}
@@ -497,7 +503,8 @@ class Viewer:
         low, high = points.min(axis=0), points.max(axis=0)
         centre, radius = 0.5 * (low + high), max(0.5 * float(np.linalg.norm(high - low)), 1e-6)
         view = self.rig.view or {}
-        toward = Camera(float(view.get("elevation", 10.0)), float(view.get("azimuth", 25.0))).basis()[2]
+        # a little above the rig file's camera at least, so the floor reads as a floor
+        toward = Camera(max(float(view.get("elevation", 10.0)), 12.0), float(view.get("azimuth", 25.0))).basis()[2]
         distance = 1.3 * radius / math.tan(0.5 * self.server.initial_camera.fov)
         self.server.initial_camera.look_at = tuple(centre)
         self.server.initial_camera.position = tuple(centre + distance * toward)
@@ -516,11 +523,13 @@ class Viewer:
         self._request("set", control, control.handle.value)
 
     def _show(self, what, value):
-        setattr(self.shown, what, value)
+        with self.shown_lock:
+            setattr(self.shown, what, value)
         self._request("frame", None)
 
     def _show_curve(self, key, on):
-        (self.shown.curves.add if on else self.shown.curves.discard)(key)
+        with self.shown_lock:
+            (self.shown.curves.add if on else self.shown.curves.discard)(key)
         self._request("frame", None)
 
     def _toggle_play(self):
@@ -612,8 +621,10 @@ class Viewer:
         return True
 
     def _show_frame(self, frame, refresh_keyed: bool):
+        with self.shown_lock:
+            shown = dataclasses.replace(self.shown, curves=set(self.shown.curves))
         try:
-            picture = self.session.evaluate(frame, self.shown)
+            picture = self.session.evaluate(frame, shown)
         except Exception as error:  # a compute error: shown, the last good meshes stay
             self.status.content = f"frame {frame:g} · **compute failed**"
             self._say(f"**compute failed**: {_escape(error)}")
@@ -624,8 +635,8 @@ class Viewer:
                     value, _ = self.session.value(control.param.target, frame)
                     self._assign(control.handle, to_widget(value, control.kind))
         with self.server.atomic():
-            for name, shown in picture.stacks.items():
-                self._draw_stack(name, shown)
+            for name, stack in picture.stacks.items():
+                self._draw_stack(name, stack, shown)
         self.status.content = status_line(picture)
         self._say(self.notice)
 
@@ -633,21 +644,23 @@ class Viewer:
         self.message.content = text
         self.message.visible = bool(text)
 
-    def _draw_stack(self, name, shown):
+    def _draw_stack(self, name, shown, asked: Shown):
         """Update stack ``name``'s scene nodes: meshes are moved in place (only their vertices
         travel), the colouring, curves and nodes newly shown are added, the others removed."""
         scene = self.server.scene
         out, colors, kinematic, reference = shown["out"], shown["colors"], shown["kinematic"], shown.get("reference")
         path = f"/rig/{name}"
         meshes = {f"{path}/mesh": (out.points, dict(color=CLAY, visible=colors is None))}
-        if self.shown.ghost and kinematic is not None:
-            meshes[f"{path}/ghost"] = (kinematic.points, dict(color=GHOST, opacity=0.35, cast_shadow=False,
-                                                               receive_shadow=False))
+        if asked.ghost and kinematic is not None:
+            # its back faces only: behind the result, seen where the kinematic mesh sticks out of it
+            # (its front faces would fight with the result's where the two coincide)
+            meshes[f"{path}/ghost"] = (kinematic.points, dict(color=GHOST, opacity=0.4, side="back",
+                                                               cast_shadow=False, receive_shadow=False))
         if reference is not None:
             meshes[f"{path}/reference"] = (reference, dict(color=REFERENCE))
         others = {}
         if colors is not None:
-            floor = 1e-4 * out.bounding_box_diagonal() if self.shown.colour == "moved" else 1.0
+            floor = 1e-4 * out.bounding_box_diagonal() if asked.colour == "moved" else 1.0
             data = _glb(np.asarray(out.points, np.float32), out.faces, colors_of(colors, floor))
             others[f"{path}/coloured"] = lambda node: scene.add_glb(node, glb_data=data)
         for (entry, kind), curve in shown["curves"].items():

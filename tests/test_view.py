@@ -450,20 +450,25 @@ def test_chromium_shows_the_page_with_the_mesh(arm_page):
 
 
 def make_readme_screenshot(path: Path) -> None:
-    """The README's docs/viewer.png: the arm at its full bend, ghost and resculpted curves on,
-    coloured by the bicep's weights."""
-    process, url, _ = start_view(RIGS / "arm.yaml", "--port", "0")
+    """The README's docs/viewer.png: the arm at its full bend with its resculpted curves,
+    coloured by how far the resculptors moved it, after a falloff edit, the bicep's controls open."""
+    process, url, _ = start_view("rigs/arm.yaml", "--port", "0")
     client = PageClient(url)
     try:
         client.receive(lambda: "/rig/body/mesh" in client.vertices, what="the mesh")
         client.set(client.control("frames 1 to 36"), 18)
-        for label in ("kinematic ghost", "bicep: resculpted curve", "slide: resculpted curve"):
+        for label in ("bicep: resculpted curve", "slide: resculpted curve"):
             uuid = next(u for u, m in client.gui.items() if m["props"].get("label") == label)
             client.set(uuid, True)
         colour = next(u for u, m in client.gui.items() if m["props"].get("label") == "colour")
         client.set(colour, "moved by the resculptors")
+        client.set(client.control("bicep.falloff_distance:"), 0.16)
         time.sleep(2.0)
-        path.write_bytes(screenshot(url, size=(1280, 760)))
+        # fold "show" and unfold the bicep's controls: sliders within its plugs' bounds
+        unfold = ("for (const e of document.querySelectorAll('*')) { const t = e.childNodes[0]; "
+                  "if (t && t.nodeType === 3 && ['show', 'bicep (resculptor)'].includes(t.textContent.trim())) "
+                  "e.click(); }")
+        path.write_bytes(screenshot(url, size=(1280, 860), script=unfold))
     finally:
         client.close()
         stop(process)
