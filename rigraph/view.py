@@ -254,13 +254,14 @@ class Session:
         self.entries = {name: [e for e in info["entries"] if e in rig.composites] for name, info in self.stacks.items()}
         self.overridden: dict[str, Animated] = {}  # keyframed params given a constant from the page
         self.turns, self.offsets = {}, {}
+        right = camera_of(rig).basis()[0]
         for name, info in self.stacks.items():
             try:
                 self.turns[name] = reference_turn(rig, name)
                 first = rig.graph.pull_many([info["source"], info["out"]], self.frame)
             except Exception:  # a rig that fails to compute still opens: the page shows the error
                 self.turns[name], first = np.eye(3), None
-            self.offsets[name] = _beside(*first, self.turns[name]) if first else np.zeros(3)
+            self.offsets[name] = _beside(*first, self.turns[name], right) if first else np.zeros(3)
 
     def value(self, target: str, frame: float | None = None):
         """The param's value at ``frame`` (a keyframed one's value there), and whether it is keyed."""
@@ -341,15 +342,29 @@ class Session:
         return Picture(self.frame, stacks, recomputed, milliseconds)
 
 
-def _beside(reference, result, turn) -> np.ndarray:
-    """Where to move the turned reference so it stands to the left of the result (-X), its
-    bottom on the result's bottom (Y), a fifth of their widths apart."""
-    points = reference.points @ turn.T
-    low, high = points.min(axis=0), points.max(axis=0)
-    result_low, result_high = result.points.min(axis=0), result.points.max(axis=0)
-    gap = 0.2 * max(high[0] - low[0], result_high[0] - result_low[0])
-    return np.array([result_low[0] - gap - high[0], result_low[1] - low[1],
-                     0.5 * (result_low[2] + result_high[2] - low[2] - high[2])])
+def _beside(reference, result, turn, right) -> np.ndarray:
+    """Where to move the turned reference so that it stands to the left of the result as the
+    camera sees it (``right``: the picture's right, a horizontal world direction), its bottom on
+    the result's bottom (Y), centred with it in depth, a quarter of the result's bounding-box
+    diagonal apart (room for the result to move over its clip)."""
+    points, target = reference.points @ turn.T, result.points
+    up = np.array([0.0, 1.0, 0.0])
+    depth = np.cross(right, up)
+    along = lambda p, axis: (float((p @ axis).min()), float((p @ axis).max()))  # noqa: E731
+    (ref_low, ref_high), (low, high) = along(points, right), along(target, right)
+    gap = 0.25 * float(np.linalg.norm(target.max(axis=0) - target.min(axis=0)))
+    (ref_near, ref_far), (near, far) = along(points, depth), along(target, depth)
+    return (right * (low - gap - ref_high) + up * (target[:, 1].min() - points[:, 1].min())
+            + depth * 0.5 * (near + far - ref_near - ref_far))
+
+
+def camera_of(rig):
+    """The page's first camera: the rig file's ``view`` (as `rigraph render` uses it), raised to
+    12 degrees above the floor at least so that the floor reads as one."""
+    from .render import Camera
+
+    view = rig.view or {}
+    return Camera(max(float(view.get("elevation", 10.0)), 12.0), float(view.get("azimuth", 25.0)))
 
 
 def colors_of(values: np.ndarray, floor: float) -> np.ndarray:
@@ -491,8 +506,6 @@ class Viewer:
         handle.on_update(lambda event: self._edited(control))
 
     def _place_camera(self):
-        from .render import Camera
-
         try:
             with self.session.lock:
                 meshes = self.rig.graph.pull_many([info["out"] for info in self.session.stacks.values()],
@@ -502,9 +515,7 @@ class Viewer:
         points = np.concatenate([m.points for m in meshes]) if meshes else np.zeros((1, 3))
         low, high = points.min(axis=0), points.max(axis=0)
         centre, radius = 0.5 * (low + high), max(0.5 * float(np.linalg.norm(high - low)), 1e-6)
-        view = self.rig.view or {}
-        # a little above the rig file's camera at least, so the floor reads as a floor
-        toward = Camera(max(float(view.get("elevation", 10.0)), 12.0), float(view.get("azimuth", 25.0))).basis()[2]
+        toward = camera_of(self.rig).basis()[2]
         distance = 1.3 * radius / math.tan(0.5 * self.server.initial_camera.fov)
         self.server.initial_camera.look_at = tuple(centre)
         self.server.initial_camera.position = tuple(centre + distance * toward)

@@ -477,3 +477,17 @@ def make_readme_screenshot(path: Path) -> None:
 if __name__ == "__main__":
     make_readme_screenshot(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/viewer.png"))
     print(f"wrote {sys.argv[1] if len(sys.argv) > 1 else 'docs/viewer.png'}")
+
+
+def test_the_pages_reference_stands_beside_the_result():
+    from rigraph.view import Session, Shown, camera_of
+    from tests.test_render import Z_UP_RIG
+
+    rig = rigraph.loads(Z_UP_RIG)
+    session = Session(rig)
+    shown = session.evaluate(2, Shown(reference=True)).stacks["body"]
+    reference, result = shown["reference"], shown["out"].points
+    assert np.argmax(np.ptp(reference, axis=0)) == 1  # the Z-up bind tube stands along Y
+    assert reference[:, 1].min() == pytest.approx(result[:, 1].min())  # on the same floor
+    right = camera_of(rig).basis()[0]
+    assert (reference @ right).max() < (result @ right).min()  # to the left, as the camera sees them
