@@ -235,7 +235,6 @@ class Picture:
     stacks: dict
     recomputed: list
     milliseconds: float
-    error: str = ""
 
 
 class Session:
@@ -351,7 +350,7 @@ def _beside(reference, result, turn, right) -> np.ndarray:
     up = np.array([0.0, 1.0, 0.0])
     depth = np.cross(right, up)
     along = lambda p, axis: (float((p @ axis).min()), float((p @ axis).max()))  # noqa: E731
-    (ref_low, ref_high), (low, high) = along(points, right), along(target, right)
+    ref_high, low = along(points, right)[1], along(target, right)[0]
     gap = 0.25 * float(np.linalg.norm(target.max(axis=0) - target.min(axis=0)))
     (ref_near, ref_far), (near, far) = along(points, depth), along(target, depth)
     return (right * (low - gap - ref_high) + up * (target[:, 1].min() - points[:, 1].min())
@@ -399,9 +398,6 @@ class Viewer:
     """The viser page of a :class:`Session`; see the module's doc."""
 
     def __init__(self, rig, server):
-        import viser
-
-        self.viser = viser
         self.rig = rig
         self.session = Session(rig)
         self.server = server
@@ -440,7 +436,7 @@ class Viewer:
         self.frame.on_update(lambda event: self._request("frame", float(self.frame.value)))
         self.play.on_click(lambda event: self._toggle_play())
         with gui.add_folder("show"):
-            toggle = gui.add_checkbox("kinematic ghost", False, hint="the mesh before the resculptors, translucent")
+            toggle = gui.add_checkbox("kinematic ghost", False, hint="the mesh before the resculptors, translucent, behind the result")
             toggle.on_update(lambda event, t=toggle: self._show("ghost", t.value))
             toggle = gui.add_checkbox("reference", False, hint="the bind mesh, upright, beside the result")
             toggle.on_update(lambda event, t=toggle: self._show("reference", t.value))
@@ -467,12 +463,12 @@ class Viewer:
             save.on_click(lambda event: self._request("save", self.save_path.value))
         self._place_camera()
 
-    def _add_group(self, group: Group, nested: bool = False):
+    def _add_group(self, group: Group):
         with self.server.gui.add_folder(group.title, expand_by_default=False):
             for param in group.params:
                 self._add_control(param)
             for inner in group.inner:
-                self._add_group(inner, nested=True)
+                self._add_group(inner)
 
     def _add_control(self, param: Param):
         gui = self.server.gui

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
 import shutil
 import socket
@@ -491,3 +490,19 @@ def test_the_pages_reference_stands_beside_the_result():
     assert reference[:, 1].min() == pytest.approx(result[:, 1].min())  # on the same floor
     right = camera_of(rig).basis()[0]
     assert (reference @ right).max() < (result @ right).min()  # to the left, as the camera sees them
+
+
+def test_play_runs_the_frames_at_the_rigs_fps_and_pause_holds(viewer_of):
+    viewer = viewer_of(RIGS / "arm.yaml")
+    settle(viewer)
+    viewer._toggle_play()
+    assert viewer.play.label == "pause"
+    time.sleep(0.5)  # 12 frames at 24 fps, fewer on a busy machine
+    viewer._toggle_play()
+    settle(viewer)
+    held = viewer.session.frame
+    assert viewer.play.label == "play" and 1 < held <= 14
+    time.sleep(0.3)
+    settle(viewer)
+    assert viewer.session.frame == held and viewer.frame.value == held
+    assert viewer.status.content.startswith(f"frame {held:g} ")
