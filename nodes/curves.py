@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import reprlib
 from pathlib import Path
 from typing import Literal
 
@@ -31,6 +32,7 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh
 
 from ._memo import IdentityMemo
+from .io.files import decode_text, read_regular_file
 from .algo import curve as curves
 from .algo.surface_path import surface_path
 from .algo.wrap import WrapBinding, apply_wrap, bind_wrap
@@ -71,34 +73,48 @@ def curve_problem(points, degree: int) -> str | None:
     return None
 
 
+class CurveFileError(ValueError):
+    """A curve file that cannot be read; the message names the file (and line) and the problem."""
+
+
 def read_curve_file(path, degree: int = 3) -> Curve:
     """Read a curve file (see the module's docstring); ``degree`` applies when the file has none.
 
-    Raises ``ValueError`` naming the file and what is wrong."""
+    Raises :class:`CurveFileError` (a ``ValueError``) naming the file and what is wrong."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise ValueError(f"cannot read curve file {str(path)!r}: {error.strerror or error}") from None
+    name = repr(str(path))
     suffix = path.suffix.lower()
+    text = decode_text(read_regular_file(path, CurveFileError, "curve"), f"curve file {name}", CurveFileError,
+                       "curve", hint="; a curve file is .json, .yaml or text with 'x y z' per line")
     if suffix in (".json", ".yaml", ".yml"):
         try:
             data = json.loads(text) if suffix == ".json" else yaml.safe_load(text)
         except (ValueError, yaml.YAMLError) as error:
-            raise ValueError(f"curve file {str(path)!r} is not valid {suffix[1:].upper()}: {error}") from None
+            raise CurveFileError(f"curve file {name} is not valid {suffix[1:].upper()}: {error}") from None
+        except RecursionError:
+            raise CurveFileError(f"curve file {name} nests its values too deeply to be a curve: it holds "
+                                 f"{{degree, points: [[x, y, z], ...]}} or a list of points") from None
         if isinstance(data, dict):
             unknown = set(data) - {"degree", "points"}
             if unknown:
-                raise ValueError(f"curve file {str(path)!r}: unknown keys {sorted(unknown)} (expected degree, points)")
+                shown = ", ".join(sorted(_SHORT.repr(key) for key in unknown))
+                raise CurveFileError(f"curve file {name}: unknown keys {shown} (expected degree, points)")
             degree = data.get("degree", degree)
             data = data.get("points")
-        if degree not in (1, 3):
-            raise ValueError(f"curve file {str(path)!r}: degree must be 1 or 3, got {degree!r}")
+        if type(degree) is not int or degree not in (1, 3):
+            raise CurveFileError(f"curve file {name}: degree must be 1 or 3, got {_SHORT.repr(degree)}")
         if not isinstance(data, list):
-            raise ValueError(f"curve file {str(path)!r}: expected a list of [x, y, z] points")
-        problem = point_list_problem(data)
+            raise CurveFileError(f"curve file {name}: expected a list of [x, y, z] points, got {_SHORT.repr(data)}")
+        for index, point in enumerate(data):  # before point_list_problem, which shows whole values
+            if not isinstance(point, list) or len(point) != 3 or any(isinstance(v, (list, dict)) for v in point):
+                raise CurveFileError(f"curve file {name}: points[{index}] is {_SHORT.repr(point)}: every control "
+                                     f"point is [x, y, z]")
+        try:
+            problem = point_list_problem(data)
+        except OverflowError:  # an integer too large for a float
+            problem = "a coordinate is too large to be a number (it must be a finite number)"
         if problem:
-            raise ValueError(f"curve file {str(path)!r}: {problem}")
+            raise CurveFileError(f"curve file {name}: {_shorten(problem)}")
         points = data
     else:
         points = []
@@ -110,14 +126,22 @@ def read_curve_file(path, degree: int = 3) -> Curve:
             try:
                 point = [float(f) for f in fields]
             except ValueError:
-                raise ValueError(f"{path}:{number}: expected three numbers 'x y z', got {line!r}") from None
+                raise CurveFileError(f"{path}:{number}: expected three numbers 'x y z', got {_SHORT.repr(line)}") from None
             if len(point) != 3 or not all(math.isfinite(v) for v in point):
-                raise ValueError(f"{path}:{number}: expected three finite numbers 'x y z', got {line!r}")
+                raise CurveFileError(f"{path}:{number}: expected three finite numbers 'x y z', got {_SHORT.repr(line)}")
             points.append(point)
     problem = curve_problem(points, degree) if len(points) else "no control points"
     if problem:
-        raise ValueError(f"curve file {str(path)!r}: {problem}")
+        raise CurveFileError(f"curve file {name}: {problem}")
     return Curve(np.asarray(points, dtype=np.float64).reshape(-1, 3), degree)
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxlist, _SHORT.maxdict, _SHORT.maxstring = 2, 4, 4, 40
+
+
+def _shorten(message: str, limit: int = 300) -> str:
+    return message if len(message) <= limit else message[:limit] + "..."
 
 
 # ----------------------------------------------------------------------------------------------

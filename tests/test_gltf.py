@@ -205,7 +205,7 @@ def test_missing_external_buffer(tmp_path):
 def test_missing_accessor(tmp_path):
     def edit(data):
         data["skins"][0]["inverseBindMatrices"] = 99
-    assert "accessor 99" in error_of(simple_skin_copy(tmp_path, edit))
+    assert "skins[0].inverseBindMatrices is 99: it must index accessors" in error_of(simple_skin_copy(tmp_path, edit))
 
 
 def test_accessor_larger_than_its_buffer(tmp_path):

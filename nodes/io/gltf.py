@@ -17,7 +17,12 @@ Every problem with a file raises :class:`GltfError` (a ``ValueError``) naming th
 from __future__ import annotations
 
 import base64
+import json
+import math
 import os
+import re
+import reprlib
+import struct
 import urllib.parse
 import warnings
 from dataclasses import dataclass
@@ -31,6 +36,7 @@ from ..algo.keyframes import (PATHS, Clip, hierarchy_levels, local_matrices, mak
                               sample_clip, world_matrices)
 from ..algo.transforms import matrix_to_trs, trs_to_matrix
 from ..values import Binding, Pose, Skeleton
+from .files import check_regular, read_regular_file
 
 
 class GltfError(ValueError):
@@ -40,8 +46,46 @@ class GltfError(ValueError):
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORMALIZERS = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+_CODES = {np.dtype(dtype): code for code, dtype in _COMPONENTS.items()}
+_URI_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
 
 _cache: dict = {}
+
+
+@dataclass(frozen=True)
+class _Use:
+    """What the glTF spec allows an accessor to be where it is used: its ``type`` and, for each
+    allowed componentType, whether it must be normalized (True), must not be (False), or is a
+    float (None)."""
+
+    role: str
+    type: str
+    components: tuple
+
+    def check(self, gltf: "GltfFile", accessor, what: str) -> None:
+        allowed = dict(self.components)
+        component = accessor.componentType
+        fits = accessor.type == self.type and component in allowed and (
+            allowed[component] is None or bool(accessor.normalized) == allowed[component])
+        if not fits:
+            seen = f"{accessor.type} of {'normalized ' if accessor.normalized else ''}{_COMPONENT_NAMES[component]}"
+            kinds = [f"{'normalized ' if flag else ''}{_COMPONENT_NAMES[c]}" for c, flag in self.components]
+            raise GltfError(f"{gltf.path}: {what} is {seen}, but {self.role} must be {self.type} of "
+                            f"{' or '.join(kinds)} (glTF 2.0 spec); re-export the file")
+
+
+USE_POSITION = _Use("a POSITION attribute", "VEC3", ((5126, None),))
+USE_POSITION_QUANTIZED = _Use("a POSITION attribute (KHR_mesh_quantization)", "VEC3",
+                              ((5126, None), (5120, True), (5120, False), (5121, True), (5121, False),
+                               (5122, True), (5122, False), (5123, True), (5123, False)))
+USE_INDICES = _Use("a primitive's indices", "SCALAR", ((5121, False), (5123, False), (5125, False)))
+USE_JOINTS = _Use("a JOINTS attribute", "VEC4", ((5121, False), (5123, False)))
+USE_WEIGHTS = _Use("a WEIGHTS attribute", "VEC4", ((5126, None), (5121, True), (5123, True)))
+USE_MATRICES = _Use("inverseBindMatrices", "MAT4", ((5126, None),))
+USE_TIMES = _Use("an animation sampler's input (key times)", "SCALAR", ((5126, None),))
+USE_VECTOR_KEYS = _Use("the output of a translation or scale channel", "VEC3", ((5126, None),))
+USE_ROTATION_KEYS = _Use("the output of a rotation channel", "VEC4",
+                         ((5126, None), (5120, True), (5121, True), (5122, True), (5123, True)))
 
 
 def load_gltf(path) -> "GltfFile":
@@ -57,12 +101,16 @@ def load_gltf(path) -> "GltfFile":
 
 
 def file_key(path, error, kind) -> tuple:
-    """((path, mtime, size), Path) of a file to read; ``error`` (an exception type) if missing."""
+    """((path, mtime, size), Path) of a file to read; ``error`` (an exception type) if missing
+    or not a regular file (a folder, a device, a FIFO)."""
     name = os.fspath(path)
     try:
         stat = os.stat(name)
     except OSError as problem:
         raise error(f"{name}: cannot open {kind} file: {problem.strerror or problem}") from None
+    except ValueError:  # an embedded NUL
+        raise error(f"{name!r}: not a file name (it holds a NUL character)") from None
+    check_regular(name, stat.st_mode, error, kind)
     return (name, stat.st_mtime_ns, stat.st_size), Path(name)
 
 
@@ -82,12 +130,12 @@ class GltfFile:
         import pygltflib
 
         self.path = Path(path)
+        text, blob = _read_container(self.path)
         try:
-            self.document = pygltflib.GLTF2().load(str(path))
-        except Exception as error:  # pygltflib raises anything from struct.error to JSONDecodeError
-            raise GltfError(f"{path}: not a readable glTF file (truncated or corrupt?): {error}") from None
-        if self.document is None:
-            raise GltfError(f"{path}: not a readable glTF file (unknown suffix or empty)")
+            self.document = pygltflib.GLTF2.from_json(text, infer_missing=True)
+        except Exception as error:  # a property this reader does not use, of the wrong shape
+            raise GltfError(f"{path}: not a readable glTF file: {type(error).__name__}: {error}") from None
+        self.document.set_binary_blob(blob)
         self._buffers: dict[int, bytes] = {}
         self._meshes: dict = {}
         self._bindings: dict = {}
@@ -149,11 +197,17 @@ class GltfFile:
                     t[new] = node.translation
                 if node.rotation is not None:
                     r[new] = node.rotation
+                    if abs(np.linalg.norm(r[new]) - 1.0) > 1e-3:
+                        raise GltfError(f"{self.path}: node {old} ({names[new]!r}) has the rotation "
+                                        f"{list(node.rotation)}, not a unit quaternion (x, y, z, w)")
                 if node.scale is not None:
                     s[new] = node.scale
                 local[new] = trs_to_matrix(t[new], r[new], s[new])
-        if not np.all(np.isfinite(local)):
-            raise GltfError(f"{self.path}: a node transform holds a non-finite number")
+        finite = np.isfinite(local).all(axis=(1, 2)) & np.isfinite(np.hstack([t, r, s])).all(axis=1)
+        if not finite.all():
+            new = int(np.flatnonzero(~finite)[0])
+            raise GltfError(f"{self.path}: node {int(order[new])} ({names[new]!r}) has a transform that gives "
+                            f"non-finite numbers (a singular matrix?): {local[new].T.ravel().tolist()}")
         self.rest_translation, self.rest_rotation, self.rest_scale = t, r, s
         self.rest_local = local
         self.rest_world = world_matrices(local, self.parents, self.levels)
@@ -165,6 +219,8 @@ class GltfFile:
     # -- buffers and accessors -----------------------------------------------------------------
 
     def _buffer(self, index: int) -> bytes:
+        """The bytes of buffer ``index``: at least its ``byteLength`` (only that many are read
+        from an external file, and only from a regular file inside the glTF's folder)."""
         if index in self._buffers:
             return self._buffers[index]
         buffers = self.document.buffers or []
@@ -172,29 +228,47 @@ class GltfFile:
             raise GltfError(f"{self.path}: a bufferView refers to buffer {index}, but the file has {len(buffers)}")
         buffer = buffers[index]
         uri = buffer.uri
+        byte_length = buffer.byteLength
         if uri is None:
             data = self.document.binary_blob()
             if data is None:
                 raise GltfError(f"{self.path}: buffer {index} has no uri and the file has no binary chunk")
+            where = "the binary chunk"
         elif uri.startswith("data:"):
+            header, comma, payload = uri.partition(",")
+            if not comma or not header.endswith(";base64"):
+                raise GltfError(f"{self.path}: buffer {index} has a data URI that is not base64 "
+                                f"({_show(uri[:40])}); embed buffers as data:application/octet-stream;base64,...")
+            if len(payload) * 3 // 4 < byte_length:
+                raise GltfError(f"{self.path}: buffer {index}'s data URI holds about {len(payload) * 3 // 4} bytes but "
+                                f"the buffer declares {byte_length} (truncated?)")
             try:
-                data = base64.b64decode(uri.split(",", 1)[1], validate=False)
+                data = base64.b64decode(payload, validate=False)
             except Exception as error:
                 raise GltfError(f"{self.path}: buffer {index} has a bad data URI: {error}") from None
+            where = "its data URI"
         else:
-            external = self.path.parent / urllib.parse.unquote(uri)
-            try:
-                data = external.read_bytes()
-            except OSError as error:
-                raise GltfError(
-                    f"{self.path}: buffer {index} is the external file {uri!r}, which cannot be read "
-                    f"({error.strerror or error}); keep it beside the .gltf"
-                ) from None
-        byte_length = buffer.byteLength or 0
+            data = read_regular_file(self._external(index, uri), GltfError, f"buffer {index} of {self.path}", byte_length)
+            where = f"the external file {uri!r}"
         if len(data) < byte_length:
-            raise GltfError(f"{self.path}: buffer {index} holds {len(data)} bytes but declares {byte_length} (truncated?)")
+            raise GltfError(f"{self.path}: buffer {index} declares {byte_length} bytes but {where} holds "
+                            f"{len(data)} (truncated?)")
         self._buffers[index] = data
         return data
+
+    def _external(self, index: int, uri: str) -> Path:
+        """The file a buffer's relative ``uri`` names, refused unless it lies in the glTF's folder
+        (or below it): a file must not make the reader open ``../../etc/passwd``."""
+        relative = urllib.parse.unquote(uri)
+        if _URI_SCHEME.match(relative) or relative.startswith("//") or "\0" in relative:
+            raise GltfError(f"{self.path}: buffer {index} has uri {_show(uri)}, which is not a relative file path; "
+                            f"a buffer is a file beside the .gltf or a data: URI")
+        folder = self.path.parent.resolve()
+        target = (folder / relative).resolve()
+        if not target.is_relative_to(folder):
+            raise GltfError(f"{self.path}: buffer {index} has uri {_show(uri)}, which resolves to {target}, outside the "
+                            f"glTF's folder {folder}; keep buffers beside the .gltf (or in a folder below it)")
+        return target
 
     def _view_array(self, view_index, offset, count, dtype, width, what) -> np.ndarray:
         views = self.document.bufferViews or []
@@ -202,15 +276,26 @@ class GltfFile:
             raise GltfError(f"{self.path}: {what} refers to bufferView {view_index}, but the file has {len(views)}")
         view = views[view_index]
         data = self._buffer(view.buffer)
+        declared = self.document.buffers[view.buffer].byteLength
         start = view.byteOffset or 0
-        if start + view.byteLength > len(data):
+        if start + view.byteLength > declared:
             raise GltfError(
                 f"{self.path}: bufferView {view_index} (bytes {start} to {start + view.byteLength}) "
-                f"lies beyond its buffer {view.buffer} ({len(data)} bytes)"
+                f"lies beyond its buffer {view.buffer} ({declared} bytes)"
             )
         itemsize = np.dtype(dtype).itemsize
         element = itemsize * width
         stride = view.byteStride or element
+        layout = f"{width} x {_COMPONENT_NAMES[_CODES[np.dtype(dtype)]]}"
+        if stride < element:
+            raise GltfError(f"{self.path}: bufferView {view_index} has byteStride {stride}, smaller than the "
+                            f"{element}-byte elements ({layout}) of {what}; the stride must be at least {element}")
+        if stride % itemsize or (start + offset) % itemsize:
+            bad = "byteStride" if stride % itemsize else "byte offset"
+            value = stride if stride % itemsize else start + offset
+            raise GltfError(f"{self.path}: {what} starts at or steps by a {bad} of {value} in bufferView "
+                            f"{view_index}, not a multiple of its {itemsize}-byte components ({layout}); glTF "
+                            f"requires aligned data")
         needed = offset + stride * (count - 1) + element if count else 0
         if needed > view.byteLength:
             raise GltfError(
@@ -222,9 +307,10 @@ class GltfFile:
         return np.ndarray((count, width), dtype, buffer=data, offset=start + offset,
                           strides=(stride, itemsize)).copy()
 
-    def accessor(self, index, what: str) -> np.ndarray:
+    def accessor(self, index, what: str, use: "_Use | None" = None) -> np.ndarray:
         """Accessor ``index`` as a #count by width array (float64 for floats and normalized
-        integers, int64 otherwise). ``what`` names its use in messages."""
+        integers, int64 otherwise). ``what`` names its use in messages; ``use`` (one of the
+        ``USE_*`` constants), when given, is the type and component types the spec allows there."""
         accessors = self.document.accessors or []
         if index is None or not 0 <= index < len(accessors):
             raise GltfError(f"{self.path}: {what} refers to accessor {index}, but the file has {len(accessors)} accessors")
@@ -234,6 +320,8 @@ class GltfFile:
         width = _WIDTHS.get(accessor.type)
         if dtype is None or width is None or accessor.count is None:
             raise GltfError(f"{self.path}: {what} has an unknown type {accessor.type!r}/{accessor.componentType!r}")
+        if use is not None:
+            use.check(self, accessor, what)
         if accessor.bufferView is None:
             array = np.zeros((accessor.count, width), dtype)
         else:
@@ -244,14 +332,21 @@ class GltfFile:
             where = self._view_array(sparse.indices.bufferView, sparse.indices.byteOffset or 0, sparse.count,
                                      index_dtype, 1, f"{what} sparse indices")[:, 0].astype(np.int64)
             if where.size and (where.min() < 0 or where.max() >= accessor.count):
-                raise GltfError(f"{self.path}: {what} has sparse indices beyond its {accessor.count} elements")
+                raise GltfError(f"{self.path}: {what} has sparse index {int(where.max())} beyond its "
+                                f"{accessor.count} elements")
+            if np.any(np.diff(where) <= 0):
+                k = int(np.flatnonzero(np.diff(where) <= 0)[0])
+                raise GltfError(f"{self.path}: {what} has sparse index {int(where[k + 1])} after {int(where[k])}; "
+                                f"sparse indices must increase strictly")
             array = array.copy()
             array[where] = self._view_array(sparse.values.bufferView, sparse.values.byteOffset or 0, sparse.count,
                                             dtype, width, f"{what} sparse values")
         if dtype is np.float32:
             result = array.astype(np.float64)
             if not np.all(np.isfinite(result)):
-                raise GltfError(f"{self.path}: {what} holds non-finite numbers")
+                row = int(np.flatnonzero(~np.all(np.isfinite(result), axis=1))[0])
+                raise GltfError(f"{self.path}: {what} holds non-finite numbers: element {row} is "
+                                f"{result[row].tolist()}")
             return result
         if accessor.normalized:
             return np.maximum(array.astype(np.float64) / _NORMALIZERS[dtype], -1.0)
@@ -299,27 +394,36 @@ class GltfFile:
             attributes = primitive.attributes
             if attributes.POSITION is None:
                 raise GltfError(f"{self.path}: {what} has no POSITION attribute")
-            position = self.accessor(attributes.POSITION, f"{what} POSITION")
+            quantized = "KHR_mesh_quantization" in (self.document.extensionsUsed or [])
+            position = self.accessor(attributes.POSITION, f"{what} POSITION",
+                                     USE_POSITION_QUANTIZED if quantized else USE_POSITION)
             count = len(position)
             if primitive.indices is not None:
-                corners = self.accessor(primitive.indices, f"{what} indices")[:, 0]
+                corners = self.accessor(primitive.indices, f"{what} indices", USE_INDICES)[:, 0]
             else:
                 corners = np.arange(count, dtype=np.int64)
             if corners.size and (corners.min() < 0 or corners.max() >= count):
-                raise GltfError(f"{self.path}: {what} has vertex index {int(corners.max())} but {count} vertices")
+                raise GltfError(f"{self.path}: {what} has vertex index {int(corners.max())} but {count} vertices "
+                                f"(indices run from 0 to {count - 1})")
             points.append(position)
-            faces.append(_triangles(corners, mode) + offset)
-            joints.append([self._influence(attributes, f"JOINTS_{k}", what) for k in (0, 1)])
-            weights.append([self._influence(attributes, f"WEIGHTS_{k}", what) for k in (0, 1)])
+            faces.append(_triangles(corners, mode, f"{self.path}: {what}") + offset)
+            joints.append([self._influence(attributes, f"JOINTS_{k}", what, count, USE_JOINTS) for k in (0, 1)])
+            weights.append([self._influence(attributes, f"WEIGHTS_{k}", what, count, USE_WEIGHTS) for k in (0, 1)])
             offset += count
         if not points:
             raise GltfError(f"{self.path}: mesh {name!r} has no triangle primitives")
         mesh = Mesh(np.concatenate(points), np.concatenate(faces), name=name)
         return mesh, joints, weights
 
-    def _influence(self, attributes, key, what):
+    def _influence(self, attributes, key, what, count, use):
         index = getattr(attributes, key, None)
-        return None if index is None else self.accessor(index, f"{what} {key}")
+        if index is None:
+            return None
+        values = self.accessor(index, f"{what} {key}", use)
+        if len(values) != count:
+            raise GltfError(f"{self.path}: {what} {key} (accessor {index}) has {len(values)} elements but POSITION "
+                            f"has {count}; every attribute of a primitive has one element per vertex")
+        return values
 
     def instances_of(self, mesh_index: int) -> list[SkinnedInstance]:
         return [s for s in self.instances if s.mesh == mesh_index]
@@ -349,10 +453,12 @@ class GltfFile:
             raise GltfError(f"{self.path}: skin {instance.skin} lists joints {joints_old.tolist()[:8]} outside the {len(self.order_of)} nodes")
         joint_nodes = self.order_of[joints_old]
         if gltf_skin.inverseBindMatrices is not None:
-            data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {instance.skin} inverseBindMatrices")
-            if data.shape != (len(joints_old), 16):
-                raise GltfError(f"{self.path}: skin {instance.skin} has {len(data)} inverse bind matrices for {len(joints_old)} joints")
-            inverse_bind = data.reshape(-1, 4, 4).transpose(0, 2, 1)
+            data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {instance.skin} inverseBindMatrices",
+                                 USE_MATRICES)
+            if len(data) < len(joints_old):
+                raise GltfError(f"{self.path}: skin {instance.skin} has {len(data)} inverse bind matrices for "
+                                f"{len(joints_old)} joints; it needs one per joint")
+            inverse_bind = data[:len(joints_old)].reshape(-1, 4, 4).transpose(0, 2, 1)
         else:
             inverse_bind = np.tile(np.eye(4), (len(joints_old), 1, 1))
 
@@ -423,8 +529,9 @@ class GltfFile:
             interpolation = sampler.interpolation or "LINEAR"
             if interpolation not in ("STEP", "LINEAR", "CUBICSPLINE"):
                 raise GltfError(f"{self.path}: {what} has unknown interpolation {interpolation!r}")
-            times = self.accessor(sampler.input, f"{what} input")[:, 0]
-            values = self.accessor(sampler.output, f"{what} output")
+            times = self.accessor(sampler.input, f"{what} input", USE_TIMES)[:, 0]
+            values = self.accessor(sampler.output, f"{what} output",
+                                   USE_ROTATION_KEYS if target.path == "rotation" else USE_VECTOR_KEYS)
             width = 4 if target.path == "rotation" else 3
             if values.shape[1] != width:
                 raise GltfError(f"{self.path}: {what} animates {target.path} with {values.shape[1]} numbers per key, not {width}")
@@ -432,7 +539,15 @@ class GltfFile:
             if len(times) == 0 or len(values) != per_key * len(times):
                 raise GltfError(f"{self.path}: {what} has {len(times)} key times but {len(values)} values")
             if np.any(np.diff(times) < 0):
-                raise GltfError(f"{self.path}: {what} has key times that decrease")
+                k = int(np.flatnonzero(np.diff(times) < 0)[0])
+                raise GltfError(f"{self.path}: {what} has key times that decrease ({times[k]:g} then "
+                                f"{times[k + 1]:g} at key {k + 1})")
+            if target.path == "rotation":
+                keys = values.reshape(len(times), per_key, width)[:, per_key // 2]
+                zero = np.flatnonzero(np.linalg.norm(keys, axis=1) < 1e-12)
+                if zero.size:
+                    raise GltfError(f"{self.path}: {what} has the rotation {keys[zero[0]].tolist()} at key "
+                                    f"{int(zero[0])}, not a unit quaternion")
             if per_key == 3:
                 values = values.reshape(len(times), 3, width)
             key = (target.path, interpolation)
@@ -454,10 +569,10 @@ class GltfFile:
         return Pose(self.node_names, world_matrices(local, self.parents, self.levels))
 
 
-def _triangles(corners, mode) -> np.ndarray:
+def _triangles(corners, mode, where) -> np.ndarray:
     if mode == 4:
         if len(corners) % 3:
-            raise GltfError(f"a triangle list has {len(corners)} indices, not a multiple of 3")
+            raise GltfError(f"{where} is a triangle list of {len(corners)} indices, not a multiple of 3")
         return corners.reshape(-1, 3)
     k = np.arange(max(len(corners) - 2, 0))
     if mode == 5:  # strip: every other triangle is flipped to keep the winding
@@ -468,16 +583,23 @@ def _triangles(corners, mode) -> np.ndarray:
     return np.stack([np.full(len(k), corners[0]), corners[k + 1], corners[k + 2]], axis=1)
 
 
-def normalize_weights(weights, where: str, tolerance: float = 1e-5) -> np.ndarray:
+def normalize_weights(weights, where: str, tolerance: float = 1e-5, error=GltfError) -> np.ndarray:
     """#V by N weights scaled to sum to 1 per vertex; warns once (naming ``where``) when some
-    vertex was off by more than ``tolerance``; raises on a vertex with no weight."""
+    vertex was off by more than ``tolerance``; raises ``error`` on a vertex with no weight, a
+    negative or a non-finite one."""
     weights = np.asarray(weights, dtype=np.float64)
+    finite = np.isfinite(weights).all(axis=1)
+    if not finite.all():
+        vertex = int(np.flatnonzero(~finite)[0])
+        raise error(f"{where}: vertex {vertex} has the skin weights {weights[vertex].tolist()}; weights must be "
+                    f"finite numbers ({int((~finite).sum())} such vertices)")
     if np.any(weights < 0.0):
-        raise GltfError(f"{where}: negative skin weights at vertex {int(np.flatnonzero((weights < 0).any(axis=1))[0])}")
+        vertex = int(np.flatnonzero((weights < 0).any(axis=1))[0])
+        raise error(f"{where}: negative skin weights at vertex {vertex}: {weights[vertex].tolist()}")
     sums = weights.sum(axis=1, keepdims=True)
     empty = sums[:, 0] <= 0.0
     if empty.any():
-        raise GltfError(f"{where}: vertex {int(np.flatnonzero(empty)[0])} has no skin weight ({int(empty.sum())} such vertices)")
+        raise error(f"{where}: vertex {int(np.flatnonzero(empty)[0])} has no skin weight ({int(empty.sum())} such vertices)")
     off = np.abs(sums[:, 0] - 1.0) > tolerance
     if off.any():
         warnings.warn(
@@ -486,3 +608,310 @@ def normalize_weights(weights, where: str, tolerance: float = 1e-5) -> np.ndarra
             stacklevel=3,
         )
     return weights / sums
+
+
+# ---------------------------------------------------------------------------------------------
+# The file's container and JSON, checked before pygltflib sees them
+# ---------------------------------------------------------------------------------------------
+
+_GLB_MAGIC = b"glTF"
+_CHUNK_JSON, _CHUNK_BIN = 0x4E4F534A, 0x004E4942
+
+
+def _read_container(path: Path) -> tuple[str, bytes | None]:
+    """(the JSON text, the binary chunk or None) of a .glb or .gltf file, its JSON checked by
+    :func:`check_document`."""
+    raw = read_regular_file(path, GltfError, "glTF")
+    if not raw:
+        raise GltfError(f"{path}: the file is empty (not a glTF file)")
+    blob = None
+    if raw[:4] == _GLB_MAGIC or path.suffix.lower() in (".glb", ".bin"):
+        if raw[:4] != _GLB_MAGIC:
+            raise GltfError(f"{path}: not a binary glTF file: it starts with {raw[:4]!r}, not b'glTF' "
+                            f"(a .gltf text file renamed .glb?)")
+        if len(raw) < 20:
+            raise GltfError(f"{path}: the binary glTF file has {len(raw)} bytes, too few for a header and a "
+                            f"JSON chunk (truncated?)")
+        version, length = struct.unpack_from("<II", raw, 4)
+        if version != 2:
+            raise GltfError(f"{path}: binary glTF container version {version}; this reader reads version 2 "
+                            f"(glTF 2.0): convert the file with a current exporter")
+        if length > len(raw):
+            raise GltfError(f"{path}: the header declares {length} bytes but the file has {len(raw)} (truncated?)")
+        chunks, offset = [], 12
+        while offset + 8 <= length:
+            size, kind = struct.unpack_from("<II", raw, offset)
+            if offset + 8 + size > length:
+                raise GltfError(f"{path}: chunk {len(chunks)} at byte {offset} declares {size} bytes, beyond "
+                                f"the file's {length} (truncated or corrupt)")
+            chunks.append((kind, offset + 8, size))
+            offset += 8 + size
+        if not chunks or chunks[0][0] != _CHUNK_JSON:
+            raise GltfError(f"{path}: the binary glTF file does not start with a JSON chunk (corrupt)")
+        _, start, size = chunks[0]
+        text = raw[start:start + size]
+        binary = [c for c in chunks[1:] if c[0] == _CHUNK_BIN]
+        if binary:
+            _, start, size = binary[0]
+            blob = raw[start:start + size]
+        where = "its JSON chunk"
+    else:
+        text = raw
+        where = "the file"
+    try:
+        text = text.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise GltfError(f"{path}: {where} is not UTF-8 text (byte 0x{text[error.start]:02x} at offset "
+                        f"{error.start}): not a glTF file, or a corrupt one") from None
+    try:
+        data = json.loads(text, parse_constant=_refuse_constant)
+    except json.JSONDecodeError as error:
+        raise GltfError(f"{path}: {where} is not valid JSON (line {error.lineno}, column {error.colno}: "
+                        f"{error.msg})") from None
+    except RecursionError:
+        raise GltfError(f"{path}: {where} nests JSON too deeply to be a glTF file") from None
+    except ValueError as error:  # NaN/Infinity, or an integer of thousands of digits
+        raise GltfError(f"{path}: {where} is not valid JSON: {error}") from None
+    if not isinstance(data, dict):
+        raise GltfError(f"{path}: {where} holds a JSON {type(data).__name__}, not a glTF object")
+    check_document(data, path)
+    return text, blob
+
+
+def _refuse_constant(name):
+    raise ValueError(f"{name} is not a JSON number (glTF numbers are finite)")
+
+
+#: Elements an accessor without a bufferView may have (its values are zeros, or come from its
+#: sparse data): counts times components up to this many numbers (128 MiB as float64). Above it,
+#: the file is refused instead of asking for memory its bytes do not justify.
+MAX_IMPLICIT_VALUES = 1 << 24
+
+_COMPONENT_NAMES = {5120: "BYTE", 5121: "UNSIGNED_BYTE", 5122: "SHORT", 5123: "UNSIGNED_SHORT",
+                    5125: "UNSIGNED_INT", 5126: "FLOAT"}
+_INDEX_COMPONENTS = (5121, 5123, 5125)
+
+
+def _show(value) -> str:
+    """A short rendering of a JSON value for messages (long lists and strings elided)."""
+    return _REPR.repr(value)
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring, _REPR.maxother, _REPR.maxlist, _REPR.maxdict, _REPR.maxlevel = 60, 60, 6, 4, 3
+
+
+class _Document:
+    """Checks the raw JSON of a glTF file against the constraints the glTF 2.0 schema puts on
+    every property this reader uses: JSON types, ranges, enumerations, and that every index
+    names an existing element. A wrong value is reported as written, with its place
+    (``accessors[3].count``) and what it must be."""
+
+    def __init__(self, data: dict, path):
+        self.data, self.path = data, path
+
+    def fail(self, where, value, rule):
+        raise GltfError(f"{self.path}: {where} is {_show(value)}: {rule}")
+
+    def array(self, name) -> list:
+        value = self.data.get(name, [])
+        if not isinstance(value, list):
+            self.fail(name, value, "it must be a JSON array")
+        return value
+
+    def objects(self, name):
+        for k, value in enumerate(self.array(name)):
+            if not isinstance(value, dict):
+                self.fail(f"{name}[{k}]", value, "it must be a JSON object")
+            yield f"{name}[{k}]", value
+
+    def integer(self, where, value, low=0, high=None, rule=None):
+        if type(value) is not int or value < low or (high is not None and value > high):
+            bound = f"an integer >= {low}" if high is None else f"an integer from {low} to {high}"
+            self.fail(where, value, rule or f"it must be {bound}")
+        return value
+
+    def index(self, where, value, target):
+        count = len(self.array(target))
+        if type(value) is not int or not 0 <= value < count:
+            self.fail(where, value, f"it must index {target} (the file has {count}: 0 to {count - 1})"
+                      if count else f"it refers to {target}, but the file has none")
+        return value
+
+    def numbers(self, where, value, lengths):
+        if not isinstance(value, list) or len(value) not in lengths:
+            self.fail(where, value, f"it must be an array of {' or '.join(map(str, lengths))} numbers")
+        for k, number in enumerate(value):
+            if type(number) not in (int, float) or not _finite(number):
+                self.fail(f"{where}[{k}]", number, "it must be a finite number")
+        return value
+
+    def field(self, where, obj, key, check, *args, required=False):
+        if key not in obj or obj[key] is None and not required:
+            if required:
+                raise GltfError(f"{self.path}: {where} has no {key!r}, which glTF requires")
+            return None
+        return check(f"{where}.{key}", obj[key], *args)
+
+    def string(self, where, value):
+        if not isinstance(value, str):
+            self.fail(where, value, "it must be a string")
+        return value
+
+    def boolean(self, where, value):
+        if type(value) is not bool:
+            self.fail(where, value, "it must be true or false")
+        return value
+
+    def choice(self, where, value, allowed):
+        if type(value) not in (int, str) or value not in allowed:
+            self.fail(where, value, f"it must be one of {', '.join(map(str, allowed))}")
+        return value
+
+    def obj(self, where, value):
+        if not isinstance(value, dict):
+            self.fail(where, value, "it must be a JSON object")
+        return value
+
+    def indices(self, where, value, target, least=0):
+        if not isinstance(value, list) or len(value) < least:
+            self.fail(where, value, f"it must be an array of{' at least ' + str(least) if least else ''} indices into {target}")
+        for k, item in enumerate(value):
+            self.index(f"{where}[{k}]", item, target)
+        if len(set(value)) != len(value):
+            seen = set()
+            repeated = next(v for v in value if v in seen or seen.add(v))
+            self.fail(where, value, f"{target} index {repeated} appears twice; each may appear once")
+        return value
+
+    def check(self):
+        asset = self.field("the file", self.data, "asset", self.obj, required=True)
+        version = self.field("asset", asset, "version", self.string, required=True)
+        for key, text in (("version", version), ("minVersion", asset.get("minVersion"))):
+            if text is not None and not _reads_version(text):
+                self.fail(f"asset.{key}", text, "this reader reads glTF 2.0 files (version 2.x); convert the file "
+                                                 "with a current exporter")
+        required = self.data.get("extensionsRequired") or []
+        if not isinstance(required, list) or not all(isinstance(name, str) for name in required):
+            self.fail("extensionsRequired", required, "it must be an array of extension names")
+        unsupported = sorted(set(required) & _UNSUPPORTED_EXTENSIONS)
+        if unsupported:
+            raise GltfError(f"{self.path}: the file requires {', '.join(unsupported)}, which this reader does not "
+                            f"decode; export it without compression (for example with gltf-transform copy)")
+        for where, buffer in self.objects("buffers"):
+            self.field(where, buffer, "uri", self.string)
+            self.field(where, buffer, "byteLength", self.integer, 1, required=True)
+        for where, view in self.objects("bufferViews"):
+            self.field(where, view, "buffer", self.index, "buffers", required=True)
+            self.field(where, view, "byteOffset", self.integer)
+            self.field(where, view, "byteLength", self.integer, 1, required=True)
+            self.field(where, view, "byteStride", self.integer, 4, 252,
+                       "a byteStride must be an integer from 4 to 252, a multiple of 4")
+            if view.get("byteStride") is not None and view["byteStride"] % 4:
+                self.fail(f"{where}.byteStride", view["byteStride"], "a byteStride must be a multiple of 4")
+        for where, accessor in self.objects("accessors"):
+            self.accessor(where, accessor)
+        for where, mesh in self.objects("meshes"):
+            self.field(where, mesh, "name", self.string)
+            primitives = self.field(where, mesh, "primitives", self.obj_list, required=True)
+            for k, primitive in enumerate(primitives):
+                self.primitive(f"{where}.primitives[{k}]", primitive)
+        for where, node in self.objects("nodes"):
+            self.field(where, node, "name", self.string)
+            self.field(where, node, "children", self.indices, "nodes")
+            self.field(where, node, "mesh", self.index, "meshes")
+            self.field(where, node, "skin", self.index, "skins")
+            self.field(where, node, "matrix", self.numbers, (16,))
+            for key, width in (("translation", 3), ("rotation", 4), ("scale", 3)):
+                self.field(where, node, key, self.numbers, (width,))
+        for where, skin in self.objects("skins"):
+            self.field(where, skin, "name", self.string)
+            self.field(where, skin, "joints", self.indices, "nodes", 1, required=True)
+            self.field(where, skin, "inverseBindMatrices", self.index, "accessors")
+            self.field(where, skin, "skeleton", self.index, "nodes")
+        for where, animation in self.objects("animations"):
+            self.field(where, animation, "name", self.string)
+            samplers = self.field(where, animation, "samplers", self.obj_list, required=True)
+            for k, sampler in enumerate(samplers):
+                place = f"{where}.samplers[{k}]"
+                self.field(place, sampler, "input", self.index, "accessors", required=True)
+                self.field(place, sampler, "output", self.index, "accessors", required=True)
+                self.field(place, sampler, "interpolation", self.choice, ("LINEAR", "STEP", "CUBICSPLINE"))
+            for k, channel in enumerate(self.field(where, animation, "channels", self.obj_list, required=True)):
+                place = f"{where}.channels[{k}]"
+                sampler = self.field(place, channel, "sampler", self.integer, required=True)
+                if sampler >= len(samplers):
+                    self.fail(f"{place}.sampler", sampler, f"the animation has {len(samplers)} samplers")
+                target = self.field(place, channel, "target", self.obj, required=True)
+                self.field(f"{place}.target", target, "node", self.index, "nodes")
+                self.field(f"{place}.target", target, "path", self.string, required=True)
+
+    def obj_list(self, where, value):
+        if not isinstance(value, list) or not value:
+            self.fail(where, value, "it must be a non-empty array of JSON objects")
+        for k, item in enumerate(value):
+            self.obj(f"{where}[{k}]", item)
+        return value
+
+    def accessor(self, where, accessor):
+        self.field(where, accessor, "bufferView", self.index, "bufferViews")
+        self.field(where, accessor, "byteOffset", self.integer)
+        component = self.field(where, accessor, "componentType", self.choice, tuple(_COMPONENTS), required=True)
+        count = self.field(where, accessor, "count", self.integer, 1, required=True)
+        kind = self.field(where, accessor, "type", self.choice, tuple(_WIDTHS), required=True)
+        width = _WIDTHS[kind]
+        if self.field(where, accessor, "normalized", self.boolean) and component in (5125, 5126):
+            self.fail(f"{where}.normalized", True, f"only BYTE, UNSIGNED_BYTE, SHORT and UNSIGNED_SHORT accessors may "
+                                                   f"be normalized, not {_COMPONENT_NAMES[component]}")
+        for key in ("min", "max"):
+            self.field(where, accessor, key, self.numbers, (width,))
+        sparse = self.field(where, accessor, "sparse", self.obj)
+        if sparse is not None:
+            place = f"{where}.sparse"
+            self.field(place, sparse, "count", self.integer, 1, count,
+                       f"a sparse count must be an integer from 1 to the accessor's count ({count})", required=True)
+            indices = self.field(place, sparse, "indices", self.obj, required=True)
+            self.field(f"{place}.indices", indices, "bufferView", self.index, "bufferViews", required=True)
+            self.field(f"{place}.indices", indices, "byteOffset", self.integer)
+            self.field(f"{place}.indices", indices, "componentType", self.choice, _INDEX_COMPONENTS, required=True)
+            values = self.field(place, sparse, "values", self.obj, required=True)
+            self.field(f"{place}.values", values, "bufferView", self.index, "bufferViews", required=True)
+            self.field(f"{place}.values", values, "byteOffset", self.integer)
+        if accessor.get("bufferView") is None and count * width > MAX_IMPLICIT_VALUES:
+            self.fail(f"{where}.count", count, f"an accessor without a bufferView is read as {count} x {width} zeros "
+                                               f"(and its sparse values), more than the {MAX_IMPLICIT_VALUES} numbers "
+                                               f"this reader allows for data the file does not hold")
+
+    def primitive(self, where, primitive):
+        attributes = self.field(where, primitive, "attributes", self.obj, required=True)
+        if not attributes:
+            self.fail(f"{where}.attributes", attributes, "a primitive's attributes name at least its POSITION accessor")
+        for key, value in attributes.items():
+            self.index(f"{where}.attributes.{key}", value, "accessors")
+        self.field(where, primitive, "indices", self.index, "accessors")
+        self.field(where, primitive, "mode", self.integer, 0, 6, "a mode must be an integer from 0 to 6")
+        targets = self.field(where, primitive, "targets", self.obj_list)
+        for k, target in enumerate(targets or []):
+            for key, value in target.items():
+                self.index(f"{where}.targets[{k}].{key}", value, "accessors")
+
+
+_UNSUPPORTED_EXTENSIONS = {"KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_meshopt_compression"}
+
+
+def _reads_version(text: str) -> bool:
+    major, _, minor = text.partition(".")
+    return major == "2" and minor.isdigit()
+
+
+def _finite(number) -> bool:
+    try:
+        return math.isfinite(number)
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
+def check_document(data: dict, path) -> None:
+    """Raise :class:`GltfError` at the first property of the raw JSON ``data`` that breaks the
+    glTF 2.0 schema (see :class:`_Document`)."""
+    _Document(data, path).check()

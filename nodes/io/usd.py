@@ -120,7 +120,13 @@ class UsdSkelFile:
         query = self._skeleton_query(skel_path)
         parents = np.asarray(query.GetTopology().GetParentIndices(), dtype=np.int64)
         local = _columns(query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), atRest=True))
-        return Skeleton(self.joint_names(skel_path), parents, local)
+        names = self.joint_names(skel_path)
+        where = f"{self.path}: skeleton {skel_path}"
+        if local.shape != (len(names), 4, 4):
+            raise UsdError(f"{where} has rest transforms for {len(local)} of its {len(names)} joints; "
+                           f"give skel:restTransforms one matrix per joint (or an animation source)")
+        _check_matrices(local, where, "restTransforms", names)
+        return Skeleton(names, parents, local)
 
     def mesh_and_binding(self, name):
         """(bind mesh in world space, Binding, skinning method token) of a skinned mesh."""
@@ -132,14 +138,15 @@ class UsdSkelFile:
         prim = self.stage.GetPrimAtPath(entry.prim_path)
         query = self.cache.GetSkinningQuery(prim)
         usd_mesh = UsdGeom.Mesh(prim)
-        points = np.asarray(usd_mesh.GetPointsAttr().Get(default), dtype=np.float64)
-        if points.ndim != 2 or not np.all(np.isfinite(points)):
-            raise UsdError(f"{self.path}: mesh {entry.prim_path} has no points, or non-finite ones")
+        points = _points(usd_mesh.GetPointsAttr().Get(default), f"{self.path}: mesh {entry.prim_path}")
         faces = _triangulate(np.asarray(usd_mesh.GetFaceVertexCountsAttr().Get(default), dtype=np.int64),
                              np.asarray(usd_mesh.GetFaceVertexIndicesAttr().Get(default), dtype=np.int64),
                              len(points), f"{self.path}: mesh {entry.prim_path}")
         geom_bind = _columns(query.GetGeomBindTransform(default))
+        _check_matrices(geom_bind[None], f"{self.path}: mesh {entry.prim_path}", "skel:geomBindTransform")
         world = self._skel_world(entry.skel_path, default)
+        _check_matrices(world[None], f"{self.path}: skeleton {entry.skel_path}", "local-to-world transform",
+                        invertible=True)
         to_world = world @ geom_bind
         points = points @ to_world[:3, :3].T + to_world[:3, 3]
 
@@ -149,6 +156,9 @@ class UsdSkelFile:
         indices = np.asarray(influences[0], dtype=np.int64)
         weights = np.asarray(influences[1], dtype=np.float64)
         count = query.GetNumInfluencesPerComponent()
+        if count < 1 or len(indices) != len(weights) or len(indices) % count:
+            raise UsdError(f"{self.path}: mesh {entry.prim_path} has {len(indices)} joint indices and {len(weights)} "
+                           f"weights with elementSize {count}; both need elementSize values per point")
         indices = indices.reshape(-1, count)
         weights = weights.reshape(-1, count)
         if query.IsRigidlyDeformed():  # constant interpolation: one set for every point
@@ -171,9 +181,14 @@ class UsdSkelFile:
             raise UsdError(f"{self.path}: mesh {entry.prim_path} vertex {vertex} uses joint "
                            f"{int(indices[bad][0])} of {len(mesh_joints)} (joint index out of range)")
         indices = np.where(weights != 0.0, indices, 0)
-        weights = normalize_weights(weights, f"{self.path}: mesh {entry.prim_path}")
+        weights = normalize_weights(weights, f"{self.path}: mesh {entry.prim_path}", error=UsdError)
 
         bind = _columns(self._skeleton_query(entry.skel_path).GetJointWorldBindTransforms())
+        where = f"{self.path}: skeleton {entry.skel_path}"
+        if len(bind) != len(skeleton_joints):
+            raise UsdError(f"{where} has {len(bind)} bindTransforms for {len(skeleton_joints)} joints; "
+                           f"skel:bindTransforms needs one matrix per joint, in the order of skel:joints")
+        _check_matrices(bind, where, "bindTransforms", skeleton_joints, invertible=True)
         inverse_bind = np.linalg.inv(bind[joint_nodes]) @ np.linalg.inv(world)
         binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name)
         method = "dual_quaternion" if str(query.GetSkinningMethod()) == "dualQuaternion" else "linear"
@@ -199,7 +214,15 @@ class UsdSkelFile:
         time = Usd.TimeCode(code)
         query = self._skeleton_query(skel_path)
         skel = _columns(query.ComputeJointSkelTransforms(time))
-        return Pose(self.joint_names(skel_path), self._skel_world(skel_path, time) @ skel)
+        names = self.joint_names(skel_path)
+        where = f"{self.path}: skeleton {skel_path} at time code {code:g}"
+        if skel.shape != (len(names), 4, 4):
+            raise UsdError(f"{where}: its animation gives transforms for {len(skel)} of its {len(names)} joints; "
+                           f"the animation's joints, translations, rotations and scales must agree in count")
+        _check_matrices(skel, where, "joint transforms (animation samples)", names)
+        world = self._skel_world(skel_path, time)
+        _check_matrices(world[None], where, "the skeleton's local-to-world transform")
+        return Pose(names, world @ skel)
 
 
 _cache: dict = {}
@@ -215,12 +238,48 @@ def load_usd_skel(path) -> UsdSkelFile:
     return _cache[key]
 
 
+def _points(value, where: str) -> np.ndarray:
+    """#V by 3 float64 points of a ``points`` attribute's value; refused when absent or not finite."""
+    points = np.asarray(value if value is not None else [], dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or not len(points):
+        raise UsdError(f"{where} has no points (its points attribute is empty or unset)")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        k = int(np.flatnonzero(~finite)[0])
+        raise UsdError(f"{where}: point {k} is {points[k].tolist()}; points must be finite numbers "
+                       f"({int((~finite).sum())} such points)")
+    return points
+
+
+def _check_matrices(matrices, where: str, what: str, names=None, invertible: bool = False) -> None:
+    """Raise :class:`UsdError` when one of the #N by 4 by 4 ``matrices`` (``what``, of the joints
+    ``names`` when given) holds a non-finite number or, with ``invertible``, cannot be inverted."""
+    matrices = np.asarray(matrices, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(matrices).all(axis=(1, 2)))
+    problem = "holds non-finite numbers"
+    if not bad.size and invertible and len(matrices):
+        linear = matrices[:, :3, :3]
+        scale = np.maximum(np.abs(linear).max(axis=(1, 2)), np.finfo(float).tiny)
+        determinant = np.linalg.det(linear / scale[:, None, None])
+        bad = np.flatnonzero(~(np.abs(determinant) > 1e-12))
+        problem = f"is singular (determinant {determinant[bad[0]]:.3g} after scaling)" if bad.size else ""
+    if bad.size:
+        k = int(bad[0])
+        whose = f" of joint {names[k]!r}" if names is not None and k < len(names) else ""
+        raise UsdError(f"{where}: the {what}{whose} {problem}: {np.swapaxes(matrices[k], 0, 1).ravel().tolist()} "
+                       f"(row-major, as USD writes it); it must be an invertible transform of finite numbers")
+
+
 def _triangulate(counts, corners, point_count, where) -> np.ndarray:
     """Fan-triangulate polygons given by face vertex counts and indices."""
     if counts.size == 0:
         return np.zeros((0, 3), np.int64)
-    if counts.min() < 3 or counts.sum() != len(corners):
-        raise UsdError(f"{where}: faceVertexCounts do not match faceVertexIndices")
+    if counts.min() < 3:
+        face = int(np.argmin(counts))
+        raise UsdError(f"{where}: face {face} has {int(counts[face])} vertices in faceVertexCounts; a face needs at least 3")
+    if counts.sum() != len(corners):
+        raise UsdError(f"{where}: faceVertexCounts add up to {int(counts.sum())} corners but faceVertexIndices "
+                       f"has {len(corners)}; they must agree")
     if corners.size and (corners.min() < 0 or corners.max() >= point_count):
         raise UsdError(f"{where}: face vertex index {int(corners.max())} but {point_count} points")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -234,22 +293,24 @@ def read_usd_mesh(path) -> Mesh:
     """The first UsdGeomMesh of a USD file, triangulated, in world space at its earliest time
     (the default value if any, else the first time sample)."""
     _, _, Usd, UsdGeom, _, _ = _pxr()
+    file_key(path, UsdError, "USD")
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as error:
         raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
+    if stage is None:
+        raise UsdError(f"{path}: not a readable USD file")
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             mesh = UsdGeom.Mesh(prim)
             default = Usd.TimeCode.EarliestTime()
-            points = np.asarray(mesh.GetPointsAttr().Get(default), dtype=np.float64)
             where = f"{path}: mesh {prim.GetPath()}"
-            if points.ndim != 2 or not np.all(np.isfinite(points)):
-                raise UsdError(f"{where}: no points, or non-finite ones")
+            points = _points(mesh.GetPointsAttr().Get(default), where)
             faces = _triangulate(np.asarray(mesh.GetFaceVertexCountsAttr().Get(default), dtype=np.int64),
                                  np.asarray(mesh.GetFaceVertexIndicesAttr().Get(default), dtype=np.int64),
                                  len(points), where)
             world = _columns(mesh.ComputeLocalToWorldTransform(default))
+            _check_matrices(world[None], where, "local-to-world transform")
             return Mesh(points @ world[:3, :3].T + world[:3, 3], faces, name=prim.GetName())
     raise UsdError(f"{path}: no Mesh prim")
 
