@@ -40,9 +40,13 @@ def read_regular_file(path, error, kind: str, size: int | None = None) -> bytes:
         descriptor = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError as problem:
         raise error(f"{name}: cannot open {kind} file: {problem.strerror or problem}") from None
-    with os.fdopen(descriptor, "rb", buffering=0) as handle:
+    try:
         status = os.fstat(descriptor)
         check_regular(name, status.st_mode, error, kind)
+    except BaseException:
+        os.close(descriptor)
+        raise
+    with os.fdopen(descriptor, "rb", buffering=0) as handle:
         if size is not None and status.st_size < size:
             raise error(f"{name}: the {kind} file has {status.st_size} bytes but {size} are needed (truncated?)")
         wanted = status.st_size if size is None else size

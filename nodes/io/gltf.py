@@ -191,6 +191,10 @@ class GltfFile:
                 if matrix.shape != (16,):
                     raise GltfError(f"{self.path}: node {old} ({names[new]!r}) has a matrix of {matrix.size} numbers, not 16")
                 local[new] = matrix.reshape(4, 4).T                      # glTF stores column-major
+                if not np.array_equal(local[new][3], [0.0, 0.0, 0.0, 1.0]):
+                    raise GltfError(f"{self.path}: node {old} ({names[new]!r}) has a matrix whose last row is "
+                                    f"{local[new][3].tolist()}, not [0, 0, 0, 1]: a node matrix is an affine "
+                                    f"transform (translation, rotation and scale)")
                 t[new], r[new], s[new] = matrix_to_trs(local[new])
             else:
                 if node.translation is not None:

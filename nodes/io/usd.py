@@ -185,8 +185,9 @@ class UsdSkelFile:
 
         bind = _columns(self._skeleton_query(entry.skel_path).GetJointWorldBindTransforms())
         where = f"{self.path}: skeleton {entry.skel_path}"
-        if len(bind) != len(skeleton_joints):
-            raise UsdError(f"{where} has {len(bind)} bindTransforms for {len(skeleton_joints)} joints; "
+        if len(bind) != len(skeleton_joints):  # UsdSkel gives none then: count what the file holds
+            authored = UsdSkel.Skeleton(self.stage.GetPrimAtPath(entry.skel_path)).GetBindTransformsAttr().Get()
+            raise UsdError(f"{where} has {len(authored or [])} bindTransforms for {len(skeleton_joints)} joints; "
                            f"skel:bindTransforms needs one matrix per joint, in the order of skel:joints")
         _check_matrices(bind, where, "bindTransforms", skeleton_joints, invertible=True)
         inverse_bind = np.linalg.inv(bind[joint_nodes]) @ np.linalg.inv(world)
@@ -275,7 +276,7 @@ def _triangulate(counts, corners, point_count, where) -> np.ndarray:
     if counts.size == 0:
         return np.zeros((0, 3), np.int64)
     if counts.min() < 3:
-        face = int(np.argmin(counts))
+        face = int(np.flatnonzero(counts < 3)[0])
         raise UsdError(f"{where}: face {face} has {int(counts[face])} vertices in faceVertexCounts; a face needs at least 3")
     if counts.sum() != len(corners):
         raise UsdError(f"{where}: faceVertexCounts add up to {int(counts.sum())} corners but faceVertexIndices "
