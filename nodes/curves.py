@@ -90,7 +90,10 @@ def read_curve_file(path, degree: int = 3) -> Curve:
         try:
             data = json.loads(text) if suffix == ".json" else yaml.safe_load(text)
         except (ValueError, yaml.YAMLError) as error:
-            raise CurveFileError(f"curve file {name} is not valid {suffix[1:].upper()}: {error}") from None
+            mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            reason = getattr(error, "problem", None) or " ".join(str(error).split())
+            raise CurveFileError(f"curve file {name} is not valid {suffix[1:].upper()}{where}: {reason}") from None
         except RecursionError:
             raise CurveFileError(f"curve file {name} nests its values too deeply to be a curve: it holds "
                                  f"{{degree, points: [[x, y, z], ...]}} or a list of points") from None
