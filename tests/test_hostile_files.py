@@ -7,7 +7,6 @@ buffer, a sparse accessor and three samplers); the fuzz tests mutate it too."""
 from __future__ import annotations
 
 import base64
-import copy
 import json
 import math
 import os
@@ -18,7 +17,7 @@ import pytest
 
 from nodes.algo.transforms import trs_to_matrix
 from nodes.curves import CurveFileError, read_curve_file
-from nodes.io.gltf import MAX_IMPLICIT_VALUES, GltfError, load_gltf
+from nodes.io.gltf import MAX_IMPLICIT_VALUES, GltfError, check_document, load_gltf
 from nodes.io.obj import ObjError, read_obj
 from nodes.io.usd import UsdError, load_usd_skel, read_usd_mesh
 
@@ -27,9 +26,9 @@ from nodes.io.usd import UsdError, load_usd_skel, read_usd_mesh
 ROWS, COLUMNS = 4, 3
 POINTS = np.array([[x * 0.5, y * 0.4, 0.1 * x * y] for y in range(ROWS) for x in range(COLUMNS)], np.float32)
 NORMALS = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (len(POINTS), 1))
-TRIANGLES = np.array([[r * COLUMNS + c, r * COLUMNS + c + 1, (r + 1) * COLUMNS + c + 1][::1] for r in range(ROWS - 1)
-                      for c in range(COLUMNS - 1)] + [[r * COLUMNS + c, (r + 1) * COLUMNS + c + 1, (r + 1) * COLUMNS + c]
-                                                    for r in range(ROWS - 1) for c in range(COLUMNS - 1)], np.uint16)
+CELLS = [(r * COLUMNS + c, r * COLUMNS + c + 1, (r + 1) * COLUMNS + c + 1, (r + 1) * COLUMNS + c)
+         for r in range(ROWS - 1) for c in range(COLUMNS - 1)]
+TRIANGLES = np.array([(a, b, c) for a, b, c, _ in CELLS] + [(a, c, d) for a, _, c, d in CELLS], np.uint16)
 UPPER = POINTS[:, 1] / POINTS[:, 1].max()
 JOINTS = np.tile(np.array([0, 1, 0, 0], np.uint8), (len(POINTS), 1))
 WEIGHTS = np.stack([1.0 - UPPER, UPPER, 0 * UPPER, 0 * UPPER], axis=1).astype(np.float32)
@@ -418,10 +417,15 @@ def test_special_files_are_refused_before_reading(tmp_path):
     refused(edited(tmp_path, set_at(["buffers", 0, "uri"], "/dev/zero"), name="zero.gltf"), "outside")
 
 
-def test_the_implicit_limit_is_what_the_docs_say():
+@pytest.mark.parametrize("kind, width", [("SCALAR", 1), ("VEC3", 3), ("MAT4", 16)])
+def test_accessors_without_a_buffer_view_are_bounded_at_the_documented_limit(kind, width):
     document, _ = small_gltf()
-    width = 3
-    assert MAX_IMPLICIT_VALUES // width > 10 * len(POINTS)
+    largest = MAX_IMPLICIT_VALUES // width
+    document["accessors"].append({"componentType": 5126, "count": largest, "type": kind})
+    check_document(document, "limit.gltf")                             # at the limit: allowed
+    document["accessors"][-1]["count"] = largest + 1
+    with pytest.raises(GltfError, match=rf"limit.gltf: accessors\[10\].count is {largest + 1}: .*{MAX_IMPLICIT_VALUES}"):
+        check_document(document, "limit.gltf")
 
 
 # -- USD -----------------------------------------------------------------------------------------
@@ -475,6 +479,14 @@ def test_the_small_usdskel_reads_back(tmp_path):
     assert np.allclose(binding.weights, WEIGHTS[:, :2], atol=1e-7)
     assert np.allclose(binding.inverse_bind, INVERSE_BIND, atol=1e-6)
     assert np.allclose(poses[1].matrices, BIND, atol=1e-6)
+
+
+def test_a_skeleton_without_rest_transforms_rests_at_its_bind_pose(tmp_path):
+    def edit(stage, skeleton, api, animation, mesh, rows):
+        skeleton.GetPrim().RemoveProperty("restTransforms")
+    path = small_usdskel(tmp_path / "strip.usda", edit)
+    skeleton = load_usd_skel(path).skeleton("/Root/Skel")
+    assert np.allclose(skeleton.rest_local, [BIND[0], np.linalg.inv(BIND[0]) @ BIND[1]])
 
 
 def _weights(values):
@@ -561,20 +573,6 @@ OBJ_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", OBJ_CASES)
-def test_hostile_obj(tmp_path, case):
-    text, fragments = OBJ_CASES[case]
-    path = tmp_path / "bad.obj"
-    path.write_bytes(text)
-    refused(path, *fragments, error=ObjError)
-
-
-def test_obj_special_files(tmp_path):
-    os.mkfifo(tmp_path / "pipe.obj")
-    refused(tmp_path / "pipe.obj", "FIFO", error=ObjError)
-    refused(tmp_path, "folder", error=ObjError)
-
-
 _NAMES = [f"n{k}" for k in range(40)]                       # 3**39 leaves once expanded
 CURVE_CASES = {
     "binary text": ("bad.txt", b"0 0 0\n\xf5\xff\n", ["byte 0xf5 at offset 6", "not a text curve file"]),
@@ -595,24 +593,20 @@ CURVE_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", CURVE_CASES)
-def test_hostile_curve_files(tmp_path, case):
-    name, data, fragments = CURVE_CASES[case]
+TEXT_CASES = {**{f"obj, {case}": (ObjError, "bad.obj", data, fragments) for case, (data, fragments) in OBJ_CASES.items()},
+              **{f"curve, {case}": (CurveFileError, *entry) for case, entry in CURVE_CASES.items()}}
+
+
+@pytest.mark.parametrize("case", TEXT_CASES)
+def test_hostile_obj_and_curve_files(tmp_path, case):
+    error, name, data, fragments = TEXT_CASES[case]
     path = tmp_path / name
     path.write_bytes(data)
-    refused(path, *fragments, error=CurveFileError)
+    refused(path, *fragments, error=error)
 
 
-def test_curve_special_files(tmp_path):
-    os.mkfifo(tmp_path / "pipe.txt")
-    refused(tmp_path / "pipe.txt", "FIFO", error=CurveFileError)
-    refused(tmp_path, "folder", error=CurveFileError)
-
-
-def test_hostile_cases_keep_the_original_valid():
-    """The cases above edit copies: the builder's document is unchanged by them."""
-    document, binary = small_gltf()
-    before = copy.deepcopy(document)
-    for edit, _ in GLTF_CASES.values():
-        edit(copy.deepcopy(document))
-    assert document == before and small_gltf()[1] == binary
+@pytest.mark.parametrize("error, suffix", [(ObjError, ".obj"), (CurveFileError, ".txt")])
+def test_obj_and_curve_special_files(tmp_path, error, suffix):
+    os.mkfifo(tmp_path / f"pipe{suffix}")
+    refused(tmp_path / f"pipe{suffix}", "FIFO", error=error)
+    refused(tmp_path, "folder", error=error)

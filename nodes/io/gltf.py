@@ -12,7 +12,14 @@
 - A skinned instance is a (node, mesh, skin) triple; one mesh under several skins gives one
   instance per skin.
 
-Every problem with a file raises :class:`GltfError` (a ``ValueError``) naming the file.
+Every problem with a file raises :class:`GltfError` (a ``ValueError``) naming the file. Files are
+not trusted: the .glb container and the JSON are checked (as written, against the glTF 2.0 schema
+for every property this reader uses) before pygltflib sees them; a buffer ``uri`` is a ``data:``
+URI or a relative path that must resolve inside the glTF's folder, to a regular file of at least
+its ``byteLength`` bytes, of which no more are read; accessors are checked against their buffer
+views (stride, alignment, size) and against what the spec allows where they are used, before
+anything is allocated (an accessor without a bufferView is limited to
+:data:`MAX_IMPLICIT_VALUES` numbers); non-finite numbers are refused wherever they are read.
 """
 from __future__ import annotations
 
@@ -252,7 +259,13 @@ class GltfFile:
                 raise GltfError(f"{self.path}: buffer {index} has a bad data URI: {error}") from None
             where = "its data URI"
         else:
-            data = read_regular_file(self._external(index, uri), GltfError, f"buffer {index} of {self.path}", byte_length)
+            try:
+                data = read_regular_file(self._external(index, uri), GltfError, "buffer", byte_length)
+            except GltfError as error:
+                if str(error).startswith(f"{self.path}:"):
+                    raise
+                raise GltfError(f"{self.path}: buffer {index} (uri {_show(uri)}): {error}; keep the buffer's file "
+                                f"beside the .gltf") from None
             where = f"the external file {uri!r}"
         if len(data) < byte_length:
             raise GltfError(f"{self.path}: buffer {index} declares {byte_length} bytes but {where} holds "
@@ -795,9 +808,11 @@ class _Document:
             if text is not None and not _reads_version(text):
                 self.fail(f"asset.{key}", text, "this reader reads glTF 2.0 files (version 2.x); convert the file "
                                                  "with a current exporter")
+        for key in ("extensionsUsed", "extensionsRequired"):
+            names = self.data.get(key) or []
+            if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+                self.fail(key, names, "it must be an array of extension names")
         required = self.data.get("extensionsRequired") or []
-        if not isinstance(required, list) or not all(isinstance(name, str) for name in required):
-            self.fail("extensionsRequired", required, "it must be an array of extension names")
         unsupported = sorted(set(required) & _UNSUPPORTED_EXTENSIONS)
         if unsupported:
             raise GltfError(f"{self.path}: the file requires {', '.join(unsupported)}, which this reader does not "

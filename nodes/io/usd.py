@@ -115,16 +115,24 @@ class UsdSkelFile:
         return tuple(str(j) for j in self._skeleton_query(skel_path).GetJointOrder())
 
     def skeleton(self, skel_path) -> Skeleton:
-        """The skeleton's joints (joint paths as names) at their rest transforms."""
+        """The skeleton's joints (joint paths as names) at their rest transforms (the bind pose
+        where ``skel:restTransforms`` is not authored)."""
         _, _, Usd, _, _, _ = _pxr()
         query = self._skeleton_query(skel_path)
         parents = np.asarray(query.GetTopology().GetParentIndices(), dtype=np.int64)
         local = _columns(query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), atRest=True))
         names = self.joint_names(skel_path)
         where = f"{self.path}: skeleton {skel_path}"
+        if len(local) == 0 and len(names):  # no restTransforms (optional when animated): the bind pose
+            bind = _columns(query.GetJointWorldBindTransforms())
+            if len(bind) == len(names):
+                _check_matrices(bind, where, "bindTransforms", names, invertible=True)
+                local = bind.copy()
+                child = parents >= 0
+                local[child] = np.linalg.inv(bind[parents[child]]) @ bind[child]
         if local.shape != (len(names), 4, 4):
-            raise UsdError(f"{where} has rest transforms for {len(local)} of its {len(names)} joints; "
-                           f"give skel:restTransforms one matrix per joint (or an animation source)")
+            raise UsdError(f"{where} has rest transforms for {len(local)} of its {len(names)} joints and no "
+                           f"bindTransforms to stand in for them; give skel:restTransforms one matrix per joint")
         _check_matrices(local, where, "restTransforms", names)
         return Skeleton(names, parents, local)
 
@@ -222,7 +230,7 @@ class UsdSkelFile:
                            f"the animation's joints, translations, rotations and scales must agree in count")
         _check_matrices(skel, where, "joint transforms (animation samples)", names)
         world = self._skel_world(skel_path, time)
-        _check_matrices(world[None], where, "the skeleton's local-to-world transform")
+        _check_matrices(world[None], where, "local-to-world transform")
         return Pose(names, world @ skel)
 
 
