@@ -31,7 +31,7 @@ from tests.test_hostile_files import POINTS, TRIANGLES, glb_bytes, small_gltf
 MEMORY_MARGIN = 512 << 20
 TIMEOUT = 20.0
 
-FUZZ = settings(max_examples=int(os.environ.get("RIGRAPH_FUZZ_EXAMPLES", "300")), deadline=None,
+FUZZ = settings(max_examples=int(os.environ.get("RIGRAPH_FUZZ_EXAMPLES", "1000")), deadline=None,
                 derandomize=bool(os.environ.get("CI")), database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 

@@ -11,6 +11,7 @@ import json
 import math
 import os
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -407,6 +408,7 @@ def test_non_finite_json_numbers(tmp_path):
 
 def test_special_files_are_refused_before_reading(tmp_path):
     refused(tmp_path, "is a folder")                        # the glTF itself a folder
+    refused(Path("/dev/zero"), "is a device")               # read until memory ran out, once
     fifo = tmp_path / "pipe.glb"
     os.mkfifo(fifo)
     refused(fifo, "FIFO")                                    # and opening it does not wait for a writer
@@ -610,3 +612,4 @@ def test_obj_and_curve_special_files(tmp_path, error, suffix):
     os.mkfifo(tmp_path / f"pipe{suffix}")
     refused(tmp_path / f"pipe{suffix}", "FIFO", error=error)
     refused(tmp_path, "folder", error=error)
+    refused(Path("/dev/zero"), "is a device", error=error)
