@@ -291,6 +291,8 @@ def json_mutations(draw, base, places):
             parent[path[-1]]
         except (KeyError, IndexError, TypeError):
             continue  # an earlier mutation removed or replaced this place
+        if not isinstance(parent, (dict, list)):
+            continue  # replaced by a string, which indexes but cannot be edited
         action = draw(st.sampled_from(["replace", "replace", "remove", "huge"]))
         if action == "remove":
             del parent[path[-1]]
