@@ -49,22 +49,19 @@ def _vm_size() -> int:
 def _read_gltf(path):
     from nodes.io import gltf
 
-    try:
-        loaded = gltf.load_gltf(path)
-        problems = []
-        for index in range(len(loaded.mesh_names())):
-            mesh = loaded.mesh(index)
-            problems += _mesh_problems(mesh)
-            for skin in range(len(loaded.instances_of(index))):
-                binding = loaded.binding(index, skin)
-                problems += _binding_problems(binding, mesh, len(loaded.node_names))
-        for clip in range(len(loaded.clip_names())):
-            for time in (-1.0, 0.0, 0.4, 0.75, 3.0):
-                if not np.isfinite(loaded.pose(clip, time).matrices).all():
-                    problems.append(f"clip {clip} at {time}: non-finite pose")
-        return problems
-    finally:
-        gltf._cache.clear()
+    loaded = gltf.load_gltf(path)
+    problems = []
+    for index in range(len(loaded.mesh_names())):
+        mesh = loaded.mesh(index)
+        problems += _mesh_problems(mesh)
+        for skin in range(len(loaded.instances_of(index))):
+            binding = loaded.binding(index, skin)
+            problems += _binding_problems(binding, mesh, len(loaded.node_names))
+    for clip in range(len(loaded.clip_names())):
+        for time in (-1.0, 0.0, 0.4, 0.75, 3.0):
+            if not np.isfinite(loaded.pose(clip, time).matrices).all():
+                problems.append(f"clip {clip} at {time}: non-finite pose")
+    return problems
 
 
 def _mesh_problems(mesh):
