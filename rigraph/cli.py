@@ -1,4 +1,4 @@
-"""The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
+"""The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
 
 Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
@@ -37,6 +37,19 @@ def parse_frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
     if end < start:
         raise UsageError(f"--frames {text!r} is inverted: the first frame must not come after the last")
     return start, end
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"1200x500"`` -> (1200, 500); None -> None (the default size)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not match:
+        raise UsageError(f"--size {text!r}: write WxH in pixels (for example 1200x500)")
+    width, height = int(match.group(1)), int(match.group(2))
+    if not (16 <= width <= 16384 and 16 <= height <= 16384):
+        raise UsageError(f"--size {text!r}: width and height must be 16 to 16384 pixels")
+    return width, height
 
 
 class Progress:
@@ -122,6 +135,7 @@ def print_profile(rig) -> None:
 def command_render(args) -> int:
     from .viewer import render_rig
 
+    size = parse_size(args.size)  # a bad size is refused before the rig is loaded
     rig = _load(args.rig, args)
     if args.frame is not None and args.frames is not None:
         raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
@@ -139,8 +153,24 @@ def command_render(args) -> int:
         check_output_path(args.out)
     except ValueError as error:
         raise UsageError(str(error)) from None
-    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
+    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights,
+               curves=not args.no_curves, ghost=args.ghost, size=size)
     print(f"wrote {args.out}")
+    return 0
+
+
+def command_view(args) -> int:
+    from .view import serve
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port}: give a port from 1 to 65535 (0: any free port)")
+    rig = _load(args.rig, args)
+    viewer = serve(rig, port=args.port, announce=lambda text: print(text, flush=True))
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
+        viewer.server.stop()
     return 0
 
 
@@ -311,7 +341,19 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--stack", help="the stack to draw (default: the first)")
     render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
     render.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    render.add_argument("--no-curves", action="store_true", help="leave the resculptors' curves out")
+    render.add_argument("--ghost", action="store_true",
+                        help="draw the kinematic silhouette behind the resculpted mesh, its outline dashed over it")
+    render.add_argument("--size", metavar="WxH", help="picture size in pixels (default 420 by 520 per panel, "
+                                                      "300 by 380 per panel for a .gif)")
     render.set_defaults(handler=command_render)
+
+    view = verbs.add_parser("view", help="serve an interactive viewer of the rig in the browser")
+    view.add_argument("rig")
+    view.add_argument("--port", type=int, default=8080,
+                      help="port on 127.0.0.1 (default 8080; the next free one when taken; 0: any free port)")
+    view.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    view.set_defaults(handler=command_view)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")
     graph.add_argument("rig")
