@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from rigraph.node import Deformer, Node, unknown_name_message
+from rigraph.node import Deformer, Inspection, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
@@ -37,6 +37,29 @@ def _usd(i):
     return i.memo("usd_document", lambda: load_usd_skel(i.path), "path", persist=False, shared=True)
 
 
+def _looked_up(plug, found, lookup, *args):
+    """``lookup(*args)``, or a problem about ``plug`` added to ``found`` (None returned)."""
+    try:
+        return lookup(*args)
+    except ValueError as error:
+        found.problems.append((plug, str(error)))
+        return None
+
+
+def _seconds_warning(found, rig, seconds, offset, what):
+    """A warning when the rig's frames reach outside an animation's time range."""
+    frames = rig.get("frames")
+    if not frames or seconds is None or not seconds[1] > seconds[0]:
+        return
+    first, last = (frame / rig["fps"] + offset for frame in frames)
+    tolerance = 0.5 / rig["fps"]
+    if first < seconds[0] - tolerance or last > seconds[1] + tolerance:
+        found.warnings.append(("", f"the rig's frames {frames[0]}-{frames[1]} are {first:.3f}-{last:.3f} s, but {what} "
+                                   f"runs {seconds[0]:.3f}-{seconds[1]:.3f} s: it holds its first or last pose "
+                                   f"outside (frames {int(np.ceil((seconds[0] - offset) * rig['fps']))}-"
+                                   f"{int(np.floor((seconds[1] - offset) * rig['fps']))} cover it)"))
+
+
 @register_node("gltf_mesh", version=1)
 class GltfMesh(Node):
     """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
@@ -54,6 +77,25 @@ class GltfMesh(Node):
         return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
                 "skeleton": document.skeleton()}
 
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("name", found, document.find_mesh, i.name)
+        if index is None:
+            return found
+        mesh = _looked_up("path", found, document.mesh, index)
+        instances = document.instances_of(index)
+        if instances and not i.skin < len(instances):
+            allowed = "0" if len(instances) == 1 else f"0 to {len(instances) - 1}"
+            found.problems.append(("skin", f"mesh {document.mesh_names()[index]!r} has {len(instances)} skinned "
+                                           f"instance(s) in {document.path.name}: skin must be {allowed}, not {i.skin}"))
+        if mesh is not None:
+            found.facts["mesh"] = {"vertex_count": mesh.vertex_count}
+            found.facts["binding"] = {"vertex_count": mesh.vertex_count}
+        found.facts["skeleton"] = {"names": tuple(document.node_names)}
+        return found
+
 
 @register_node("gltf_animation", version=1)
 class GltfAnimation(Node):
@@ -69,6 +111,19 @@ class GltfAnimation(Node):
     def compute(self, i):
         document = _gltf(i)
         return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("clip", found, document.find_clip, i.clip)
+        if index is None:
+            return found
+        clip = _looked_up("clip", found, document.clip, index)
+        seconds = (clip.start, clip.end) if clip is not None else None
+        found.facts["pose"] = {"names": tuple(document.node_names), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"clip {document.clip_names()[index]!r}")
+        return found
 
 
 @register_node("usd_mesh", version=1)
@@ -88,6 +143,15 @@ class UsdMesh(Node):
         return {"mesh": mesh, "binding": binding, "method": method,
                 "skeleton": document.skeleton(document.skeleton_path(i.name))}
 
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is not None:
+            found.facts["skeleton"] = {"names": document.joint_names(skinned.skel_path)}
+        return found
+
 
 @register_node("usd_animation", version=1)
 class UsdAnimation(Node):
@@ -103,6 +167,19 @@ class UsdAnimation(Node):
     def compute(self, i):
         document = _usd(i)
         return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is None:
+            return found
+        start, end = document.time_range()
+        seconds = (start / document.fps, end / document.fps)
+        found.facts["pose"] = {"names": document.joint_names(skinned.skel_path), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"the animation of {document.path.name}")
+        return found
 
 
 @register_node("mesh_file", version=1)
@@ -210,6 +287,18 @@ class PoseNode(Node):
         local[:, :3, 3] += offset
         return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents))}
 
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        names = (upstream.get("skeleton") or {}).get("names")
+        if names is None:
+            return None
+        found = Inspection(facts={"pose": {"names": tuple(names), "seconds": None}})
+        for plug in ("rotations", "translations", "keyframes"):
+            for joint in i.get(plug) or {}:
+                if joint not in names:
+                    found.problems.append((plug, unknown_name_message("the skeleton has no joint", joint, names)))
+        return found
+
     def _joint(self, lookup, joint):
         try:
             return lookup[joint]
@@ -250,6 +339,16 @@ class Skin(Deformer):
     parallel = In(bool, default=True,
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        mesh = (upstream.get("mesh") or {}).get("vertex_count")
+        bound = (upstream.get("binding") or {}).get("vertex_count")
+        found = Inspection(facts={"out": upstream["mesh"]} if "mesh" in upstream else {})
+        if mesh is not None and bound is not None and mesh != bound:
+            found.problems.append(("binding", f"the binding has weights for {bound} vertices but the mesh has {mesh}: "
+                                              f"connect the binding of the same mesh"))
+        return found
 
     def deform(self, i):
         mesh, binding = i.mesh, i.binding

@@ -79,9 +79,15 @@ def _load(path, args=None):
     from .rig import load
 
     rig = load(path, persistent=not getattr(args, "no_cache", False))
+    print_warnings(rig)
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
     return rig
+
+
+def print_warnings(rig) -> None:
+    for warning in rig.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def command_run(args) -> int:
@@ -237,12 +243,13 @@ def command_validate(args) -> int:
     status = 0
     for path in args.rigs:
         try:
-            load(path)
+            rig = load(path, persistent=False)
         except RigFileError as error:
             for problem in error.problems:
                 print(problem, file=sys.stderr)
             status = 2
         else:
+            print_warnings(rig)
             print(f"{path}: ok")
     return status
 

@@ -519,6 +519,23 @@ class Graph:
         if extra:
             raise ComputeError(name, output, frame, TypeError(f"compute returned undeclared outputs {extra}"))
 
+    def inspection_inputs(self, name: str, frame: float) -> Inputs:
+        """The unconnected inputs of node ``name`` at ``frame`` (keyframed ones evaluated), with
+        ``memo`` bound to the engine, for :meth:`~rigraph.node.Node.inspect`."""
+        with self._lock.reading():
+            self._refresh()
+            entry = self._entry(name)
+            context = Context(float(frame), self.fps)
+            inputs = Inputs()
+            for plug, kind, payload in entry.recipe:
+                if kind == _CONSTANT:
+                    inputs[plug] = payload
+                elif kind == _ANIMATED and isinstance(payload, Animated):
+                    inputs[plug] = payload(context.frame)
+            inputs["context"] = context
+            inputs._engine = (self, entry, context)
+            return inputs
+
     # -- stateful nodes
 
     def _compute_stateful(self, entry: _Entry, inputs: Inputs, context: Context, memo: dict) -> dict:

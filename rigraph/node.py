@@ -9,7 +9,7 @@ engine owns caching, and state across frames goes through ``previous`` (see ``st
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,6 +60,16 @@ class Inputs(dict):
             return build()
         graph, entry, context = engine
         return graph._memo(entry, context, name, build, plugs, persist, shared)
+
+
+@dataclass
+class Inspection:
+    """What :meth:`Node.inspect` found: ``facts`` per output, and ``problems`` and ``warnings``
+    as ``(plug, message)`` (the plug the message is about, or "" for the node as a whole)."""
+
+    facts: dict = field(default_factory=dict)
+    problems: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
 
 
 class Node:
@@ -132,6 +142,21 @@ class Node:
         return []
 
     @classmethod
+    def inspect(cls, i: Inputs, upstream: dict, rig: dict) -> "Inspection | None":
+        """What can be known of this node's outputs without computing, and what is wrong.
+
+        Called by ``validate`` and at load, in graph order, after every node is built. ``i``
+        holds the node's unconnected inputs (keyframed ones at the rig's first frame) and
+        ``i.memo`` shares bind-time entries with the computes (a parsed file is parsed once);
+        ``upstream`` maps each connected input to the facts its source reported (absent when
+        the source reports none); ``rig`` has ``fps`` and ``frames`` (or None). May open the
+        files the node names; must not do the node's work. Facts are plain data by convention:
+        a Mesh output ``{"vertex_count": n}``, a Pose or Skeleton ``{"names": (...)}`` (a Pose
+        from an animation also ``"seconds": (first, last)``).
+        """
+        return None
+
+    @classmethod
     def input(cls, name: str) -> In:
         try:
             return cls.inputs[name]
@@ -175,6 +200,12 @@ class Deformer(Node):
             blended = base + i.envelope * (result["out"].points - base)
             result = dict(result, out=result["out"].with_points(frozen(blended)))
         return result
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        """A deformer keeps its input's vertex count."""
+        facts = upstream.get("mesh")
+        return Inspection(facts={"out": facts}) if facts else None
 
     def passthrough(self, i) -> dict:
         """Outputs when the deformer does nothing: ``out`` is the input mesh; other outputs a

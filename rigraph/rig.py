@@ -57,6 +57,7 @@ class Rig:
         self.fps: float = self.graph.fps
         self.path = built.filename
         self.view: dict | None = built.view
+        self.warnings: list = list(built.warnings)  # Problems worth saying that are not errors
         self._output_plugs = list(self.outputs.values())
         self._output_names = list(self.outputs)
 

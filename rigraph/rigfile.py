@@ -166,6 +166,7 @@ class Built:
         self.lines: dict = {}  # document path -> line
         self.spelled: dict[str, str] = {}  # graph input plug -> the source as the file wrote it
         self.wired: set = set()  # every connection the file made, (source, target) graph plugs
+        self.warnings: list[Problem] = []  # what loading found worth saying that is not an error
 
 
 class _Builder:
@@ -242,10 +243,67 @@ class _Builder:
             resolved = self.resolve_source(graph, built, target, ("outputs", name))
             if resolved:
                 built.outputs[name] = resolved
+        self.inspect(graph, built, spec)
         if self.problems:
             raise RigFileError(sorted(self.problems, key=lambda p: p.line or 0))
         built.wired = set(graph.connections())
         return built
+
+    def inspect(self, graph: Graph, built: Built, spec) -> None:
+        """Ask every node what it can tell without computing (files it names, names it needs from
+        upstream), in graph order; a node with problems already, or downstream of one, is not
+        asked, so one mistake is reported once."""
+        dotted_paths = {name: dotted(path) for name, path in built.node_paths.items()}
+        reported = [problem.path for problem in self.problems]
+
+        def has_problems(name):
+            path = dotted_paths.get(name)
+            return path is not None and any(p == path or p.startswith((path + ".", path + "[")) for p in reported)
+
+        rig = {"fps": spec.fps, "frames": tuple(spec.frames) if spec.frames else None}
+        first_frame = float(spec.frames[0]) if spec.frames else 1.0
+        facts: dict[tuple[str, str], dict] = {}
+        skipped: set[str] = set()
+        for name in graph.topological_order():
+            sources = {plug: graph.source(f"{name}.{plug}") for plug in type(graph.node(name)).inputs}
+            sources = {plug: source for plug, source in sources.items() if source}
+            if name in self.failed or has_problems(name) or any(
+                    split_plug(source)[0] in skipped for source in sources.values()):
+                skipped.add(name)
+                continue
+            cls = type(graph.node(name))
+            upstream = {plug: facts[split_plug(source)] for plug, source in sources.items()
+                        if split_plug(source) in facts}
+            node_path = built.node_paths.get(name, ())
+            try:
+                found = cls.inspect(graph.inspection_inputs(name, first_frame), upstream, rig)
+            except ValueError as error:
+                self.problem(node_path, str(error))
+                skipped.add(name)
+                continue
+            if found is None:
+                continue
+            for output, output_facts in (found.facts or {}).items():
+                if output_facts:
+                    facts[(name, output)] = output_facts
+            for plug, message in found.problems:
+                self.problem(self.plug_path(built, name, plug), message)
+            if found.problems:
+                skipped.add(name)
+            for plug, message in found.warnings:
+                path = self.plug_path(built, name, plug)
+                built.warnings.append(Problem(self.filename, line_of(self.lines, path), dotted(path), message))
+
+    def plug_path(self, built: Built, name: str, plug: str) -> tuple:
+        """Where in the file a node's plug is written (its param or input), or the node."""
+        home = built.homes.get(f"{name}.{plug}")
+        if home is not None:
+            return tuple(home[0]) + (home[1],)
+        path = tuple(built.node_paths.get(name, ()))
+        for kind in ("params", "inputs"):
+            if plug and path + (kind, plug) in self.lines:
+                return path + (kind, plug)
+        return path
 
     def plain(self, name, node: NodeSpec, path) -> InnerNode:
         params = {plug: (value, path + ("params", plug)) for plug, value in node.params.items()}

@@ -24,6 +24,7 @@ anything is allocated (an accessor without a bufferView is limited to
 from __future__ import annotations
 
 import base64
+import difflib
 import json
 import math
 import os
@@ -511,7 +512,9 @@ class GltfFile:
                 raise GltfError(f"{self.path}: no animation {index}; the clips are: {', '.join(names)}")
             return index
         if clip not in names:
-            raise GltfError(f"{self.path}: no animation named {clip!r}; the clips are: {', '.join(names)}")
+            close = difflib.get_close_matches(str(clip), names, n=3, cutoff=0.5)
+            hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+            raise GltfError(f"{self.path}: no animation named {clip!r}{hint}; the clips are: {', '.join(names)}")
         return names.index(clip)
 
     def clip(self, index: int) -> Clip:
