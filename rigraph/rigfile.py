@@ -328,6 +328,7 @@ class _Builder:
                 result = self.composite(graph, built, entry_name, entry, entry_path, composite,
                                         Links(previous or "", source or "", kinematic or ""))
                 if result is None:
+                    self.failed.add(entry_name)  # reported where it broke: no follow-on errors
                     previous = None
                     continue
                 previous = result
