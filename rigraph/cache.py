@@ -2,7 +2,8 @@
 
 **Memory.** Every computed output (and every bind-time entry a node stores through
 ``i.memo``) lives in one :class:`MemoryCache` per graph, keyed by its hash, with a byte budget;
-the least recently used entries leave first. The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
+the least recently used entries leave first, per-frame values before bind-time ones (which they may
+fill at most a quarter of). The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
 is set per graph (``Graph(cache_bytes=...)``, ``rigraph.load(path, cache_bytes=...)``) or for
 every graph of a process by the environment variable ``RIGRAPH_CACHE_MEMORY`` (bytes, or with a
 unit: ``512MB``, ``2GiB``). Sizes are estimated from the arrays a value holds.
@@ -93,56 +94,77 @@ def value_nbytes(value, depth: int = 0) -> int:
 
 
 class MemoryCache:
-    """A thread-safe least-recently-used map of hash -> value within a byte budget."""
+    """A thread-safe least-recently-used map of hash -> value within a byte budget.
 
-    def __init__(self, budget: int | None = None):
+    Per-frame values (keys ``(hash, frame)`` with a frame) and bind-time values (``(hash,
+    None)``) are kept apart: per-frame values may take at most ``frame_budget`` bytes (default a
+    quarter of the budget) and leave first when the budget is exceeded, so playing a long clip
+    never pushes out what was bound once.
+    """
+
+    def __init__(self, budget: int | None = None, frame_budget: int | None = None):
         self.budget = memory_budget(budget)
-        self._entries: OrderedDict = OrderedDict()
-        self._bytes = 0
+        self.frame_budget = self.budget // 4 if frame_budget is None else min(int(frame_budget), self.budget)
+        self._pools = (OrderedDict(), OrderedDict())  # bind-time, per-frame
+        self._bytes = [0, 0]
         self._lock = threading.Lock()
+
+    @staticmethod
+    def _pool_of(key) -> int:
+        return 1 if type(key) is tuple and len(key) == 2 and key[1] is not None else 0
 
     def get(self, key):
         # Lock-free: each OrderedDict operation is atomic; a concurrent eviction between the two
         # only means the entry was not refreshed.
-        entry = self._entries.get(key)
+        pool = self._pools[self._pool_of(key)]
+        entry = pool.get(key)
         if entry is None:
             return MISSING
         try:
-            self._entries.move_to_end(key)
+            pool.move_to_end(key)
         except KeyError:
             pass
         return entry[0]
 
     def put(self, key, value, nbytes: int | None = None) -> None:
         size = value_nbytes(value) if nbytes is None else nbytes
-        if size > self.budget:
+        which = self._pool_of(key)
+        if size > (self.frame_budget if which else self.budget):
             return
-        entries = self._entries
+        pools, counts = self._pools, self._bytes
         with self._lock:
-            old = entries.pop(key, None)
+            pool = pools[which]
+            old = pool.pop(key, None)
             if old is not None:
-                self._bytes -= old[1]
-            entries[key] = (value, size)
-            self._bytes += size
-            if self._bytes > self.budget:
-                while self._bytes > self.budget and entries:
-                    _, (_, dropped) = entries.popitem(last=False)
-                    self._bytes -= dropped
+                counts[which] -= old[1]
+            pool[key] = (value, size)
+            counts[which] += size
+            frames = pools[1]
+            while counts[1] > self.frame_budget and frames:
+                _, (_, dropped) = frames.popitem(last=False)
+                counts[1] -= dropped
+            while counts[0] + counts[1] > self.budget:
+                victim = 1 if frames else 0
+                if not pools[victim]:
+                    break
+                _, (_, dropped) = pools[victim].popitem(last=False)
+                counts[victim] -= dropped
 
     def clear(self) -> None:
         with self._lock:
-            self._entries.clear()
-            self._bytes = 0
+            for pool in self._pools:
+                pool.clear()
+            self._bytes = [0, 0]
 
     @property
     def nbytes(self) -> int:
-        return self._bytes
+        return self._bytes[0] + self._bytes[1]
 
     def __len__(self):
-        return len(self._entries)
+        return len(self._pools[0]) + len(self._pools[1])
 
     def __contains__(self, key):
-        return key in self._entries
+        return key in self._pools[self._pool_of(key)]
 
 
 # ----------------------------------------------------------------------------------------------

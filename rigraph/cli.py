@@ -75,10 +75,14 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _load(path, args=None):
+#: A run visits each frame once: per-frame values need not stay cached beyond a few frames.
+RUN_FRAME_CACHE_BYTES = 64 << 20
+
+
+def _load(path, args=None, frame_cache_bytes=None):
     from .rig import load
 
-    rig = load(path, persistent=not getattr(args, "no_cache", False))
+    rig = load(path, persistent=not getattr(args, "no_cache", False), frame_cache_bytes=frame_cache_bytes)
     print_warnings(rig)
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
@@ -91,7 +95,7 @@ def print_warnings(rig) -> None:
 
 
 def command_run(args) -> int:
-    rig = _load(args.rig, args)
+    rig = _load(args.rig, args, RUN_FRAME_CACHE_BYTES)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
     if args.out:

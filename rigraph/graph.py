@@ -177,11 +177,14 @@ class Graph:
     - ``cache_bytes``: the in-memory cache's budget (default: ``RIGRAPH_CACHE_MEMORY`` or 1 GiB).
     - ``persistent``: a :class:`~rigraph.cache.DiskCache` for bind-time results, True for the
       process's default one (``RIGRAPH_CACHE``), or False/None for none.
+    - ``frame_cache_bytes``: the most that per-frame values may hold (default a quarter of
+      ``cache_bytes``); small for a run that visits each frame once.
     """
 
-    def __init__(self, fps: float = 24.0, cache_bytes: int | None = None, persistent: DiskCache | bool | None = None):
+    def __init__(self, fps: float = 24.0, cache_bytes: int | None = None, persistent: DiskCache | bool | None = None,
+                 frame_cache_bytes: int | None = None):
         self.fps = float(fps)
-        self.cache = MemoryCache(cache_bytes)
+        self.cache = MemoryCache(cache_bytes, frame_cache_bytes)
         self.persistent = open_disk_cache() if persistent is True else (persistent or None)
         self._entries: dict[str, _Entry] = {}
         self._dag = nx.DiGraph()

@@ -18,18 +18,20 @@ from .plugs import is_file_path
 from .rigfile import Built, build_rig, read_rig_file
 
 
-def load(path, check_files: bool = True, cache_bytes: int | None = None, persistent=True) -> "Rig":
+def load(path, check_files: bool = True, cache_bytes: int | None = None, persistent=True,
+         frame_cache_bytes: int | None = None) -> "Rig":
     """Read, check and build the rig file at ``path``.
 
     - ``cache_bytes``: the in-memory cache's budget (default ``RIGRAPH_CACHE_MEMORY``, or 1 GiB).
     - ``persistent``: keep bind-time results on disk between processes (True: the folder that
       ``RIGRAPH_CACHE`` names, by default the user's cache folder; False: off; or a
       :class:`~rigraph.cache.DiskCache`).
+    - ``frame_cache_bytes``: the most per-frame values may hold (default a quarter of the budget).
 
     Raises :class:`~rigraph.errors.RigFileError` listing every problem of the file, each as
     ``file:line: dotted.path: message``.
     """
-    options = {"cache_bytes": cache_bytes, "persistent": persistent}
+    options = {"cache_bytes": cache_bytes, "persistent": persistent, "frame_cache_bytes": frame_cache_bytes}
     return Rig(read_rig_file(path, check_files=check_files, graph_options=options))
 
 
