@@ -14,12 +14,13 @@ import weakref
 
 import numpy as np
 
+from rigraph.animation import interpolate
 from rigraph.node import Deformer, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh
 
-from .algo.keyframes import interpolate_keys, world_matrices
+from .algo.keyframes import world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io import usd as _usd  # noqa: F401  (registers the USD writer)
@@ -157,7 +158,7 @@ def _check_vectors(values) -> str | None:
     return None
 
 
-@register_node("pose", version=1)
+@register_node("pose", version=2)
 class PoseNode(Node):
     """A hand-made pose of a skeleton: per-joint Euler rotations and translations, keyframed.
 
@@ -177,7 +178,8 @@ class PoseNode(Node):
               doc="Joint name -> {rotate: [[frame, [x, y, z]], ...], translate: [[frame, [x, y, z]], ...]}, "
                   "added to the static values.")
     interpolation = In(Literal["linear", "smooth", "step"], default="smooth",
-                       doc="Between keys: linear, smooth (C1 cubic, easing in and out at the ends) or step.")
+                       doc="Between keys: linear, smooth (monotone cubic, never overshooting the keys, easing in and "
+                           "out at the first and last key; the same as keyframed params) or step.")
     rotate_order = In(Literal["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"], default="xyz",
                       doc="Order the Euler axes apply in (xyz: about X first).")
     pose = Out(Pose, doc="World matrices of every joint of the skeleton.")
@@ -196,7 +198,7 @@ class PoseNode(Node):
             for channel, entries in channels.items():
                 frames = [float(e[0]) for e in entries]
                 values = [[float(v) for v in e[1]] for e in entries]
-                value = interpolate_keys(frames, values, i.context.frame, i.interpolation)
+                value = interpolate(frames, values, i.context.frame, i.interpolation)
                 (euler if channel == "rotate" else offset)[k] += value
         rotate = np.tile(np.eye(4), (count, 1, 1))
         rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))

@@ -6,8 +6,11 @@ time is a few vectorized numpy operations per group (no Python loop over channel
 Local transforms become world matrices down the hierarchy in parents-first order (a compiled
 loop, with a numpy reference that does one batched product per depth level).
 
-Times are in seconds for clips and in frames for rig-file keys (:func:`interpolate_keys`);
-both are clamped to the first and last key.
+Times are in seconds for clips, clamped to the first and last key. Rig-file keys (keyframed
+params, the ``pose`` node's keys) use rigraph's one interpolation,
+:func:`rigraph.animation.interpolate`; a clip's STEP and LINEAR samplers agree with its ``step``
+and ``linear`` on translations and scales (rotations slerp), and CUBICSPLINE is glTF's own
+Hermite spline with the file's tangents.
 """
 from __future__ import annotations
 
@@ -203,34 +206,3 @@ def local_matrices(rest_local, translation, rotation, scale, animated) -> np.nda
     if len(animated):
         local[animated] = trs_to_matrix(translation[animated], rotation[animated], scale[animated])
     return local
-
-
-def interpolate_keys(frames, values, frame: float, mode: str = "linear") -> np.ndarray:
-    """Value of keys at ``frame`` (clamped to the first and last key).
-
-    ``frames``: #K increasing key frames; ``values``: #K by D; ``mode``: "linear", "step", or
-    "smooth" (a C1 cubic through the keys: Catmull-Rom tangents inside, flat at the first and
-    last key, so two keys ease in and out). Returns D values.
-    """
-    frames = np.asarray(frames, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
-    if len(frames) == 1 or frame <= frames[0]:
-        return values[0].copy()
-    if frame >= frames[-1]:
-        return values[-1].copy()
-    k = int(np.searchsorted(frames, frame, side="right")) - 1
-    span = frames[k + 1] - frames[k]
-    s = (frame - frames[k]) / span
-    if mode == "step":
-        return values[k].copy()
-    if mode == "linear":
-        return values[k] + s * (values[k + 1] - values[k])
-
-    def tangent(i):
-        if i == 0 or i == len(frames) - 1:
-            return np.zeros_like(values[i])
-        return (values[i + 1] - values[i - 1]) / (frames[i + 1] - frames[i - 1])
-
-    s2, s3 = s * s, s * s * s
-    return ((2 * s3 - 3 * s2 + 1) * values[k] + (s3 - 2 * s2 + s) * span * tangent(k)
-            + (-2 * s3 + 3 * s2) * values[k + 1] + (s3 - s2) * span * tangent(k + 1))
