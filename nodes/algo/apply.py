@@ -15,8 +15,9 @@ is 0, the secondary term is left out for that vertex.
 Curves ``Rk`` and ``Rr`` must have ``R0``'s control point count and degree (they are ``R0``
 wrapped and resculpted), so ``Rk(u_i)`` (and ``Rr(u_i)`` in parametric mode) come from the
 bind-time basis matrix: the per-frame curve work is a few multiply-adds per vertex. In arclength
-mode ``Rr`` gets a new arclength table every frame and is evaluated at ``u_i'`` from its span
-polynomials inside the kernel.
+mode ``Rr`` gets a new arclength table every frame and is evaluated at ``u_i'`` (with its
+derivative) from its span polynomials inside the kernel, by the curve module's compiled Horner
+evaluation (:func:`nodes.algo.curve.horner_kernel`).
 
 :func:`apply_resculptor` runs a compiled kernel over the active vertices only (parallel);
 :func:`apply_resculptor_reference` is the plain numpy version the tests compare it with.
@@ -94,11 +95,16 @@ def apply_resculptor(binding: ResculptorBinding, input_points, kinematic_curve: 
     arclength = parameterization == "arclength"
     if arclength:
         u_prime, length = _sliding_parameters(binding, resculpted_curve, sliding)
-        coefficients = np.ascontiguousarray(curves.span_coefficients(resculpted_curve))
+        u_prime = np.clip(u_prime, 0.0, 1.0)
+        coefficients = curves.span_coefficients(resculpted_curve)
+        slope_coefficients = np.ascontiguousarray(curves._derivative_coefficients(coefficients, 1))
+        coefficients = np.ascontiguousarray(coefficients)
+        point, slope = np.empty((binding.active_count, 3)), np.empty((binding.active_count, 3))
         length_ratio = length / binding.length if binding.length > 0 else 1.0
     else:
         u_prime = binding.active_u
-        coefficients = np.zeros((1, 1, 3))
+        coefficients = slope_coefficients = np.zeros((1, 1, 3))
+        point = slope = np.zeros((0, 3))
         length_ratio = 1.0
     vin = np.ascontiguousarray(input_points, dtype=np.float64)
     out = vin.copy()
@@ -107,8 +113,8 @@ def apply_resculptor(binding: ResculptorBinding, input_points, kinematic_curve: 
                   binding.basis_derivative.indptr, binding.basis_derivative.indices,
                   binding.basis_derivative.data, binding.bind_speed,
                   np.ascontiguousarray(kinematic_curve.points), np.ascontiguousarray(resculpted_curve.points),
-                  np.ascontiguousarray(u_prime, dtype=np.float64), coefficients, arclength,
-                  float(length_ratio), float(envelope), float(envelope * volume_envelope))
+                  np.ascontiguousarray(u_prime, dtype=np.float64), coefficients, slope_coefficients, point, slope,
+                  arclength, float(length_ratio), float(envelope), float(envelope * volume_envelope))
     return out
 
 
@@ -151,9 +157,8 @@ def apply_resculptor_reference(binding: ResculptorBinding, input_points, kinemat
 @numba.njit(cache=True, parallel=True)
 def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices, b_data,
                   d_indptr, d_indices, d_data, bind_speed, rk_points, rr_points, u_prime,
-                  coefficients, arclength, length_ratio, envelope, volume_gain):
-    spans = coefficients.shape[0]
-    terms = coefficients.shape[1]
+                  coefficients, slope_coefficients, point, slope, arclength, length_ratio, envelope,
+                  volume_gain):
     for j in numba.prange(active.shape[0]):
         i = active[j]
         # Rk(u_i) from the bind-time basis; in parametric mode Rr(u_i) and Rr'(u_i) too.
@@ -176,26 +181,15 @@ def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices
         tx = 0.0
         ty = 0.0
         tz = 0.0
-        if arclength:
-            x = min(max(u_prime[j], 0.0), 1.0) * spans
-            s = int(np.floor(x))
-            if s > spans - 1:
-                s = spans - 1
-            t = x - s
-            qx = coefficients[s, terms - 1, 0]
-            qy = coefficients[s, terms - 1, 1]
-            qz = coefficients[s, terms - 1, 2]
-            for m in range(terms - 2, -1, -1):
-                qx = qx * t + coefficients[s, m, 0]
-                qy = qy * t + coefficients[s, m, 1]
-                qz = qz * t + coefficients[s, m, 2]
-            for m in range(terms - 1, 0, -1):  # d/dt of sum_m c_m t^m, by Horner
-                tx = tx * t + m * coefficients[s, m, 0]
-                ty = ty * t + m * coefficients[s, m, 1]
-                tz = tz * t + m * coefficients[s, m, 2]
-            tx *= spans
-            ty *= spans
-            tz *= spans
+        if arclength:  # Rr(u_i') and Rr'(u_i') from its span polynomials
+            curves.horner_kernel(coefficients, u_prime[j:j + 1], point[j:j + 1])
+            curves.horner_kernel(slope_coefficients, u_prime[j:j + 1], slope[j:j + 1])
+            qx = point[j, 0]
+            qy = point[j, 1]
+            qz = point[j, 2]
+            tx = slope[j, 0]
+            ty = slope[j, 1]
+            tz = slope[j, 2]
             lam = length_ratio
         else:
             for k in range(d_indptr[j], d_indptr[j + 1]):
