@@ -32,7 +32,7 @@ from .values import Binding, Pose, Skeleton
 Method = Literal["linear", "dual_quaternion"]
 
 
-@register_node("gltf_mesh", version=1)
+@register_node("gltf_mesh", version=2)
 class GltfMesh(Node):
     """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
 
@@ -41,16 +41,19 @@ class GltfMesh(Node):
     skin = In(int, default=0, ge=0, animatable=False, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
     mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights (up to 8 per vertex).")
-    skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
+    skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node, "
+                                 "with the bind pose (joints: the inverses of the skin's inverse bind matrices).")
 
     def compute(self, i):
         document = load_gltf(i.path)
         index = document.find_mesh(i.name)
-        return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
-                "skeleton": document.skeleton()}
+        mesh, binding, skeleton = document.mesh(index), document.binding(index, i.skin), document.skeleton()
+        bind = document.bind_matrices(document.instances_of(index)[i.skin].skin)
+        return {"mesh": mesh, "binding": binding,
+                "skeleton": Skeleton(skeleton.names, skeleton.parents, skeleton.rest_local, bind)}
 
 
-@register_node("gltf_animation", version=1)
+@register_node("gltf_animation", version=2)
 class GltfAnimation(Node):
     """World matrices of all the nodes of a glTF file at the current time of one clip."""
 
@@ -59,14 +62,16 @@ class GltfAnimation(Node):
     path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     clip = In(str | int, default=0, doc="The animation's name or index.")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (the clip is clamped to its keys).")
-    pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
+    pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints), "
+                         "carrying the file's bind pose (a joint of several skins: the first skin's).")
 
     def compute(self, i):
         document = load_gltf(i.path)
-        return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+        pose = document.pose(document.find_clip(i.clip), i.context.time + i.offset)
+        return {"pose": Pose(pose.names, pose.matrices, document.bind_matrices())}
 
 
-@register_node("usd_mesh", version=1)
+@register_node("usd_mesh", version=2)
 class UsdMesh(Node):
     """A skinned mesh of a UsdSkel character at its bind pose, with its binding."""
 
@@ -74,17 +79,20 @@ class UsdMesh(Node):
     name = In(str | int, default="", doc="The mesh prim's name, path or index; empty for the first skinned mesh.")
     mesh = Out(Mesh, doc="The mesh at its bind pose in world space (geomBindTransform and the skeleton's transform applied).")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights.")
-    skeleton = Out(Skeleton, doc="The bound Skeleton's joints (joint paths as names) at rest.")
+    skeleton = Out(Skeleton, doc="The bound Skeleton's joints (joint paths as names) at rest, with their bind pose "
+                                 "(skel:bindTransforms in world space).")
     method = Out(Method, doc="The mesh's skel:skinningMethod, connectable to skin.method.")
 
     def compute(self, i):
         document = load_usd_skel(i.path)
         mesh, binding, method = document.mesh_and_binding(i.name)
-        return {"mesh": mesh, "binding": binding, "method": method,
-                "skeleton": document.skeleton(document.skeleton_path(i.name))}
+        skel_path = document.skeleton_path(i.name)
+        skeleton = document.skeleton(skel_path)
+        skeleton = Skeleton(skeleton.names, skeleton.parents, skeleton.rest_local, document.bind_matrices(skel_path))
+        return {"mesh": mesh, "binding": binding, "method": method, "skeleton": skeleton}
 
 
-@register_node("usd_animation", version=1)
+@register_node("usd_animation", version=2)
 class UsdAnimation(Node):
     """World matrices of a UsdSkel skeleton's joints at the current time (its SkelAnimation)."""
 
@@ -93,11 +101,13 @@ class UsdAnimation(Node):
     path = In(FilePath, doc="The .usd/.usda/.usdc file (relative to the rig file).")
     name = In(str | int, default="", doc="The skinned mesh whose skeleton to pose (as usd_mesh.name).")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (clamped to the stage's range).")
-    pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
+    pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order, carrying their bind pose.")
 
     def compute(self, i):
         document = load_usd_skel(i.path)
-        return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
+        skel_path = document.skeleton_path(i.name)
+        pose = document.pose(skel_path, i.context.time + i.offset)
+        return {"pose": Pose(pose.names, pose.matrices, document.bind_matrices(skel_path))}
 
 
 @register_node("mesh_file", version=1)
@@ -182,7 +192,7 @@ class PoseNode(Node):
                            "out at the first and last key; the same as keyframed params) or step.")
     rotate_order = In(Literal["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"], default="xyz",
                       doc="Order the Euler axes apply in (xyz: about X first).")
-    pose = Out(Pose, doc="World matrices of every joint of the skeleton.")
+    pose = Out(Pose, doc="World matrices of every joint of the skeleton, carrying the skeleton's bind pose.")
 
     def compute(self, i):
         skeleton = i.skeleton
@@ -204,7 +214,7 @@ class PoseNode(Node):
         rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))
         local = skeleton.rest_local @ rotate
         local[:, :3, 3] += offset
-        return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents))}
+        return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents), skeleton.bind_pose())}
 
     def _joint(self, lookup, joint):
         try:

@@ -257,12 +257,13 @@ def _bind_examples(examples, kernel: str, radius: float):
     return rbf_bind(drivers, values, kernel, radius or None, names=_example_names(examples))
 
 
-@register_node("pose_space_offset", version=1)
+@register_node("pose_space_offset", version=2)
 class PoseSpaceOffset(Node):
     """Sculpted control-point offsets at example poses, interpolated over pose drivers by RBFs.
 
     The driver vector is, in order, the values of ``drivers`` (a joint rotation of ``pose``
-    since ``rest_pose`` gives 1 or 3 values; ``{value: k}`` takes ``driver_values[k]``), or
+    since ``rest_pose``, or since the bind pose ``pose`` carries when ``rest_pose`` is not
+    connected, gives 1 or 3 values; ``{value: k}`` takes ``driver_values[k]``), or
     ``driver_values`` as they are when ``drivers`` is empty. Offsets are ``[tangent, normal,
     binormal]`` components in the incoming curve's rotation-minimizing frames at the control
     points, so they follow the curve. Exact at every example; zero at the rest pose (all drivers
@@ -272,7 +273,9 @@ class PoseSpaceOffset(Node):
     curve = In(Curve, doc="The curve to offset (the kinematic curve or the previous method's result).")
     pose = In(Pose | None, default=None, doc="World transforms of the joints the drivers read.")
     rest_pose = In(Pose | None, default=None,
-                   doc="The rest (bind) pose that joint drivers are measured from; identity rotations when absent.")
+                   doc="The rest pose that joint drivers are measured from; when absent, the bind pose the pose "
+                       "carries (gltf_animation, usd_animation and pose fill it from the skin), or identity "
+                       "rotations for a pose without one.")
     drivers = In(list[dict[str, Any]], default=[], check=_check_drivers,
                  doc="Driver specs: {joint, parent (optional: measure the rotation relative to it), mode: "
                      "angle | swing_twist | quaternion (default swing_twist), axis: [x, y, z] in the joint's "

@@ -51,21 +51,35 @@ class Curve:
 
 @dataclass(frozen=True, eq=False)
 class Skeleton:
-    """A joint hierarchy in its rest pose.
+    """A joint hierarchy in its rest pose, and the pose its mesh was bound in.
 
     - ``names``: #J joint names; ``parents``: #J parent indices (-1 for a root), parents first.
     - ``rest_local``: #J by 4 by 4 rest transforms relative to the parent (column vectors:
       ``p_world = M @ p``).
+    - ``bind_matrices``: #J by 4 by 4 world matrices of the joints at the bind pose (for a file's
+      character, the inverses of the skin's inverse bind matrices), or None when the rest pose
+      is the bind pose (see :meth:`bind_pose`). The two differ for many glTF characters.
     """
 
     names: tuple
     parents: np.ndarray
     rest_local: np.ndarray
+    bind_matrices: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "parents", readonly(self.parents, np.int64))
         object.__setattr__(self, "rest_local", readonly(self.rest_local, np.float64))
+        _check_bind(self, "skeleton", self.rest_local.shape)
+
+    def bind_pose(self) -> np.ndarray:
+        """#J by 4 by 4 world matrices at the bind pose: ``bind_matrices``, or the rest pose's
+        world matrices when the skeleton has none."""
+        if self.bind_matrices is not None:
+            return self.bind_matrices
+        from .algo.keyframes import world_matrices
+
+        return readonly(world_matrices(self.rest_local, self.parents), np.float64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,14 +87,29 @@ class Pose:
     """World transforms of every node of a skeleton or scene at one time.
 
     - ``names``: #N node names; ``matrices``: #N by 4 by 4 world matrices (column vectors).
+    - ``bind_matrices``: #N by 4 by 4 world matrices of the same nodes at the bind pose (constant
+      over time), or None when the source of the pose does not know it. Pose-space drivers
+      measure from it when no rest pose is given.
     """
 
     names: tuple
     matrices: np.ndarray
+    bind_matrices: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "names", tuple(self.names))
         object.__setattr__(self, "matrices", readonly(self.matrices, np.float64))
+        _check_bind(self, "pose", self.matrices.shape)
+
+
+def _check_bind(value, what: str, shape) -> None:
+    if value.bind_matrices is None:
+        return
+    bind = readonly(value.bind_matrices, np.float64)
+    if bind.shape != shape:
+        raise ValueError(f"the {what}'s bind_matrices have shape {bind.shape}, its matrices {shape}: give one "
+                         f"4 by 4 bind matrix per node")
+    object.__setattr__(value, "bind_matrices", bind)
 
 
 @dataclass(frozen=True, eq=False)

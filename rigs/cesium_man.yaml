@@ -28,9 +28,9 @@ stacks:
               params:
                 drivers: [{joint: leg_joint_L_2, parent: leg_joint_L_1, mode: angle, axis: [0, 1, 0]}]
                 examples:
-                  - {name: straight, pose: [0.7], offsets: [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]}
+                  - {name: straight, pose: [-0.416], offsets: [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]}
                   - name: bent
-                    pose: [2.7]
+                    pose: [1.584]
                     offsets: [[0, 0, 0], [0, 0.01, 0], [0, 0.02, 0], [0, 0.03, 0], [0, 0.035, 0], [0, 0.035, 0], [0, 0.03, 0], [0, 0.02, 0], [0, 0.01, 0], [0, 0, 0]]
           params:
             parameterization: arclength

@@ -4,7 +4,10 @@ A joint's rotation is measured relative to its rest: with ``R(pose)`` the rotati
 (its world matrix with scale removed), relative to its ``parent`` joint when one is given
 (``R_parent^T R_joint``, the local rotation), or in world space otherwise, the driver rotation is
 ``D = R(rest)^T R(pose)``: the rotation since the rest pose, expressed in the joint's own rest
-axes. Without a rest pose, ``R(rest)`` is the identity. At the rest pose every driver is zero.
+axes. The rest pose is the one given (a ``rest_pose``), else the bind pose the pose carries
+(``Pose.bind_matrices``: a glTF or USD character's, from its skin's inverse bind matrices, or a
+procedural skeleton's rest), else the identity (a hand-built pose that knows no bind pose). At
+the rest pose every driver is zero.
 
 Modes (``axis`` in the joint's rest axes, normalized):
 
@@ -162,13 +165,14 @@ def joint_rotation(matrices, joint: int, parent: int | None = None, rest_matrice
 
 def pose_driver(pose, joint: str, mode: str, axis=(0.0, 1.0, 0.0), parent: str | None = None,
                 rest_pose=None) -> np.ndarray:
-    """Driver values of joint ``joint`` of a ``Pose`` (by name), relative to ``rest_pose``.
+    """Driver values of joint ``joint`` of a ``Pose`` (by name), relative to ``rest_pose``, or to
+    the bind pose ``pose`` carries when ``rest_pose`` is None (module doc).
 
     Raises ``ValueError`` naming the missing joint and the pose's joints when a name is unknown.
     """
     index = _index(pose, joint)
     parent_index = None if parent is None else _index(pose, parent)
-    rest = None
+    rest = pose.bind_matrices
     if rest_pose is not None:
         rest = _reordered(rest_pose, pose)
     return rotation_driver(joint_rotation(pose.matrices, index, parent_index, rest), mode, axis)

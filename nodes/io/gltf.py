@@ -92,6 +92,7 @@ class GltfFile:
         self._meshes: dict = {}
         self._bindings: dict = {}
         self._clips: dict = {}
+        self._bind_poses: dict = {}
         self._read_nodes()
         self.instances = [
             SkinnedInstance(self.order_of[n], node.mesh, node.skin)
@@ -381,6 +382,52 @@ class GltfFile:
         values = normalize_weights(values, f"{self.path}: mesh {name!r}")
         joint_names = tuple(self.node_names[n] for n in joint_nodes)
         return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name)
+
+    def bind_matrices(self, first_skin: int | None = None) -> np.ndarray:
+        """#N by 4 by 4 world matrices of every node (parents first) at the bind pose (kept).
+
+        A joint's is the inverse of its inverse bind matrix, so skinning at this pose gives the
+        mesh's POSITION values; a node that several skins list takes it from skin ``first_skin``
+        when that skin lists it, else from the first skin (in file order) that does. Any other
+        node keeps its rest transform relative to its parent (a node under a joint follows the
+        joint; a node above every joint keeps its rest world matrix).
+        """
+        if first_skin not in self._bind_poses:
+            self._bind_poses[first_skin] = self._read_bind_matrices(first_skin)
+        return self._bind_poses[first_skin]
+
+    def _read_bind_matrices(self, first_skin):
+        skins = list(enumerate(self.document.skins or []))
+        if first_skin is not None:
+            skins.sort(key=lambda item: item[0] != first_skin)
+        world = np.array(self.rest_world)
+        fixed = np.zeros(len(world), dtype=bool)
+        for index, skin in reversed(skins):  # the preferred skin last, so its matrices win
+            joints = np.asarray(skin.joints or [], dtype=np.int64)
+            if joints.size == 0:
+                continue
+            if joints.min() < 0 or joints.max() >= len(self.order_of):
+                raise GltfError(f"{self.path}: skin {index} lists joints outside the {len(self.order_of)} nodes")
+            if skin.inverseBindMatrices is None:  # the spec's default: identities
+                inverse_bind = np.tile(np.eye(4), (len(joints), 1, 1))
+            else:
+                data = self.accessor(skin.inverseBindMatrices, f"skin {index} inverseBindMatrices")
+                if data.shape != (len(joints), 16):
+                    raise GltfError(f"{self.path}: skin {index} has {len(data)} inverse bind matrices for "
+                                    f"{len(joints)} joints")
+                inverse_bind = data.reshape(-1, 4, 4).transpose(0, 2, 1)
+            singular = np.abs(np.linalg.det(inverse_bind[:, :3, :3])) <= 1e-12
+            if singular.any():
+                joint = int(joints[np.flatnonzero(singular)[0]])
+                raise GltfError(f"{self.path}: skin {index} has a singular inverse bind matrix for joint {joint} "
+                                f"({self.node_names[self.order_of[joint]]!r}); its bind pose is undefined")
+            world[self.order_of[joints]] = np.linalg.inv(inverse_bind)
+            fixed[self.order_of[joints]] = True
+        for nodes in self.levels[1:]:
+            free = nodes[~fixed[nodes]]
+            world[free] = world[self.parents[free]] @ self.rest_local[free]
+        world.flags.writeable = False
+        return world
 
     # -- animations ----------------------------------------------------------------------------
 

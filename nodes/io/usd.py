@@ -122,6 +122,16 @@ class UsdSkelFile:
         local = _columns(query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), atRest=True))
         return Skeleton(self.joint_names(skel_path), parents, local)
 
+    def bind_matrices(self, skel_path) -> np.ndarray:
+        """#J by 4 by 4 world matrices of the skeleton's joints at the bind pose, in its joint order:
+        ``W · bindTransform_j``, the inverses of the binding's inverse bind matrices."""
+        _, _, Usd, _, _, _ = _pxr()
+        bind = _columns(self._skeleton_query(skel_path).GetJointWorldBindTransforms())
+        if len(bind) != len(self.joint_names(skel_path)):
+            raise UsdError(f"{self.path}: skeleton {skel_path} has {len(bind)} bindTransforms for "
+                           f"{len(self.joint_names(skel_path))} joints")
+        return self._skel_world(skel_path, Usd.TimeCode.Default()) @ bind
+
     def mesh_and_binding(self, name):
         """(bind mesh in world space, Binding, skinning method token) of a skinned mesh."""
         entry = self.find(name)
