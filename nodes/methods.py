@@ -5,6 +5,11 @@ stacked freely in a resculptor's ``methods:`` list or wired by hand. The math is
 ``nodes/algo`` (relax, simplify, linearize, dynamics, rbf, pose_drivers, curve_offsets); these
 nodes only wire plugs to it. Every method has an ``amount`` in [0, 1] blending its result with
 its input (0 passes the input curve through unchanged).
+
+In a resculptor each method is made rest-relative by the expansion (``nodes/resculptor.py``):
+measured against its own result on the bind curve. Methods whose effect at the bind state is
+zero by construction or is the sculpted intent declare ``rest_copy = False`` (sculpt, pose-space
+offset, dynamics) and get no rest copy.
 """
 from __future__ import annotations
 
@@ -60,6 +65,8 @@ def _count_error(node: str, what: str, given: int, curve: Curve) -> ValueError:
 @register_node("curve_sculpt", version=1)
 class CurveSculpt(Node):
     """Explicit control-point offsets, keyframable, in world space or in the curve's frames."""
+
+    rest_copy = False  # the offsets are the sculpted intent, also at the bind pose
 
     curve = In(Curve, doc="The curve to sculpt.")
     offsets = In(list[list[float]], default=[], animatable=True, check=_finite_vectors("offsets"),
@@ -160,6 +167,7 @@ class CurveDynamics(Node):
     """
 
     stateful = True
+    rest_copy = False  # at its start frame it rests on its goal: no effect at the bind state
 
     curve = In(Curve, doc="The goal curve (the kinematic curve or the previous method's result).")
     stiffness = In(float, default=100.0, ge=0.0, le=1e6,
@@ -269,6 +277,8 @@ class PoseSpaceOffset(Node):
     points, so they follow the curve. Exact at every example; zero at the rest pose (all drivers
     0), which is always an implicit example.
     """
+
+    rest_copy = False  # zero at the rest pose; float drivers set away from 0 are the user's intent
 
     curve = In(Curve, doc="The curve to offset (the kinematic curve or the previous method's result).")
     pose = In(Pose | None, default=None, doc="World transforms of the joints the drivers read.")

@@ -51,12 +51,16 @@ class Expansion:
     - ``params``: entry param -> list of ``(inner node, plug)`` it sets, so ``Rig.set`` of
       ``entry.param`` reaches them.
     - ``views``: named plugs a viewer may show (``reference_curve``, ``weights``...).
+    - ``aliases``: an inner plug a user sets by name (``entry/method.plug``) -> every graph plug
+      that must follow it (an inner node and its copies), so ``Rig.set`` reaches them all and
+      ``Rig.save`` writes one value, where the file gives the named plug's node.
     """
 
     nodes: list
     out: str
     params: dict = field(default_factory=dict)
     views: dict = field(default_factory=dict)
+    aliases: dict = field(default_factory=dict)
 
 
 class Composite:
@@ -66,6 +70,8 @@ class Composite:
     - ``inputs``: connectable plugs of the entry (``curve``...), name -> ``In``.
     - ``params``: value plugs of the entry, name -> ``In``.
     - ``extra_keys``: further keys the entry accepts besides type/inputs/params (``methods``).
+    - ``method_params``: params every item of its ``methods`` list takes besides its node type's
+      own (the resculptor's ``relative``), name -> ``In``, for the rig-file schema.
     """
 
     type_name = ""
@@ -73,6 +79,7 @@ class Composite:
     inputs: dict[str, In] = {}
     params: dict[str, In] = {}
     extra_keys: tuple[str, ...] = ()
+    method_params: dict[str, In] = {}
 
     def expand(self, name: str, entry: dict, path: tuple, links: Links) -> Expansion:
         """Turn the entry (the rig file's mapping, already shape-checked) into plain nodes.

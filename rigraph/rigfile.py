@@ -135,11 +135,17 @@ def json_schema() -> dict:
                  "then": {"properties": {"params": _params_schema(composite.params)}}}
                 for name, composite in composites.items()]
     schema["$defs"]["ParamsByType"] = {"allOf": by_type}
+    method_params = {k: v for composite in composites.values() for k, v in composite.method_params.items()}
+    schema["$defs"]["MethodParamsByType"] = {"allOf": [
+        {"if": {"properties": {"type": {"const": name}}, "required": ["type"]},
+         "then": {"properties": {"params": _params_schema({**cls.inputs, **method_params})}}}
+        for name, cls in types.items()]}
     for name in ("NodeSpec", "EntrySpec", "MethodSpec"):
         definition = schema["$defs"].get(name)
         if definition:
             definition["properties"]["type"]["enum"] = known
-            definition["allOf"] = [{"$ref": "#/$defs/ParamsByType"}]
+            by = "MethodParamsByType" if name == "MethodSpec" else "ParamsByType"
+            definition["allOf"] = [{"$ref": f"#/$defs/{by}"}]
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "rigraph rig file"
     return schema
@@ -177,7 +183,9 @@ class _Builder:
         self.failed: set = set()  # names whose problems are already reported
 
     def problem(self, path, message):
-        self.problems.append(Problem(self.filename, line_of(self.lines, path), dotted(path), message))
+        problem = Problem(self.filename, line_of(self.lines, path), dotted(path), message)
+        if problem not in self.problems:  # a composite's copies of one node repeat its problems
+            self.problems.append(problem)
 
     # ------------------------------------------------------------------ whole file
 
@@ -323,6 +331,15 @@ class _Builder:
             built.aliases[f"{name}.{param}"] = [f"{node}.{plug}" for node, plug in owners]
             for node, plug in owners:
                 built.homes[f"{node}.{plug}"] = (path + ("params",), param)
+        for alias, plugs in expansion.aliases.items():
+            node, plug = split_plug(alias)
+            if node not in built.node_paths:
+                continue
+            built.aliases[alias] = list(plugs)
+            home = next((built.homes[p] for p in (alias, *plugs) if p in built.homes),
+                        (built.node_paths[node] + ("params",), plug))
+            for target in (alias, *plugs):
+                built.homes.setdefault(target, home)
         if not all(node.name in added for node in expansion.nodes):
             return None
         return expansion.out

@@ -27,6 +27,8 @@ stacks:
               inputs: {pose: walk.pose}
               params:
                 drivers: [{joint: leg_joint_L_2, parent: leg_joint_L_1, mode: angle, axis: [0, 1, 0]}]
+                frame_joint: leg_joint_L_1   # offsets along the thigh's front, in the joint's axes
+                frame_axis: [0.76, 0.1, 0.65]
                 examples:
                   - {name: straight, pose: [-0.416], offsets: [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]]}
                   - name: bent

@@ -15,6 +15,8 @@ stacks:
           inputs: {curve: side.out}
           methods:
             - {type: curve_relax, params: {iterations: 4}}
-            - {type: curve_noise, params: {amplitude: 0.02, frequency: 2.0}}
+            # relative: false keeps the noise at the bind pose too (by default a resculptor measures
+            # every method against its own result on the bind curve, which would cancel it there)
+            - {type: curve_noise, params: {amplitude: 0.02, frequency: 2.0, relative: false}}
           params: {falloff_distance: 0.25, volume_distance: 0.2}
 outputs: {mesh: body.out}

@@ -11,8 +11,12 @@ start tangent); give ``initial_normal`` (say, from a joint) where that matters.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
+
+from rigraph.values import readonly
 
 from .curve import default_normal, rotation_minimizing_frames, unit_tangents
 from .sampling import control_basis, control_parameters
@@ -170,3 +174,234 @@ def offsets_to_world_reference(curve, offsets, space: str = "local", initial_nor
         return offsets.copy()
     frames = np.stack(control_frames_reference(curve, initial_normal), axis=2)  # #P by 3 by 3, columns t n b
     return np.array([frames[k] @ offsets[k] for k in range(len(offsets))])
+
+
+# ----------------------------------------------------------------------------------------------
+# A method's effect at the bind state, carried along the curve (rest-relative methods)
+
+
+@dataclass(frozen=True, eq=False)
+class RestOffset:
+    """What a resculpt method does to its rest input, kept in that curve's own frames (bind-time).
+
+    - ``offsets``: #P by 3 ``[tangent, normal, binormal]`` components, in the rest input's
+      rotation-minimizing frames at the control parameters, of ``rest_result - rest_curve``.
+    - ``centered``: #P by 3 control points of the rest input minus their mean; ``tangent`` and
+      ``normal``: its frame at ``u = 0`` (unit 3-vectors). These place the frames on a posed
+      curve (:func:`carry_rest_offset`).
+    - ``degree``: the curves' degree.
+    """
+
+    offsets: np.ndarray
+    centered: np.ndarray
+    tangent: np.ndarray
+    normal: np.ndarray
+    degree: int
+
+    def __post_init__(self):
+        for name in ("offsets", "centered", "tangent", "normal"):
+            object.__setattr__(self, name, readonly(getattr(self, name), np.float64))
+
+
+def rest_offset(rest_curve, rest_result) -> RestOffset:
+    """The :class:`RestOffset` of a method that turned ``rest_curve`` into ``rest_result`` (same
+    degree and count). The frames start from :func:`bend_normal` of ``rest_curve``."""
+    if rest_result.points.shape != rest_curve.points.shape or rest_result.degree != rest_curve.degree:
+        raise ValueError(f"the method's rest result has {len(rest_result.points)} degree-{rest_result.degree} "
+                         f"control points, its rest input {len(rest_curve.points)} of degree {rest_curve.degree}; "
+                         f"a resculpt method must keep the count and degree")
+    tangents, normals = _frames(rest_curve)
+    binormals = np.cross(tangents, normals)
+    difference = rest_result.points - rest_curve.points
+    offsets = np.stack([np.einsum("pd,pd->p", difference, axis) for axis in (tangents, normals, binormals)], axis=1)
+    points = rest_curve.points
+    return RestOffset(offsets, points - points.mean(axis=0), tangents[0], normals[0], rest_curve.degree)
+
+
+def carry_rest_offset(offset: RestOffset, curve) -> np.ndarray:
+    """#P by 3 world-space offsets: ``offset`` rebuilt in the frames of ``curve`` (the posed rest input).
+
+    The frames are rotation-minimizing along ``curve`` from a starting normal that follows the
+    curve as a whole: the rest normal turned by the rotation that best maps the rest control points
+    onto ``curve``'s (least squares, both centred; Horn's quaternion solution), then by the
+    smallest rotation that takes the turned rest start tangent onto ``curve``'s. A rigid motion of
+    the curve moves the offsets rigidly (that rotation is then the motion's); the rest curve itself
+    gets the rest offsets back. One compiled pass (a few microseconds);
+    :func:`carry_rest_offset_reference` is the plain version.
+    """
+    points = np.asarray(curve.points, dtype=np.float64)
+    if points.shape != offset.offsets.shape or curve.degree != offset.degree:
+        raise ValueError(f"the curve has {len(points)} degree-{curve.degree} control points, the rest offsets are "
+                         f"for {len(offset.offsets)} of degree {offset.degree}")
+    out = np.empty_like(points)
+    basis, slopes = control_basis(len(points), curve.degree)
+    if _carry_compiled(np.ascontiguousarray(points), basis, slopes, offset.centered, offset.tangent, offset.normal,
+                       offset.offsets, out):
+        return out
+    positions, tangents = _control_samples(curve)  # a derivative vanishes: the curve module's tangents
+    normal = _carried_normal(offset.centered, np.ascontiguousarray(points), offset.tangent, offset.normal,
+                             np.ascontiguousarray(tangents[0]))
+    normals = _double_reflection(positions, np.ascontiguousarray(tangents), normal)
+    return _combine(np.ascontiguousarray(tangents), normals, offset.offsets)
+
+
+@numba.njit(cache=True)
+def _carry_compiled(points, basis, slopes, centered, rest_tangent, rest_normal, offsets, out):
+    """:func:`carry_rest_offset` into ``out`` from the bases at the control parameters; False
+    (``out`` unusable) where a derivative there vanishes (the caller then takes the general path)."""
+    count = points.shape[0]
+    positions = np.zeros((count, 3))
+    tangents = np.zeros((count, 3))
+    for p in range(count):
+        for k in range(count):
+            c, e = basis[p, k], slopes[p, k]
+            if c != 0.0 or e != 0.0:
+                for d in range(3):
+                    positions[p, d] += c * points[k, d]
+                    tangents[p, d] += e * points[k, d]
+    largest = 0.0
+    for p in range(count):
+        norm = np.sqrt(tangents[p, 0] ** 2 + tangents[p, 1] ** 2 + tangents[p, 2] ** 2)
+        largest = max(largest, norm)
+        for d in range(3):
+            tangents[p, d] /= norm if norm > 0.0 else 1.0
+        out[p, 0] = norm
+    for p in range(count):
+        if not out[p, 0] > 1e-9 * max(largest, 1e-300):
+            return False
+    normal = _carried_normal(centered, points, rest_tangent, rest_normal, tangents[0])
+    normals = _double_reflection(positions, tangents, normal)
+    for p in range(count):
+        t0, t1, t2 = tangents[p, 0], tangents[p, 1], tangents[p, 2]
+        n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
+        x, y, z = offsets[p, 0], offsets[p, 1], offsets[p, 2]
+        out[p, 0] = x * t0 + y * n0 + z * (t1 * n2 - t2 * n1)
+        out[p, 1] = x * t1 + y * n1 + z * (t2 * n0 - t0 * n2)
+        out[p, 2] = x * t2 + y * n2 + z * (t0 * n1 - t1 * n0)
+    return True
+
+
+@numba.njit(cache=True)
+def _best_rotation(centered, points):
+    """Unit quaternion ``[w, x, y, z]`` of the rotation R minimizing
+    ``sum_p |R centered_p - (points_p - mean)|^2`` (Horn 1987: the eigenvector of the largest
+    eigenvalue of a symmetric 4 by 4 matrix, found by cyclic Jacobi rotations)."""
+    count = points.shape[0]
+    mean = np.zeros(3)
+    for p in range(count):
+        for d in range(3):
+            mean[d] += points[p, d]
+    for d in range(3):
+        mean[d] /= count
+    s = np.zeros((3, 3))
+    for p in range(count):
+        for r in range(3):
+            for c in range(3):
+                s[r, c] += centered[p, r] * (points[p, c] - mean[c])
+    a = np.empty((4, 4))
+    a[0, 0] = s[0, 0] + s[1, 1] + s[2, 2]
+    a[1, 1] = s[0, 0] - s[1, 1] - s[2, 2]
+    a[2, 2] = -s[0, 0] + s[1, 1] - s[2, 2]
+    a[3, 3] = -s[0, 0] - s[1, 1] + s[2, 2]
+    a[0, 1] = a[1, 0] = s[1, 2] - s[2, 1]
+    a[0, 2] = a[2, 0] = s[2, 0] - s[0, 2]
+    a[0, 3] = a[3, 0] = s[0, 1] - s[1, 0]
+    a[1, 2] = a[2, 1] = s[0, 1] + s[1, 0]
+    a[1, 3] = a[3, 1] = s[2, 0] + s[0, 2]
+    a[2, 3] = a[3, 2] = s[1, 2] + s[2, 1]
+    v = np.eye(4)
+    scale = 0.0
+    for r in range(4):
+        for c in range(4):
+            scale += a[r, c] * a[r, c]
+    for _ in range(30):
+        off = 0.0
+        for r in range(4):
+            for c in range(r + 1, 4):
+                off += a[r, c] * a[r, c]
+        if not off > 1e-30 * scale:
+            break
+        for r in range(3):
+            for c in range(r + 1, 4):
+                if a[r, c] == 0.0:
+                    continue
+                theta = (a[c, c] - a[r, r]) / (2.0 * a[r, c])
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                cosine = 1.0 / np.sqrt(t * t + 1.0)
+                sine = t * cosine
+                for k in range(4):  # a <- J^T a J, v <- v J
+                    ar, ac = a[k, r], a[k, c]
+                    a[k, r] = cosine * ar - sine * ac
+                    a[k, c] = sine * ar + cosine * ac
+                for k in range(4):
+                    ar, ac = a[r, k], a[c, k]
+                    a[r, k] = cosine * ar - sine * ac
+                    a[c, k] = sine * ar + cosine * ac
+                for k in range(4):
+                    vr, vc = v[k, r], v[k, c]
+                    v[k, r] = cosine * vr - sine * vc
+                    v[k, c] = sine * vr + cosine * vc
+    best = 0
+    for k in range(1, 4):
+        if a[k, k] > a[best, best]:
+            best = k
+    return v[:, best].copy()
+
+
+@numba.njit(cache=True)
+def _rotate(q, x):
+    """``x`` (a 3-vector) turned by the unit quaternion ``q = [w, x, y, z]``."""
+    w, qx, qy, qz = q[0], q[1], q[2], q[3]
+    tx = 2.0 * (qy * x[2] - qz * x[1])
+    ty = 2.0 * (qz * x[0] - qx * x[2])
+    tz = 2.0 * (qx * x[1] - qy * x[0])
+    out = np.empty(3)
+    out[0] = x[0] + w * tx + (qy * tz - qz * ty)
+    out[1] = x[1] + w * ty + (qz * tx - qx * tz)
+    out[2] = x[2] + w * tz + (qx * ty - qy * tx)
+    return out
+
+
+@numba.njit(cache=True)
+def _carried_normal(centered, points, rest_tangent, rest_normal, tangent):
+    """The starting normal of :func:`carry_rest_offset` (unit, perpendicular to ``tangent``)."""
+    q = _best_rotation(centered, points)
+    t = _rotate(q, rest_tangent)
+    n = _rotate(q, rest_normal)
+    # The smallest rotation taking t onto tangent, applied to n (perpendicular to t): the two
+    # reflections across the planes normal to t + tangent and to tangent, which for such an n is
+    # n - (n . tangent) / (1 + t . tangent) (t + tangent). Opposite tangents (no smallest one):
+    # the half turn about n, which keeps n.
+    c = t[0] * tangent[0] + t[1] * tangent[1] + t[2] * tangent[2]
+    if 1.0 + c > 1e-12:
+        k = (n[0] * tangent[0] + n[1] * tangent[1] + n[2] * tangent[2]) / (1.0 + c)
+        for d in range(3):
+            n[d] -= k * (t[d] + tangent[d])
+    dot = n[0] * tangent[0] + n[1] * tangent[1] + n[2] * tangent[2]  # rounding only
+    norm = 0.0
+    for d in range(3):
+        n[d] -= dot * tangent[d]
+        norm += n[d] * n[d]
+    norm = np.sqrt(norm)
+    for d in range(3):
+        n[d] /= norm
+    return n
+
+
+def carry_rest_offset_reference(offset: RestOffset, curve) -> np.ndarray:
+    """Plain numpy :func:`carry_rest_offset`: numpy's SVD, Rodrigues' rotation and the curve
+    module's ``rotation_minimizing_frames`` (for tests)."""
+    points = np.asarray(curve.points, dtype=np.float64)
+    h = offset.centered.T @ (points - points.mean(axis=0))
+    u, _, vt = np.linalg.svd(h)
+    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
+    rotation = vt.T @ flip @ u.T
+    t, n = rotation @ offset.tangent, rotation @ offset.normal
+    tangent = unit_tangents(curve, np.zeros(1))[0]
+    axis = np.cross(t, tangent)
+    sine, cosine = np.linalg.norm(axis), float(t @ tangent)
+    if sine > 1e-15:
+        axis /= sine
+        n = n * cosine + np.cross(axis, n) * sine + axis * (axis @ n) * (1.0 - cosine)
+    frames = rotation_minimizing_frames(curve, control_parameters(len(points), curve.degree), n)
+    return np.einsum("pdk,pk->pd", np.stack(frames, axis=2), offset.offsets)
