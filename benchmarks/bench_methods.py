@@ -10,7 +10,10 @@ import time
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
+import rigraph
 from nodes.algo import curve as curve_algo
+from nodes.algo.curve_offsets import rest_offset
+from nodes.algo.relax import relax_curve_points
 from nodes.algo.dynamics import dynamics_rest, dynamics_step, dynamics_step_reference
 from nodes.algo.sampling import control_parameters
 from nodes.methods import CurveDynamics, CurveLinearize, CurveRelax, CurveSculpt, CurveSimplify, PoseSpaceOffset
@@ -19,6 +22,32 @@ from rigraph.node import Context, Inputs
 from rigraph.plugs import REQUIRED
 
 COUNT = 64
+
+#: A resculptor with three relative methods on a small skinned tube (bench of rest-relative methods).
+CHAIN = """
+rigraph: 1
+name: chain
+nodes:
+  tube: {type: capsule_character, params: {radius: 0.1, length: 1.0, joints: 2, rings: 8, segments: 8}}
+  anim:
+    type: pose
+    inputs: {skeleton: tube.skeleton}
+    params: {keyframes: {joint_1: {rotate: [[1, [0, 0, 0]], [24, [0, 0, 60]]]}}}
+  side: {type: curve, params: {points: [[0.1, 0.2, 0], [0.1, 0.35, 0.01], [0.1, 0.5, -0.01], [0.1, 0.65, 0.01], [0.1, 0.8, 0]]}}
+stacks:
+  body:
+    mesh: tube.mesh
+    deformers:
+      - skin: {type: skin, inputs: {binding: tube.binding, pose: anim.pose}}
+      - bump:
+          type: resculptor
+          inputs: {curve: side.out}
+          methods:
+            - {type: curve_relax, params: {iterations: 10, relative: RELATIVE}}
+            - {type: curve_simplify, params: {control_points: 4, amount: 0.5, relative: RELATIVE}}
+            - {type: curve_linearize, params: {amount: 0.3, relative: RELATIVE}}
+          params: {falloff_distance: 0.3, volume_distance: 0.2}
+"""
 
 
 def best_of(function, repeat=5, number=200) -> float:
@@ -127,6 +156,8 @@ def main():
         flag = "" if ours < 2e-4 else "  (over the 0.2 ms target)"
         print(f"{name:34s} {ours * 1e3:9.4f} {peer * 1e3:9.4f} {peer / ours:6.1f}x  {peer_name}{flag}")
 
+    rest_relative_costs(curve)
+
     goals = [curve_points(frame) for frame in range(240)]
     node = CurveDynamics("d")
 
@@ -155,6 +186,34 @@ def main():
     print(f"\ncurve_dynamics, 240 frames, 64 points, 4 substeps: node {node_time:.4f} s "
           f"(kernel alone {kernel_time:.4f} s), numpy reference {reference_time:.3f} s "
           f"({reference_time / kernel_time:.0f}x); target < 0.1 s")
+
+
+def rest_relative_costs(curve):
+    """What a rest-relative method adds per frame (issue 9): the compute of its curve_rest_relative
+    node alone, and the per-frame time of a chain of relax, simplify and linearize in a graph whose
+    curve changes every frame, with every method relative against the same chain with relative
+    false (the rest nodes are then bind-time, cached, so the difference is the per-frame price)."""
+    from nodes.resculptor import CurveRestRelative
+
+    print(f"\n{'rest-relative methods':34s} {'per frame':>12s}")
+    for count in (8, COUNT):
+        rest = Curve(curve_points()[np.linspace(0, COUNT - 1, count).astype(int)], 3)
+        posed = rest.with_points(rest.points + 0.05 * np.sin(np.arange(count))[:, None])
+        relaxed = rest.with_points(relax_curve_points(rest.points, 3, 10, 0.5, False))
+        node = CurveRestRelative("r")
+        i = inputs(CurveRestRelative, curve=posed, result=posed, rest_offset=rest_offset(rest, relaxed))
+        print(f"{f'curve_rest_relative, {count} points':34s} {best_of(lambda: node.compute(i), number=2000) * 1e6:9.1f} us")
+
+    times = {}
+    for relative in ("false", "true"):
+        rig = rigraph.loads(CHAIN.replace("RELATIVE", relative))
+        plug = rig.resolve("bump.resculpted_curve")
+        frames = iter(range(2, 10 ** 7))
+        rig.graph.pull(plug, 1.0)
+        times[relative] = best_of(lambda: rig.graph.pull(plug, float(next(frames))), number=500)
+        print(f"{f'chain of 3 methods, relative: {relative}':34s} {times[relative] * 1e6:9.1f} us  "
+              f"(skin of a {rig.pull('tube.mesh').vertex_count}-vertex tube, wrap and methods)")
+    print(f"{'  per relative method':34s} {(times['true'] - times['false']) / 3 * 1e6:9.1f} us")
 
 
 if __name__ == "__main__":
