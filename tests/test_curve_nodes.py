@@ -12,7 +12,8 @@ from nodes.algo import curve as cv
 from nodes.algo.surface_path import surface_path
 from nodes.curves import CurveNode, CurveOnMesh, CurveWrap, CurveWrapBind
 from nodes.values import Curve
-from rigraph.values import Mesh
+from rigraph.values import Mesh, sample_curve
+import tests.engine_nodes  # noqa: F401  (test_lift)
 from tests.helpers import run_node
 from tests.test_wrap import sheet, tube
 
@@ -104,7 +105,7 @@ def test_curve_on_mesh_along_the_surface():
     cubic = run_node(CurveOnMesh, mesh=mesh, vertices=picks, surface_path=True)["out"]
     assert len(cubic.points) == 7
     # The fitted cubic stays near the tube's wall (radius 0.5) and near the path.
-    samples = cubic.sample(200)
+    samples = sample_curve(cubic, 200)
     assert np.abs(np.linalg.norm(samples[:, :2], axis=1) - 0.5).max() < 0.08
     _, distance = cv.closest_parameters(Curve(mesh.points[path], 1), samples)
     assert distance.max() < 0.1
@@ -141,15 +142,25 @@ def test_curve_wrap_split_and_convenience_agree(blend_radius):
 
 
 def test_curve_wrap_binds_once_per_reference(monkeypatch):
+    from rigraph import Animated, Graph
+
     mesh, curve, moved, _ = _wrap_setup()
     calls = []
     original = curve_nodes.bind_wrap
     monkeypatch.setattr(curve_nodes, "bind_wrap", lambda *a, **k: calls.append(1) or original(*a, **k))
+    graph = Graph()
+    graph.add_node("lift", "test_lift", {"amount": Animated([[0, 0.0], [10, 1.0]])})  # a moving mesh
+    graph.set("lift.mesh", moved)
+    graph.add_node("wrap", "curve_wrap")
+    graph.set("wrap.curve", curve)
+    graph.set("wrap.reference", mesh)
+    graph.connect("lift.out", "wrap.mesh")
     for frame in range(3):
-        run_node(CurveWrap, frame=frame, curve=curve, reference=mesh, mesh=moved)
-    assert len(calls) == 1
-    # A different reference curve (a new value) binds again.
-    run_node(CurveWrap, curve=curve.with_points(curve.points + 0.01), reference=mesh, mesh=moved)
+        graph.pull("wrap.out", frame)
+    assert graph.compute_counts()["wrap"] == 3 and len(calls) == 1
+    # A different reference curve (another content) binds again.
+    graph.set("wrap.curve", curve.with_points(curve.points + 0.01))
+    graph.pull("wrap.out")
     assert len(calls) == 2
 
 

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries, write_outputs
-from rigraph.values import Mesh
+from rigraph.formats import OutputWriter, atomic_path, remove_stale_temporaries, write_outputs
+from rigraph.values import Mesh, sample_curve
 
 from ..values import Binding, Curve, Pose, Skeleton
 from .gltf import file_key, normalize_weights
@@ -212,17 +212,10 @@ class UsdSkelFile:
         return Pose(self.joint_names(skel_path), self._skel_world(skel_path, time) @ skel)
 
 
-_cache: dict = {}
-
-
 def load_usd_skel(path) -> UsdSkelFile:
-    """The opened stage at ``path``, cached by path and modification time."""
-    key, resolved = file_key(path, UsdError, "USD")
-    if key not in _cache:
-        for stale in [k for k in _cache if k[0] == key[0]]:
-            del _cache[stale]
-        _cache[key] = UsdSkelFile(resolved)
-    return _cache[key]
+    """The opened stage at ``path`` (nodes keep it in the engine's cache, per file content)."""
+    _, resolved = file_key(path, UsdError, "USD")
+    return UsdSkelFile(resolved)
 
 
 def _triangulate(counts, corners, point_count, where) -> np.ndarray:
@@ -363,7 +356,7 @@ class UsdWriter(OutputWriter):
                     constant[key] = None
                 primvar.Set(convert(np.asarray(value.primvars[key])), code)
         for name, points_attr in self.curves.items():
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(outputs[name].sample(CURVE_SAMPLES), dtype=np.float32)),
+            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(sample_curve(outputs[name], CURVE_SAMPLES), dtype=np.float32)),
                             code)
         self.written.append(float(frame))
 
@@ -406,4 +399,3 @@ def _create_primvar(api, key, array, Sdf):
     return primvar, convert
 
 
-register_writer((".usd", ".usda", ".usdc"), UsdWriter)
