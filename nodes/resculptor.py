@@ -96,7 +96,7 @@ from rigraph.composite import Composite, Expansion, InnerNode, Links
 from rigraph.node import Node
 from rigraph.plugs import In, Out
 from rigraph.registry import get_node_type, register_composite, register_node
-from rigraph.values import Mesh
+from rigraph.values import Mesh, frozen
 
 from .algo.curve_offsets import RestOffset, carry_rest_offset, rest_offset
 from .values import Curve
@@ -268,7 +268,8 @@ class CurveRestRelative(Node):
             raise ValueError(f"{self.name}: the method's result has {len(i.result.points)} degree-{i.result.degree} "
                              f"control points, its input {len(i.curve.points)} of degree {i.curve.degree}; a resculpt "
                              f"method must keep its input's count and degree")
-        return {"out": i.result.with_points(i.result.points - carry_rest_offset(i.rest_offset, i.curve))}
+        points = carry_rest_offset(i.rest_offset, i.curve, subtract_from=i.result.points)
+        return {"out": Curve(frozen(points), i.result.degree)}
 
 
 def _method_type(type_name: str):

@@ -11,12 +11,12 @@ start tangent); give ``initial_normal`` (say, from a joint) where that matters.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
-from rigraph.values import readonly
+from rigraph.values import frozen, readonly
 
 from .curve import default_normal, rotation_minimizing_frames, unit_tangents
 from .sampling import control_basis, control_parameters
@@ -190,6 +190,8 @@ class RestOffset:
       ``normal``: its frame at ``u = 0`` (unit 3-vectors). These place the frames on a posed
       curve (:func:`carry_rest_offset`).
     - ``degree``: the curves' degree.
+    - ``packed``: (2 #P + 2) by 3, the four above stacked for the compiled kernel, and ``bases``:
+      2 by #P by #P, the position and derivative bases at the control parameters.
     """
 
     offsets: np.ndarray
@@ -197,10 +199,16 @@ class RestOffset:
     tangent: np.ndarray
     normal: np.ndarray
     degree: int
+    packed: np.ndarray = field(init=False, default=None)
+    bases: np.ndarray = field(init=False, default=None)
 
     def __post_init__(self):
         for name in ("offsets", "centered", "tangent", "normal"):
             object.__setattr__(self, name, readonly(getattr(self, name), np.float64))
+        packed = np.vstack([self.offsets, self.centered, self.tangent[None], self.normal[None]])
+        object.__setattr__(self, "packed", frozen(packed))
+        bases = np.stack(control_basis(len(self.offsets), self.degree))
+        object.__setattr__(self, "bases", frozen(bases))
 
 
 def rest_offset(rest_curve, rest_result) -> RestOffset:
@@ -218,8 +226,9 @@ def rest_offset(rest_curve, rest_result) -> RestOffset:
     return RestOffset(offsets, points - points.mean(axis=0), tangents[0], normals[0], rest_curve.degree)
 
 
-def carry_rest_offset(offset: RestOffset, curve) -> np.ndarray:
-    """#P by 3 world-space offsets: ``offset`` rebuilt in the frames of ``curve`` (the posed rest input).
+def carry_rest_offset(offset: RestOffset, curve, subtract_from=None) -> np.ndarray:
+    """#P by 3 world-space offsets: ``offset`` rebuilt in the frames of ``curve`` (the posed rest
+    input); with ``subtract_from`` (#P by 3 points), those points minus the offsets.
 
     The frames are rotation-minimizing along ``curve`` from a starting normal that follows the
     curve as a whole: the rest normal turned by the rotation that best maps the rest control points
@@ -227,57 +236,58 @@ def carry_rest_offset(offset: RestOffset, curve) -> np.ndarray:
     smallest rotation that takes the turned rest start tangent onto ``curve``'s. A rigid motion of
     the curve moves the offsets rigidly (that rotation is then the motion's); the rest curve itself
     gets the rest offsets back. One compiled pass (a few microseconds);
-    :func:`carry_rest_offset_reference` is the plain version.
+    :func:`carry_rest_offset_reference` is the plain version. Returns a new writable array.
     """
-    points = np.asarray(curve.points, dtype=np.float64)
+    points = curve.points
     if points.shape != offset.offsets.shape or curve.degree != offset.degree:
         raise ValueError(f"the curve has {len(points)} degree-{curve.degree} control points, the rest offsets are "
                          f"for {len(offset.offsets)} of degree {offset.degree}")
-    out = np.empty_like(points)
-    basis, slopes = control_basis(len(points), curve.degree)
-    if _carry_compiled(np.ascontiguousarray(points), basis, slopes, offset.centered, offset.tangent, offset.normal,
-                       offset.offsets, out):
+    base, scale = (np.zeros(points.shape), 1.0) if subtract_from is None else (subtract_from, -1.0)
+    out = np.empty(points.shape)
+    if _carry_compiled(points, offset.bases, offset.packed, base, scale, out):
         return out
     positions, tangents = _control_samples(curve)  # a derivative vanishes: the curve module's tangents
     normal = _carried_normal(offset.centered, np.ascontiguousarray(points), offset.tangent, offset.normal,
                              np.ascontiguousarray(tangents[0]))
     normals = _double_reflection(positions, np.ascontiguousarray(tangents), normal)
-    return _combine(np.ascontiguousarray(tangents), normals, offset.offsets)
+    return base + scale * _combine(np.ascontiguousarray(tangents), normals, offset.offsets)
 
 
 @numba.njit(cache=True)
-def _carry_compiled(points, basis, slopes, centered, rest_tangent, rest_normal, offsets, out):
-    """:func:`carry_rest_offset` into ``out`` from the bases at the control parameters; False
-    (``out`` unusable) where a derivative there vanishes (the caller then takes the general path)."""
+def _carry_compiled(points, bases, packed, base, scale, out):
+    """:func:`carry_rest_offset` into ``out`` (``base + scale * offsets``) from the bases at the
+    control parameters; False (``out`` unusable) where a derivative there vanishes (the caller
+    then takes the general path)."""
     count = points.shape[0]
     positions = np.zeros((count, 3))
     tangents = np.zeros((count, 3))
     for p in range(count):
         for k in range(count):
-            c, e = basis[p, k], slopes[p, k]
+            c, e = bases[0, p, k], bases[1, p, k]
             if c != 0.0 or e != 0.0:
                 for d in range(3):
                     positions[p, d] += c * points[k, d]
                     tangents[p, d] += e * points[k, d]
     largest = 0.0
+    norms = np.empty(count)
     for p in range(count):
-        norm = np.sqrt(tangents[p, 0] ** 2 + tangents[p, 1] ** 2 + tangents[p, 2] ** 2)
-        largest = max(largest, norm)
-        for d in range(3):
-            tangents[p, d] /= norm if norm > 0.0 else 1.0
-        out[p, 0] = norm
+        norms[p] = np.sqrt(tangents[p, 0] ** 2 + tangents[p, 1] ** 2 + tangents[p, 2] ** 2)
+        largest = max(largest, norms[p])
     for p in range(count):
-        if not out[p, 0] > 1e-9 * max(largest, 1e-300):
+        if not norms[p] > 1e-9 * max(largest, 1e-300):
             return False
-    normal = _carried_normal(centered, points, rest_tangent, rest_normal, tangents[0])
+        for d in range(3):
+            tangents[p, d] /= norms[p]
+    offsets = packed[:count]
+    normal = _carried_normal(packed[count:2 * count], points, packed[2 * count], packed[2 * count + 1], tangents[0])
     normals = _double_reflection(positions, tangents, normal)
     for p in range(count):
         t0, t1, t2 = tangents[p, 0], tangents[p, 1], tangents[p, 2]
         n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
         x, y, z = offsets[p, 0], offsets[p, 1], offsets[p, 2]
-        out[p, 0] = x * t0 + y * n0 + z * (t1 * n2 - t2 * n1)
-        out[p, 1] = x * t1 + y * n1 + z * (t2 * n0 - t0 * n2)
-        out[p, 2] = x * t2 + y * n2 + z * (t0 * n1 - t1 * n0)
+        out[p, 0] = base[p, 0] + scale * (x * t0 + y * n0 + z * (t1 * n2 - t2 * n1))
+        out[p, 1] = base[p, 1] + scale * (x * t1 + y * n1 + z * (t2 * n0 - t0 * n2))
+        out[p, 2] = base[p, 2] + scale * (x * t2 + y * n2 + z * (t0 * n1 - t1 * n0))
     return True
 
 
