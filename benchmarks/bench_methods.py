@@ -190,30 +190,45 @@ def main():
 
 def rest_relative_costs(curve):
     """What a rest-relative method adds per frame (issue 9): the compute of its curve_rest_relative
-    node alone, and the per-frame time of a chain of relax, simplify and linearize in a graph whose
-    curve changes every frame, with every method relative against the same chain with relative
-    false (the rest nodes are then bind-time, cached, so the difference is the per-frame price)."""
+    node beside a curve_relax compute on the same curve (measured alternately, medians of 15
+    rounds), and the per-frame time of a chain of relax, simplify and linearize in a rig whose
+    pose changes every frame, all relative against all absolute (relative: false; the rest nodes
+    are bind-time either way), measured alternately, best and median of 15 rounds of 100 frames."""
     from nodes.resculptor import CurveRestRelative
 
-    print(f"\n{'rest-relative methods':34s} {'per frame':>12s}")
+    print(f"\n{'rest-relative methods':34s} {'median us':>10s} {'relax us':>10s}")
     for count in (8, COUNT):
         rest = Curve(curve_points()[np.linspace(0, COUNT - 1, count).astype(int)], 3)
         posed = rest.with_points(rest.points + 0.05 * np.sin(np.arange(count))[:, None])
         relaxed = rest.with_points(relax_curve_points(rest.points, 3, 10, 0.5, False))
-        node = CurveRestRelative("r")
+        node, relax = CurveRestRelative("r"), CurveRelax("x")
         i = inputs(CurveRestRelative, curve=posed, result=posed, rest_offset=rest_offset(rest, relaxed))
-        print(f"{f'curve_rest_relative, {count} points':34s} {best_of(lambda: node.compute(i), number=2000) * 1e6:9.1f} us")
+        j = inputs(CurveRelax, curve=posed, iterations=10)
+        ours, theirs = [], []
+        for _ in range(15):
+            ours.append(best_of(lambda: node.compute(i), repeat=1, number=400))
+            theirs.append(best_of(lambda: relax.compute(j), repeat=1, number=400))
+        print(f"{f'curve_rest_relative, {count} points':34s} {np.median(ours) * 1e6:10.1f} {np.median(theirs) * 1e6:10.1f}")
 
-    times = {}
-    for relative in ("false", "true"):
-        rig = rigraph.loads(CHAIN.replace("RELATIVE", relative))
-        plug = rig.resolve("bump.resculpted_curve")
-        frames = iter(range(2, 10 ** 7))
-        rig.graph.pull(plug, 1.0)
-        times[relative] = best_of(lambda: rig.graph.pull(plug, float(next(frames))), number=500)
-        print(f"{f'chain of 3 methods, relative: {relative}':34s} {times[relative] * 1e6:9.1f} us  "
-              f"(skin of a {rig.pull('tube.mesh').vertex_count}-vertex tube, wrap and methods)")
-    print(f"{'  per relative method':34s} {(times['true'] - times['false']) / 3 * 1e6:9.1f} us")
+    rigs = {relative: rigraph.loads(CHAIN.replace("RELATIVE", relative)) for relative in ("false", "true")}
+    plugs = {relative: rig.resolve("bump.resculpted_curve") for relative, rig in rigs.items()}
+    times = {relative: [] for relative in rigs}
+    frame = 1.0
+    for relative, rig in rigs.items():
+        rig.graph.pull(plugs[relative], frame)
+    for _ in range(15):
+        for relative, rig in rigs.items():
+            start = time.perf_counter()
+            for _ in range(100):
+                frame += 1.0
+                rig.graph.pull(plugs[relative], frame)
+            times[relative].append((time.perf_counter() - start) / 100)
+    for relative, values in times.items():
+        print(f"{f'chain of 3 methods, relative: {relative}':34s} {np.median(values) * 1e6:10.1f}  "
+              f"(best {min(values) * 1e6:.1f}; skin of a {rigs[relative].pull('tube.mesh').vertex_count}-vertex "
+              f"tube, wrap and methods)")
+    extra = (np.median(times["true"]) - np.median(times["false"])) / 3
+    print(f"{'  per relative method (medians)':34s} {extra * 1e6:10.1f}")
 
 
 if __name__ == "__main__":

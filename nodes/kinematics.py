@@ -17,7 +17,7 @@ from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
 
-from .algo.keyframes import world_matrices
+from .algo.keyframes import hierarchy_levels, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io.gltf import load_gltf
@@ -220,7 +220,11 @@ class PoseNode(Node):
         rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))
         local = skeleton.rest_local @ rotate
         local[:, :3, 3] += offset
-        return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents), skeleton.bind_pose())}
+        levels = hierarchy_levels(skeleton.parents)
+        bind = skeleton.bind_matrices
+        if bind is None:  # bound at rest
+            bind = frozen(world_matrices(skeleton.rest_local, skeleton.parents, levels))
+        return {"pose": Pose(skeleton.names, frozen(world_matrices(local, skeleton.parents, levels)), bind)}
 
     def _joint(self, lookup, joint):
         try:

@@ -28,7 +28,7 @@ def part_outputs(part: procedural.Part, name: str) -> dict:
     """The ``mesh``, ``skeleton`` and ``binding`` outputs of a procedural part, plus one
     ``<curve>_curve`` output per curve of the part (cubic curves through its control points)."""
     mesh = Mesh(part.points, part.faces, name=name)
-    skeleton = Skeleton(part.names, part.parents, part.rest_local)
+    skeleton = Skeleton(part.names, part.parents, part.rest_local, part.rest_world)  # bound at rest
     binding = Binding(
         joint_names=part.names,
         joint_nodes=np.arange(len(part.names)),

@@ -262,14 +262,14 @@ class CurveRestRelative(Node):
                          "is no rest offset.")
 
     def compute(self, i):
-        if i.rest_offset is None:
-            return {"out": i.result}
-        if i.result.points.shape != i.curve.points.shape or i.result.degree != i.curve.degree:
-            raise ValueError(f"{self.name}: the method's result has {len(i.result.points)} degree-{i.result.degree} "
-                             f"control points, its input {len(i.curve.points)} of degree {i.curve.degree}; a resculpt "
+        offset, result, curve = i.rest_offset, i.result, i.curve
+        if offset is None:
+            return {"out": result}
+        if result.points.shape != curve.points.shape or result.degree != curve.degree:
+            raise ValueError(f"{self.name}: the method's result has {len(result.points)} degree-{result.degree} "
+                             f"control points, its input {len(curve.points)} of degree {curve.degree}; a resculpt "
                              f"method must keep its input's count and degree")
-        points = carry_rest_offset(i.rest_offset, i.curve, subtract_from=i.result.points)
-        return {"out": Curve(frozen(points), i.result.degree)}
+        return {"out": Curve(frozen(carry_rest_offset(offset, curve, subtract_from=result.points)), result.degree)}
 
 
 def _method_type(type_name: str):

@@ -69,10 +69,13 @@ def test_the_animation_pose_and_the_pose_node_carry_the_meshs_bind_pose(model):
 def test_a_procedural_skeletons_bind_pose_is_its_rest_pose():
     character = run_node(rigraph.get_node_type("arm_character"))
     skeleton = character["skeleton"]
-    assert skeleton.bind_matrices is None
+    assert np.allclose(skeleton.bind_pose(), _rest_world(skeleton), atol=1e-15)
     assert np.allclose(skeleton.bind_pose() @ character["binding"].inverse_bind, np.eye(4), atol=1e-12)
     pose = run_node(PoseNode, skeleton=skeleton)["pose"]
     assert np.array_equal(pose.bind_matrices, pose.matrices)  # unposed: at its bind pose
+    bare = Skeleton(skeleton.names, skeleton.parents, skeleton.rest_local)  # no bind pose given: the rest
+    assert bare.bind_matrices is None and np.array_equal(bare.bind_pose(), pose.matrices)
+    assert np.array_equal(run_node(PoseNode, skeleton=bare)["pose"].bind_matrices, pose.matrices)
 
 
 def offset_at(pose, rest_pose=None):
