@@ -461,15 +461,7 @@ class GltfFile:
         if joints_old.size == 0 or joints_old.min() < 0 or joints_old.max() >= len(self.order_of):
             raise GltfError(f"{self.path}: skin {instance.skin} lists joints {joints_old.tolist()[:8]} outside the {len(self.order_of)} nodes")
         joint_nodes = self.order_of[joints_old]
-        if gltf_skin.inverseBindMatrices is not None:
-            data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {instance.skin} inverseBindMatrices",
-                                 USE_MATRICES)
-            if len(data) < len(joints_old):
-                raise GltfError(f"{self.path}: skin {instance.skin} has {len(data)} inverse bind matrices for "
-                                f"{len(joints_old)} joints; it needs one per joint")
-            inverse_bind = data[:len(joints_old)].reshape(-1, 4, 4).transpose(0, 2, 1)
-        else:
-            inverse_bind = np.tile(np.eye(4), (len(joints_old), 1, 1))
+        inverse_bind = self._inverse_bind(instance.skin, gltf_skin, len(joints_old))
 
         _, joints, weights = self._read_mesh(mesh_index)
         indices, values = [], []
@@ -510,6 +502,17 @@ class GltfFile:
             self._bind_poses[first_skin] = self._read_bind_matrices(first_skin)
         return self._bind_poses[first_skin]
 
+    def _inverse_bind(self, index, gltf_skin, count) -> np.ndarray:
+        """#J by 4 by 4 inverse bind matrices of skin ``index`` for its ``count`` joints
+        (identities when the skin gives none, as the spec says)."""
+        if gltf_skin.inverseBindMatrices is None:
+            return np.tile(np.eye(4), (count, 1, 1))
+        data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {index} inverseBindMatrices", USE_MATRICES)
+        if len(data) < count:
+            raise GltfError(f"{self.path}: skin {index} has {len(data)} inverse bind matrices for "
+                            f"{count} joints; it needs one per joint")
+        return data[:count].reshape(-1, 4, 4).transpose(0, 2, 1)
+
     def _read_bind_matrices(self, first_skin):
         skins = list(enumerate(self.document.skins or []))
         if first_skin is not None:
@@ -522,20 +525,16 @@ class GltfFile:
                 continue
             if joints.min() < 0 or joints.max() >= len(self.order_of):
                 raise GltfError(f"{self.path}: skin {index} lists joints outside the {len(self.order_of)} nodes")
-            if skin.inverseBindMatrices is None:  # the spec's default: identities
-                inverse_bind = np.tile(np.eye(4), (len(joints), 1, 1))
-            else:
-                data = self.accessor(skin.inverseBindMatrices, f"skin {index} inverseBindMatrices")
-                if data.shape != (len(joints), 16):
-                    raise GltfError(f"{self.path}: skin {index} has {len(data)} inverse bind matrices for "
-                                    f"{len(joints)} joints")
-                inverse_bind = data.reshape(-1, 4, 4).transpose(0, 2, 1)
-            singular = np.abs(np.linalg.det(inverse_bind[:, :3, :3])) <= 1e-12
+            inverse_bind = self._inverse_bind(index, skin, len(joints))
+            singular = ~(np.abs(np.linalg.det(inverse_bind)) > 0.0)
+            if not singular.any():
+                bind = np.linalg.inv(inverse_bind)
+                singular = ~np.all(np.isfinite(bind), axis=(1, 2))
             if singular.any():
                 joint = int(joints[np.flatnonzero(singular)[0]])
                 raise GltfError(f"{self.path}: skin {index} has a singular inverse bind matrix for joint {joint} "
                                 f"({self.node_names[self.order_of[joint]]!r}); its bind pose is undefined")
-            world[self.order_of[joints]] = np.linalg.inv(inverse_bind)
+            world[self.order_of[joints]] = bind
             fixed[self.order_of[joints]] = True
         for nodes in self.levels[1:]:
             free = nodes[~fixed[nodes]]
