@@ -32,6 +32,7 @@ from nodes.algo.bind import ResculptorBinding
 from nodes.values import Curve
 
 PARAMETERIZATIONS = ("parametric", "arclength")
+_CHUNK = 512  # active vertices per parallel task: one Horner call each for their points and slopes
 
 
 def _check(binding: ResculptorBinding, input_points, kinematic_curve, resculpted_curve,
@@ -159,70 +160,75 @@ def _apply_kernel(vin, out, active, weights, volume_weights, b_indptr, b_indices
                   d_indptr, d_indices, d_data, bind_speed, rk_points, rr_points, u_prime,
                   coefficients, slope_coefficients, point, slope, arclength, length_ratio, envelope,
                   volume_gain):
-    for j in numba.prange(active.shape[0]):
-        i = active[j]
-        # Rk(u_i) from the bind-time basis; in parametric mode Rr(u_i) and Rr'(u_i) too.
-        kx = 0.0
-        ky = 0.0
-        kz = 0.0
-        qx = 0.0
-        qy = 0.0
-        qz = 0.0
-        for k in range(b_indptr[j], b_indptr[j + 1]):
-            p = b_indices[k]
-            c = b_data[k]
-            kx += c * rk_points[p, 0]
-            ky += c * rk_points[p, 1]
-            kz += c * rk_points[p, 2]
-            if not arclength:
-                qx += c * rr_points[p, 0]
-                qy += c * rr_points[p, 1]
-                qz += c * rr_points[p, 2]
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        if arclength:  # Rr(u_i') and Rr'(u_i') from its span polynomials
-            curves.horner_kernel(coefficients, u_prime[j:j + 1], point[j:j + 1])
-            curves.horner_kernel(slope_coefficients, u_prime[j:j + 1], slope[j:j + 1])
-            qx = point[j, 0]
-            qy = point[j, 1]
-            qz = point[j, 2]
-            tx = slope[j, 0]
-            ty = slope[j, 1]
-            tz = slope[j, 2]
-            lam = length_ratio
-        else:
-            for k in range(d_indptr[j], d_indptr[j + 1]):
-                p = d_indices[k]
-                c = d_data[k]
-                tx += c * rr_points[p, 0]
-                ty += c * rr_points[p, 1]
-                tz += c * rr_points[p, 2]
-            lam = 0.0
-            if bind_speed[j] > 0.0:
-                lam = np.sqrt(tx * tx + ty * ty + tz * tz) / bind_speed[j]  # |Rr'(u_i)| / |R0'(u_i)|
-        g = envelope * weights[j]
-        px = vin[i, 0] + g * (qx - kx)
-        py = vin[i, 1] + g * (qy - ky)
-        pz = vin[i, 2] + g * (qz - kz)
-        h = volume_weights[j]
-        if volume_gain != 0.0 and h != 0.0 and lam > 0.0:
-            speed = np.sqrt(tx * tx + ty * ty + tz * tz)
-            if speed > 0.0:
-                tx /= speed
-                ty /= speed
-                tz /= speed
-                rx = px - qx
-                ry = py - qy
-                rz = pz - qz
-                along = rx * tx + ry * ty + rz * tz
-                rx -= along * tx
-                ry -= along * ty
-                rz -= along * tz
-                f = volume_gain * h * (1.0 / np.sqrt(lam) - 1.0)
-                px += f * rx
-                py += f * ry
-                pz += f * rz
-        out[i, 0] = px
-        out[i, 1] = py
-        out[i, 2] = pz
+    count = active.shape[0]
+    for chunk in numba.prange((count + _CHUNK - 1) // _CHUNK):
+        start = chunk * _CHUNK
+        stop = min(start + _CHUNK, count)
+        if arclength:  # Rr(u_i') and Rr'(u_i') of the chunk, from its span polynomials
+            curves.horner_kernel(coefficients, u_prime[start:stop], point[start:stop])
+            curves.horner_kernel(slope_coefficients, u_prime[start:stop], slope[start:stop])
+        for j in range(start, stop):
+            i = active[j]
+            # Rk(u_i) from the bind-time basis; in parametric mode Rr(u_i) and Rr'(u_i) too.
+            kx = 0.0
+            ky = 0.0
+            kz = 0.0
+            qx = 0.0
+            qy = 0.0
+            qz = 0.0
+            for k in range(b_indptr[j], b_indptr[j + 1]):
+                p = b_indices[k]
+                c = b_data[k]
+                kx += c * rk_points[p, 0]
+                ky += c * rk_points[p, 1]
+                kz += c * rk_points[p, 2]
+                if not arclength:
+                    qx += c * rr_points[p, 0]
+                    qy += c * rr_points[p, 1]
+                    qz += c * rr_points[p, 2]
+            tx = 0.0
+            ty = 0.0
+            tz = 0.0
+            if arclength:
+                qx = point[j, 0]
+                qy = point[j, 1]
+                qz = point[j, 2]
+                tx = slope[j, 0]
+                ty = slope[j, 1]
+                tz = slope[j, 2]
+                lam = length_ratio
+            else:
+                for k in range(d_indptr[j], d_indptr[j + 1]):
+                    p = d_indices[k]
+                    c = d_data[k]
+                    tx += c * rr_points[p, 0]
+                    ty += c * rr_points[p, 1]
+                    tz += c * rr_points[p, 2]
+                lam = 0.0
+                if bind_speed[j] > 0.0:
+                    lam = np.sqrt(tx * tx + ty * ty + tz * tz) / bind_speed[j]  # |Rr'(u_i)| / |R0'(u_i)|
+            g = envelope * weights[j]
+            px = vin[i, 0] + g * (qx - kx)
+            py = vin[i, 1] + g * (qy - ky)
+            pz = vin[i, 2] + g * (qz - kz)
+            h = volume_weights[j]
+            if volume_gain != 0.0 and h != 0.0 and lam > 0.0:
+                speed = np.sqrt(tx * tx + ty * ty + tz * tz)
+                if speed > 0.0:
+                    tx /= speed
+                    ty /= speed
+                    tz /= speed
+                    rx = px - qx
+                    ry = py - qy
+                    rz = pz - qz
+                    along = rx * tx + ry * ty + rz * tz
+                    rx -= along * tx
+                    ry -= along * ty
+                    rz -= along * tz
+                    f = volume_gain * h * (1.0 / np.sqrt(lam) - 1.0)
+                    px += f * rx
+                    py += f * ry
+                    pz += f * rz
+            out[i, 0] = px
+            out[i, 1] = py
+            out[i, 2] = pz
