@@ -139,6 +139,7 @@ class GltfFile:
         self._meshes: dict = {}
         self._bindings: dict = {}
         self._clips: dict = {}
+        self._bind_poses: dict = {}
         self._read_nodes()
         self.instances = [
             SkinnedInstance(self.order_of[n], node.mesh, node.skin)
@@ -461,15 +462,7 @@ class GltfFile:
         if joints_old.size == 0 or joints_old.min() < 0 or joints_old.max() >= len(self.order_of):
             raise GltfError(f"{self.path}: skin {instance.skin} lists joints {joints_old.tolist()[:8]} outside the {len(self.order_of)} nodes")
         joint_nodes = self.order_of[joints_old]
-        if gltf_skin.inverseBindMatrices is not None:
-            data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {instance.skin} inverseBindMatrices",
-                                 USE_MATRICES)
-            if len(data) < len(joints_old):
-                raise GltfError(f"{self.path}: skin {instance.skin} has {len(data)} inverse bind matrices for "
-                                f"{len(joints_old)} joints; it needs one per joint")
-            inverse_bind = data[:len(joints_old)].reshape(-1, 4, 4).transpose(0, 2, 1)
-        else:
-            inverse_bind = np.tile(np.eye(4), (len(joints_old), 1, 1))
+        inverse_bind = self._inverse_bind(instance.skin, gltf_skin, len(joints_old))
 
         _, joints, weights = self._read_mesh(mesh_index)
         indices, values = [], []
@@ -496,6 +489,59 @@ class GltfFile:
         values = normalize_weights(values, f"{self.path}: mesh {name!r}")
         joint_names = tuple(self.node_names[n] for n in joint_nodes)
         return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name)
+
+    def bind_matrices(self, first_skin: int | None = None) -> np.ndarray:
+        """#N by 4 by 4 world matrices of every node (parents first) at the bind pose (kept).
+
+        A joint's is the inverse of its inverse bind matrix, so skinning at this pose gives the
+        mesh's POSITION values; a node that several skins list takes it from skin ``first_skin``
+        when that skin lists it, else from the first skin (in file order) that does. Any other
+        node keeps its rest transform relative to its parent (a node under a joint follows the
+        joint; a node above every joint keeps its rest world matrix).
+        """
+        if first_skin not in self._bind_poses:
+            self._bind_poses[first_skin] = self._read_bind_matrices(first_skin)
+        return self._bind_poses[first_skin]
+
+    def _inverse_bind(self, index, gltf_skin, count) -> np.ndarray:
+        """#J by 4 by 4 inverse bind matrices of skin ``index`` for its ``count`` joints
+        (identities when the skin gives none, as the spec says)."""
+        if gltf_skin.inverseBindMatrices is None:
+            return np.tile(np.eye(4), (count, 1, 1))
+        data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {index} inverseBindMatrices", USE_MATRICES)
+        if len(data) < count:
+            raise GltfError(f"{self.path}: skin {index} has {len(data)} inverse bind matrices for "
+                            f"{count} joints; it needs one per joint")
+        return data[:count].reshape(-1, 4, 4).transpose(0, 2, 1)
+
+    def _read_bind_matrices(self, first_skin):
+        skins = list(enumerate(self.document.skins or []))
+        if first_skin is not None:
+            skins.sort(key=lambda item: item[0] != first_skin)
+        world = np.array(self.rest_world)
+        fixed = np.zeros(len(world), dtype=bool)
+        for index, skin in reversed(skins):  # the preferred skin last, so its matrices win
+            joints = np.asarray(skin.joints or [], dtype=np.int64)
+            if joints.size == 0:
+                continue
+            if joints.min() < 0 or joints.max() >= len(self.order_of):
+                raise GltfError(f"{self.path}: skin {index} lists joints outside the {len(self.order_of)} nodes")
+            inverse_bind = self._inverse_bind(index, skin, len(joints))
+            singular = ~(np.abs(np.linalg.det(inverse_bind)) > 0.0)
+            if not singular.any():
+                bind = np.linalg.inv(inverse_bind)
+                singular = ~np.all(np.isfinite(bind), axis=(1, 2))
+            if singular.any():
+                joint = int(joints[np.flatnonzero(singular)[0]])
+                raise GltfError(f"{self.path}: skin {index} has a singular inverse bind matrix for joint {joint} "
+                                f"({self.node_names[self.order_of[joint]]!r}); its bind pose is undefined")
+            world[self.order_of[joints]] = bind
+            fixed[self.order_of[joints]] = True
+        for nodes in self.levels[1:]:
+            free = nodes[~fixed[nodes]]
+            world[free] = world[self.parents[free]] @ self.rest_local[free]
+        world.flags.writeable = False
+        return world
 
     # -- animations ----------------------------------------------------------------------------
 
