@@ -84,7 +84,7 @@ def weight_primvar_stem(node_name: str) -> str:
     return node_name.rsplit("/", 1)[0] if "/" in node_name else node_name
 
 
-@register_node("resculptor_apply", version=1)
+@register_node("resculptor_apply", version=2)
 class ResculptorApply(Deformer):
     """Moves the input mesh by the difference of the resculpted and the kinematic curve, weighted
     by the binding, with optional skin sliding (arclength mode) and volume compensation. Adds the
@@ -119,5 +119,5 @@ class ResculptorApply(Deformer):
         primvars[f"{stem}_weight"] = binding.weights
         primvars[f"{stem}_volume_weight"] = binding.volume_weights
         if points is mesh.points:
-            return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name)}
-        return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name)}
+            return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name, mesh.metadata)}
+        return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name, mesh.metadata)}

@@ -38,12 +38,22 @@ class Mesh:
     - ``primvars``: per-vertex values (#V or #V by k arrays) carried along for debugging and
       export, such as a resculptor's weights.
     - ``name``: where the mesh came from, for messages.
+    - ``metadata``: facts about the source that writers pass on (plain values, read-only):
+      ``up_axis`` ("Y" or "Z"), ``meters_per_unit`` (float), ``source`` (the file read) and
+      ``source_mesh`` (the mesh's index in it). Readers fill what their format states; writers
+      assume Y up and metres where a key is absent.
+
+    Per-vertex primvars with a meaning to writers: ``st`` (#V by 2 texture coordinates, origin
+    at the bottom left as in USD and OBJ) and ``normals`` (#V by 3 unit normals of the source at
+    its bind pose; writers compute each frame's normals themselves, see
+    :mod:`nodes.algo.normals`).
     """
 
     points: np.ndarray
     faces: np.ndarray
     primvars: Mapping[str, np.ndarray] = field(default_factory=dict)
     name: str = ""
+    metadata: Mapping[str, object] = field(default_factory=dict)
 
     def __post_init__(self):
         points = readonly(self.points, np.float64)
@@ -59,6 +69,8 @@ class Mesh:
         object.__setattr__(
             self, "primvars", MappingProxyType({k: readonly(v) for k, v in dict(self.primvars).items()})
         )
+        if not isinstance(self.metadata, MappingProxyType):
+            object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
 
     @property
     def vertex_count(self) -> int:
@@ -71,13 +83,17 @@ class Mesh:
             raise ValueError(
                 f"mesh {self.name!r}: new points have shape {points.shape}, expected {self.points.shape}"
             )
-        return Mesh(points, self.faces, self.primvars, self.name)
+        return Mesh(points, self.faces, self.primvars, self.name, self.metadata)
 
     def with_primvars(self, **primvars) -> "Mesh":
         """The same mesh with ``primvars`` added (or replaced)."""
         merged = dict(self.primvars)
         merged.update(primvars)
-        return Mesh(self.points, self.faces, merged, self.name)
+        return Mesh(self.points, self.faces, merged, self.name, self.metadata)
+
+    def with_metadata(self, **metadata) -> "Mesh":
+        """The same mesh with ``metadata`` entries added (or replaced)."""
+        return Mesh(self.points, self.faces, self.primvars, self.name, {**self.metadata, **metadata})
 
     def bounding_box_diagonal(self) -> float:
         if len(self.points) == 0:

@@ -486,3 +486,131 @@ def normalize_weights(weights, where: str, tolerance: float = 1e-5) -> np.ndarra
             stacklevel=3,
         )
     return weights / sums
+
+
+# -- surface attributes, materials and morph targets (for export and round trips) --------------
+# Kept apart from GltfFile: each reads what it needs through GltfFile.accessor, in the order in
+# which GltfFile merges a mesh's primitives (triangle primitives only).
+
+def _triangle_primitives(document: GltfFile, mesh_index: int) -> list:
+    primitives = document.document.meshes[mesh_index].primitives
+    return [p for p in primitives if (4 if p.mode is None else p.mode) in (4, 5, 6)]
+
+
+def primitive_ranges(document: GltfFile, mesh_index: int) -> list[tuple[int, int, int | None]]:
+    """(first vertex, end vertex, material index or None) of each triangle primitive of a mesh,
+    as ranges of the merged mesh's vertices."""
+    ranges, start = [], 0
+    for primitive in _triangle_primitives(document, mesh_index):
+        count = document.document.accessors[primitive.attributes.POSITION].count
+        ranges.append((start, start + count, primitive.material))
+        start += count
+    return ranges
+
+
+def surface_mesh(document: GltfFile, mesh_index: int) -> Mesh:
+    """Mesh ``mesh_index`` (as :meth:`GltfFile.mesh`) with the source's facts attached:
+    primvars ``st`` (TEXCOORD_0 with v flipped, origin at the bottom left) and ``normals``
+    (NORMAL), each only when every triangle primitive has it, and metadata ``up_axis`` "Y" and
+    ``meters_per_unit`` 1.0 (what glTF states), ``source`` and ``source_mesh``."""
+    mesh = document.mesh(mesh_index)
+    primitives = _triangle_primitives(document, mesh_index)
+    name = document.mesh_names()[mesh_index]
+    primvars = {}
+    for key, attribute, width in (("st", "TEXCOORD_0", 2), ("normals", "NORMAL", 3)):
+        indices = [getattr(p.attributes, attribute, None) for p in primitives]
+        if not indices or any(index is None for index in indices):
+            continue
+        values = np.concatenate([document.accessor(index, f"mesh {name!r} primitive {p} {attribute}")
+                                 for p, index in enumerate(indices)])
+        if values.shape != (mesh.vertex_count, width):
+            raise GltfError(f"{document.path}: mesh {name!r} {attribute} has shape {values.shape}, expected "
+                            f"({mesh.vertex_count}, {width})")
+        if key == "st":
+            values = np.column_stack([values[:, 0], 1.0 - values[:, 1]])
+        primvars[key] = values
+    metadata = {"up_axis": "Y", "meters_per_unit": 1.0, "source": str(document.path), "source_mesh": int(mesh_index)}
+    return Mesh(mesh.points, mesh.faces, primvars, mesh.name, metadata)
+
+
+def morph_targets(document: GltfFile, mesh_index: int) -> np.ndarray:
+    """#K by #V by 3 POSITION displacements of a mesh's morph targets (bind space), merged over
+    its triangle primitives; #K = 0 when it has none."""
+    primitives = _triangle_primitives(document, mesh_index)
+    name = document.mesh_names()[mesh_index]
+    counts = {len(p.targets or []) for p in primitives}
+    if len(counts) > 1:
+        raise GltfError(f"{document.path}: mesh {name!r} has primitives with different numbers of morph targets "
+                        f"({sorted(counts)})")
+    count = counts.pop() if counts else 0
+    parts = []
+    for p, primitive in enumerate(primitives):
+        size = document.document.accessors[primitive.attributes.POSITION].count
+        rows = []
+        for k, target in enumerate(primitive.targets or []):
+            index = target.get("POSITION") if isinstance(target, dict) else getattr(target, "POSITION", None)
+            rows.append(np.zeros((size, 3)) if index is None else
+                        document.accessor(index, f"mesh {name!r} primitive {p} target {k} POSITION"))
+        parts.append(np.stack(rows) if rows else np.zeros((0, size, 3)))
+    return np.concatenate(parts, axis=1) if parts else np.zeros((count, 0, 3))
+
+
+def morph_weights(document: GltfFile, clip_index: int | None, mesh_index: int, time: float) -> np.ndarray:
+    """#K morph target weights of mesh ``mesh_index`` at ``time`` seconds of a clip: the first
+    ``weights`` channel of the clip that animates a node drawing the mesh (STEP, LINEAR or
+    CUBICSPLINE, clamped to its keys), else the node's or the mesh's default weights, else 0."""
+    from ..algo.keyframes import sample_group
+
+    primitives = _triangle_primitives(document, mesh_index)
+    count = len(primitives[0].targets or []) if primitives else 0
+    if count == 0:
+        return np.zeros(0)
+    nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == mesh_index]
+    if clip_index is not None:
+        animation = document.document.animations[clip_index]
+        for c, channel in enumerate(animation.channels):
+            target = channel.target
+            if target is None or target.path != "weights" or target.node not in nodes:
+                continue
+            what = f"animation {document.clip_names()[clip_index]!r} channel {c} (weights)"
+            sampler = animation.samplers[channel.sampler]
+            interpolation = sampler.interpolation or "LINEAR"
+            times = document.accessor(sampler.input, f"{what} input")[:, 0]
+            values = document.accessor(sampler.output, f"{what} output")[:, 0]
+            per_key = 3 if interpolation == "CUBICSPLINE" else 1
+            if len(times) == 0 or count == 0 or len(values) != per_key * count * len(times):
+                raise GltfError(f"{document.path}: {what} has {len(values)} values for {len(times)} keys of "
+                                f"{count} targets")
+            shape = (len(times), 3, count) if per_key == 3 else (len(times), count)
+            group = make_channel_group("weights", interpolation, [0], [times], [values.reshape(shape)])
+            return sample_group(group, float(time))[0]
+    for n in nodes:
+        if getattr(document.document.nodes[n], "weights", None):
+            return np.asarray(document.document.nodes[n].weights, dtype=np.float64)
+    defaults = document.document.meshes[mesh_index].weights
+    return np.asarray(defaults, dtype=np.float64) if defaults else np.zeros(count)
+
+
+
+def image_bytes(document: GltfFile, image_index: int) -> tuple[bytes, str | None]:
+    """(the encoded bytes, the MIME type or None) of image ``image_index``: from its bufferView,
+    its data URI or the external file beside the glTF."""
+    image = document.document.images[image_index]
+    if image.bufferView is not None:
+        view = document.document.bufferViews[image.bufferView]
+        data = document._buffer(view.buffer)
+        start = view.byteOffset or 0
+        return bytes(data[start:start + view.byteLength]), image.mimeType
+    uri = image.uri or ""
+    if uri.startswith("data:"):
+        header, _, payload = uri.partition(",")
+        mime = header[5:].split(";", 1)[0] or image.mimeType
+        return base64.b64decode(payload), mime
+    external = document.path.parent / urllib.parse.unquote(uri)
+    try:
+        data = external.read_bytes()
+    except OSError as error:
+        raise GltfError(f"{document.path}: image {image_index} is the external file {uri!r}, which cannot be read "
+                        f"({error.strerror or error}); keep it beside the .gltf") from None
+    mime = image.mimeType or {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}.get(external.suffix.lower())
+    return data, mime
