@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The Khronos glTF-Validator (npm), for the glTF export tests; they skip with a reason without it.
+GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
 
 .PHONY: demo test bench clean
 
@@ -11,6 +13,10 @@ $(STAMP): pyproject.toml examples/rigraph-noise-method/pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip setuptools wheel
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m pip install --quiet -e examples/rigraph-noise-method
+	if command -v npm >/dev/null 2>&1; then \
+	  npm install --silent --no-audit --no-fund --prefix $(VENV)/node $(GLTF_VALIDATOR) \
+	    || echo "npm could not install $(GLTF_VALIDATOR): the glTF validation tests will be skipped"; \
+	else echo "npm not found: the glTF validation tests will be skipped"; fi
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -3,7 +3,8 @@
 Loading is bind-time work: the mesh nodes are not time-dependent, and files are parsed once per
 (resolved path, modification time) in module-level caches (:mod:`nodes.io.gltf`,
 :mod:`nodes.io.usd`), so the animation nodes only sample their clip each frame.
-Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``).
+Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``) and
+the glTF exporter (``--out x.glb``/``.gltf``).
 """
 from __future__ import annotations
 
@@ -22,8 +23,9 @@ from rigraph.values import Mesh
 from .algo.keyframes import interpolate_keys, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
+from .io import gltf_export as _gltf_export  # noqa: F401  (registers the glTF exporter)
 from .io import usd as _usd  # noqa: F401  (registers the USD writer)
-from .io.gltf import load_gltf
+from .io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
 from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh
 from .values import Binding, Pose, Skeleton
@@ -31,38 +33,69 @@ from .values import Binding, Pose, Skeleton
 Method = Literal["linear", "dual_quaternion"]
 
 
-@register_node("gltf_mesh", version=1)
+@register_node("gltf_mesh", version=2)
 class GltfMesh(Node):
-    """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
+    """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding,
+    its texture coordinates and normals (primvars ``st`` and ``normals``) and morph targets."""
 
     path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     name = In(str | int, default="", doc="The mesh's name or index in the file; empty for the first skinned mesh.")
     skin = In(int, default=0, ge=0, animatable=False, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
-    mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
+    mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values), with primvars st "
+                         "(TEXCOORD_0) and normals (NORMAL) where the file has them, and its up axis and units.")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights (up to 8 per vertex).")
     skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
+    targets = Out(np.ndarray, doc="#K by #V by 3 morph target displacements (bind space; #K = 0 without targets), "
+                                  "for morph_targets.")
 
     def compute(self, i):
         document = load_gltf(i.path)
         index = document.find_mesh(i.name)
-        return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
-                "skeleton": document.skeleton()}
+        return {"mesh": surface_mesh(document, index), "binding": document.binding(index, i.skin),
+                "skeleton": document.skeleton(), "targets": morph_targets(document, index)}
 
 
-@register_node("gltf_animation", version=1)
+@register_node("gltf_animation", version=2)
 class GltfAnimation(Node):
-    """World matrices of all the nodes of a glTF file at the current time of one clip."""
+    """World matrices of all the nodes of a glTF file at the current time of one clip, and the
+    morph target weights of one of its meshes."""
 
     time_dependent = True
 
     path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     clip = In(str | int, default=0, doc="The animation's name or index.")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (the clip is clamped to its keys).")
+    name = In(str | int, default="", doc="The mesh whose morph weights to sample (as gltf_mesh.name).")
     pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
+    weights = Out(np.ndarray, doc="#K morph target weights of the mesh (animated, else its defaults), for morph_targets.")
 
     def compute(self, i):
         document = load_gltf(i.path)
-        return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+        clip = document.find_clip(i.clip)
+        time = i.context.time + i.offset
+        return {"pose": document.pose(clip, time),
+                "weights": morph_weights(document, clip, document.find_mesh(i.name), time)}
+
+
+@register_node("morph_targets", version=1)
+class MorphTargets(Deformer):
+    """Adds weighted morph targets (blend shapes) to the mesh: ``p + sum_k w_k d_k``, before
+    skinning, as glTF and UsdSkel apply them."""
+
+    targets = In(np.ndarray, doc="#K by #V by 3 displacements in the mesh's space (gltf_mesh.targets).")
+    weights = In(np.ndarray, doc="#K weights this frame (gltf_animation.weights).")
+
+    def deform(self, i):
+        targets, weights = np.asarray(i.targets), np.asarray(i.weights, dtype=np.float64).ravel()
+        if targets.ndim != 3 or targets.shape[1:] != (i.mesh.vertex_count, 3):
+            raise ValueError(f"{self.name}: targets have shape {targets.shape} but mesh {i.mesh.name!r} has "
+                             f"{i.mesh.vertex_count} vertices: connect the targets of the same mesh")
+        if len(weights) != len(targets):
+            raise ValueError(f"{self.name}: {len(weights)} weights for {len(targets)} targets: connect the weights "
+                             f"of the same mesh")
+        if not weights.any():
+            return {"out": i.mesh}
+        return {"out": i.mesh.with_points(i.mesh.points + np.tensordot(weights, targets, axes=1))}
 
 
 @register_node("usd_mesh", version=1)

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import open_writer
+from .formats import open_writer, writer_for, writer_options
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -69,11 +69,44 @@ def _load(path, args=None):
     return rig
 
 
+def writer_arguments(args, frame_count: int | None) -> dict:
+    """The writer options ``--bake-targets`` and ``--bake`` ask for, checked against the output
+    format and (once the rig is loaded) the number of frames; UsageError otherwise."""
+    options = {}
+    if args.bake_targets is not None:
+        try:
+            options["bake_targets"] = int(args.bake_targets)
+        except ValueError:
+            raise UsageError(f"--bake-targets {args.bake_targets!r}: give a whole number of morph targets") from None
+        if options["bake_targets"] < 1:
+            raise UsageError(f"--bake-targets {args.bake_targets}: give at least 1 morph target")
+        if frame_count is not None and options["bake_targets"] > frame_count:
+            raise UsageError(f"--bake-targets {args.bake_targets}: more targets than the {frame_count} frames the run "
+                             f"writes; give at most {frame_count}")
+    if args.bake is not None:
+        if args.bake != "skel":
+            raise UsageError(f"--bake {args.bake!r}: the one bake is 'skel' (a UsdSkel character)")
+        options["bake"] = args.bake
+    if options and not args.out:
+        raise UsageError("--bake-targets and --bake shape what --out writes: give --out x.glb (or x.usda with --bake skel)")
+    if options:
+        taken = writer_options(args.out)
+        for option, flag in (("bake_targets", "--bake-targets"), ("bake", "--bake")):
+            if option in options and option not in taken:
+                raise UsageError(f"{flag} does not apply to {Path(args.out).suffix or args.out} output: it shapes .glb/.gltf "
+                                 f"files (--bake-targets) and USD with --bake skel")
+    return options
+
+
 def command_run(args) -> int:
+    if args.out:
+        writer_for(args.out)  # an unknown format, and bad flags, are reported before the rig loads
+    writer_arguments(args, None)
     rig = _load(args.rig, args)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
-    writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
+    options = writer_arguments(args, len(frames))
+    writer = open_writer(args.out, frames, rig.fps, rig, **options) if args.out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
@@ -250,7 +283,13 @@ def build_parser() -> argparse.ArgumentParser:
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")
     run.add_argument("rig")
     run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
-    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
+    run.add_argument("--out", help="file to write: x.glb / x.gltf (skin and morph targets), x.usda / x.usdc (one "
+                                   "animated file) or x.####.obj (one per frame)")
+    run.add_argument("--bake-targets", metavar="K",
+                     help="morph targets that glTF (and USD with --bake skel) bake everything but linear blend "
+                          "skinning into (default 8; at most the number of frames)")
+    run.add_argument("--bake", metavar="skel", help="skel: write USD as a UsdSkel character (skeleton, animation, "
+                                                  "the bake as blend shapes) instead of point caches")
     run.add_argument("--profile", action="store_true", help="print time and compute count per node")
     run.set_defaults(handler=command_run)
 

@@ -75,9 +75,21 @@ def writer_for(path) -> WriterFactory:
         raise ValueError(f"cannot write {str(path)!r}: unknown format {suffix!r} (known: {known})") from None
 
 
-def open_writer(path, frames: Sequence[float], fps: float, rig=None) -> OutputWriter:
-    """An :class:`OutputWriter` for ``path`` (chosen by suffix)."""
-    return writer_for(path)(Path(path), frames=[float(f) for f in frames], fps=float(fps), rig=rig)
+def writer_options(path) -> tuple[str, ...]:
+    """The keyword options the writer of ``path``'s suffix takes (its factory's ``options``)."""
+    return tuple(getattr(writer_for(path), "options", ()))
+
+
+def open_writer(path, frames: Sequence[float], fps: float, rig=None, **options) -> OutputWriter:
+    """An :class:`OutputWriter` for ``path`` (chosen by suffix). ``options`` are passed on to
+    writers that declare them (``GltfWriter`` takes ``bake_targets``...); an option the writer
+    does not take is a ``ValueError``."""
+    factory = writer_for(path)
+    unknown = sorted(set(options) - set(writer_options(path)))
+    if unknown:
+        raise ValueError(f"cannot write {str(path)!r} with {', '.join(unknown)}: the {Path(path).suffix} writer takes "
+                         f"{', '.join(writer_options(path)) or 'no options'}")
+    return factory(Path(path), frames=[float(f) for f in frames], fps=float(fps), rig=rig, **options)
 
 
 def write_outputs(path, frames: Sequence[float], fps: float, outputs: Mapping[str, Sequence[object]],
@@ -161,17 +173,28 @@ def _umask() -> int:
     return mask
 
 
-def write_obj(path, mesh: Mesh) -> None:
-    """Write one mesh as a Wavefront OBJ (positions and triangles), atomically."""
+def write_obj(path, mesh: Mesh, normals=None) -> None:
+    """Write one mesh as a Wavefront OBJ, atomically: positions, texture coordinates (``vt``,
+    from the ``st`` primvar, when the mesh has it), ``normals`` (#V by 3, ``vn``, when given)
+    and triangles."""
     with atomic_path(path) as temporary:
-        _write_obj_file(temporary, mesh)
+        _write_obj_file(temporary, mesh, normals)
 
 
-def _write_obj_file(path, mesh: Mesh) -> None:
+def _write_obj_file(path, mesh: Mesh, normals=None) -> None:
+    st = mesh.primvars.get("st")
+    st = None if st is None or np.shape(st) != (mesh.vertex_count, 2) else st
+    corner = {(False, False): "%d", (True, False): "%d/%d", (False, True): "%d//%d",
+              (True, True): "%d/%d/%d"}[st is not None, normals is not None]
+    repeat = corner.count("%d")
     with open(path, "w", encoding="utf-8") as stream:
         stream.write(f"# rigraph {mesh.name}\n" if mesh.name else "# rigraph\n")
         np.savetxt(stream, mesh.points, fmt="v %.9g %.9g %.9g")
-        np.savetxt(stream, mesh.faces + 1, fmt="f %d %d %d")
+        if st is not None:
+            np.savetxt(stream, st, fmt="vt %.9g %.9g")
+        if normals is not None:
+            np.savetxt(stream, normals, fmt="vn %.7g %.7g %.7g")
+        np.savetxt(stream, np.repeat(mesh.faces + 1, repeat, axis=1), fmt=f"f {corner} {corner} {corner}")
 
 
 def frame_path(pattern: str, frame: float) -> Path:
@@ -191,9 +214,17 @@ def frame_path(pattern: str, frame: float) -> Path:
 class ObjSequenceWriter(OutputWriter):
     """One OBJ per frame and mesh output: ``body.####.obj`` (``body.0012.obj`` at frame 12);
     with several mesh outputs each gets its name inserted (``body.mesh.0012.obj``). Each frame
-    is written to a temporary as it comes; ``commit`` renames them all into place."""
+    is written to a temporary as it comes; ``commit`` renames them all into place.
 
-    def __init__(self, path, frames, fps, rig=None):
+    ``vt`` lines come from the ``st`` primvar. ``normals``, when given, makes ``vn`` lines:
+    ``normals(rig, output name, frame, mesh)``, called once per mesh output with its first
+    frame, returns a function of each frame's #V by 3 points giving its #V by 3 normals (the
+    node library registers the writer with one, computed as :mod:`nodes.algo.normals` says)."""
+
+    def __init__(self, path, frames, fps, rig=None, normals=None):
+        self.rig = rig
+        self.normals = normals
+        self.frame_normals = {}
         self.pattern = str(path)
         if "#" not in Path(self.pattern).name and len(frames) > 1:
             raise ValueError(f"{self.pattern!r} names one file for {len(frames)} frames: put #### in it for the "
@@ -211,7 +242,11 @@ class ObjSequenceWriter(OutputWriter):
             target = frame_path(self.pattern if len(self.names) == 1 else _with_output_name(self.pattern, name), frame)
             temporary = temporary_beside(target)
             self.pending.append((temporary, target))
-            _write_obj_file(temporary, outputs[name])
+            mesh = outputs[name]
+            if self.normals is not None and name not in self.frame_normals:
+                self.frame_normals[name] = self.normals(self.rig, name, frame, mesh)
+            normals = self.frame_normals[name](mesh.points) if self.normals is not None else None
+            _write_obj_file(temporary, mesh, normals)
 
     def commit(self):
         for _, target in self.pending:

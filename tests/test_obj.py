@@ -54,3 +54,37 @@ def test_bad_files_name_the_file_and_line(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(ValueError, match="nowhere.obj"):
         read_obj(tmp_path / "nowhere.obj")
+
+
+def read_lines(path, key):
+    return [line.split()[1:] for line in path.read_text().splitlines() if line.split()[:1] == [key]]
+
+
+def test_the_sequence_writer_adds_texture_coordinates_and_per_frame_normals(tmp_path):
+    import nodes.kinematics  # noqa: F401  (registers the writer with normals)
+    from nodes.algo.normals import mesh_normals
+    from rigraph.formats import write_outputs
+    from nodes.algo.procedural import capsule
+
+    part = capsule(0.1, 1.0, 2, 8, 8, 0.5, "y")
+    st = np.column_stack([np.linspace(0, 1, len(part.points)), np.linspace(1, 0, len(part.points))])
+    bind = Mesh(part.points, part.faces, {"st": st}, "tube")
+    bent = bind.with_points(part.points + 0.3 * part.points[:, 1:2] ** 2 * [1.0, 0.0, 0.0])
+    write_outputs(tmp_path / "tube.####.obj", [1.0, 2.0], 24.0, {"mesh": [bind, bent]})
+    second = tmp_path / "tube.0002.obj"
+    assert np.allclose(np.array(read_lines(second, "vt"), float), st, atol=1e-8)
+    normals = np.array(read_lines(second, "vn"), float)
+    assert np.allclose(normals, mesh_normals(bind)(bent.points), atol=1e-6)
+    corners = np.array([[c.split("/") for c in face] for face in read_lines(second, "f")], int)
+    assert np.array_equal(corners[..., 0], corners[..., 1]) and np.array_equal(corners[..., 0], corners[..., 2])
+    back = read_obj(second)
+    assert np.allclose(back.points, bent.points, atol=1e-8) and np.array_equal(back.faces, bind.faces)
+
+
+def test_write_obj_without_normals_or_uvs_writes_plain_faces(tmp_path):
+    mesh = Mesh(np.eye(3), [[0, 1, 2]], name="tri")
+    write_obj(tmp_path / "tri.obj", mesh)
+    text = (tmp_path / "tri.obj").read_text()
+    assert "vt" not in text and "vn" not in text and "f 1 2 3" in text
+    write_obj(tmp_path / "uv.obj", mesh.with_primvars(st=np.zeros((3, 2))))
+    assert "f 1/1 2/2 3/3" in (tmp_path / "uv.obj").read_text()

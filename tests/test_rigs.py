@@ -83,6 +83,7 @@ def test_layered_swapping_two_resculptors_changes_the_result(tmp_path):
 def test_run_writes_usd_with_curves_and_each_resculptors_weights(tmp_path):
     from pxr import Usd, UsdGeom
 
+    from nodes.algo.uniform_bspline import evaluate_uniform_bspline
     from rigraph.cli import main
 
     out = tmp_path / "neck.usda"
@@ -97,7 +98,8 @@ def test_run_writes_usd_with_curves_and_each_resculptors_weights(tmp_path):
         written = np.asarray(mesh.GetPointsAttr().Get(frame))
         assert np.allclose(written, expected["mesh"].points, atol=1e-6)
         curve = np.asarray(UsdGeom.BasisCurves(stage.GetPrimAtPath("/rig/bulge_curve")).GetPointsAttr().Get(frame))
-        assert np.allclose(curve, expected["bulge_curve"].sample(len(curve)), atol=1e-6)
+        drawn = evaluate_uniform_bspline(curve, np.linspace(0.0, len(curve) - 3, 64))  # USD's B-spline basis
+        assert np.allclose(drawn, expected["bulge_curve"].sample(64), atol=1e-6)
 
 
 @pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")

@@ -49,6 +49,27 @@ def test_written_meshes_read_back_at_every_frame(tmp_path, suffix):
     assert np.allclose(static.points, body[0].points, atol=1e-6) and np.array_equal(static.faces, body[0].faces)
 
 
+def test_the_stage_takes_units_and_up_axis_from_the_source_and_writes_normals_and_extent(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    from nodes.algo.normals import mesh_normals
+    from nodes.values import Curve
+
+    bodies = [m.with_metadata(up_axis="Z", meters_per_unit=0.01) for m in frames_of_meshes(2)]
+    polyline = Curve([[0, 0, 0], [1, 0, 0], [1, 1, 0]], degree=1)
+    path = tmp_path / "units.usda"
+    write_outputs(path, [1.0, 2.0], 24.0, {"body": bodies, "wire": [polyline, polyline]})
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/rig/body"))
+    for frame, body in zip((1.0, 2.0), bodies):
+        assert np.allclose(mesh.GetNormalsAttr().Get(frame), mesh_normals(bodies[0])(body.points), atol=1e-6)
+        assert np.allclose(mesh.GetExtentAttr().Get(frame), [body.points.min(0), body.points.max(0)], atol=1e-6)
+    wire = UsdGeom.BasisCurves(stage.GetPrimAtPath("/rig/wire"))
+    assert wire.GetTypeAttr().Get() == "linear" and np.allclose(wire.GetPointsAttr().Get(1.0), polyline.points)
+    assert np.allclose(wire.GetWidthsAttr().Get(), [0.5])          # 5 mm in centimetres
+
+
 def test_writer_leaves_nothing_behind_on_failure(tmp_path):
     path = tmp_path / "nothing.usda"
     with pytest.raises(ValueError, match="no mesh output"):

@@ -1,4 +1,5 @@
-"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`).
+"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`; importing this module
+registers the core's OBJ sequence writer with per-frame normals, ``vn``).
 
 Positions (``v``) and faces (``f``) only: polygons are fan-triangulated; corners may be written
 ``i``, ``i/t``, ``i//n`` or ``i/t/n`` and indices may be negative (relative to the last vertex
@@ -6,11 +7,16 @@ read). Texture coordinates, normals, groups and materials are ignored.
 """
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from rigraph.formats import ObjSequenceWriter, register_writer
 from rigraph.values import Mesh
+
+from ..algo.normals import mesh_normals
+from .character import bind_mesh
 
 
 class ObjError(ValueError):
@@ -58,3 +64,11 @@ def read_obj(path) -> Mesh:
     if not points:
         raise ObjError(f"{path}: no vertices")
     return Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64).reshape(-1, 3), name=path.stem)
+
+
+def _obj_normals(rig, name, frame, mesh):
+    return mesh_normals(bind_mesh(rig, name, mesh, frame))
+
+
+# The core's OBJ sequence writer, with per-frame normals (vn) as nodes.algo.normals computes them.
+register_writer(".obj", partial(ObjSequenceWriter, normals=_obj_normals))

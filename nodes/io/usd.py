@@ -15,8 +15,9 @@ glTF path and this one hand the ``skin`` node the same kind of data:
 So skinning gives ``W(t) ·`` (UsdSkel's skeleton-space skinned points), i.e. world space.
 
 Writing (:class:`UsdWriter`): one ``UsdGeomMesh`` per Mesh-valued rig output under ``/rig``,
-points time-sampled at every frame (time code = frame), per-vertex primvars as vertex
-primvars, and the stage's time codes per second, frames per second and start/end set.
+points, extent and normals time-sampled at every frame (time code = frame), texture
+coordinates and per-vertex primvars, curves as B-spline BasisCurves, the stage's units, up
+axis and time range set; or, with ``bake="skel"``, UsdSkel characters with blend shapes.
 """
 from __future__ import annotations
 
@@ -29,7 +30,10 @@ import numpy as np
 from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries, write_outputs
 from rigraph.values import Mesh
 
+from ..algo.normals import mesh_normals
+from ..algo.uniform_bspline import uniform_bspline_points
 from ..values import Binding, Curve, Pose, Skeleton
+from .character import BakeRecorder, bind_mesh
 from .gltf import file_key, normalize_weights
 
 
@@ -263,84 +267,142 @@ def _prim_name(name: str) -> str:
     return cleaned if not cleaned[0].isdigit() else f"_{cleaned}"
 
 
-#: Samples per exported curve: curves are written as dense linear BasisCurves, since USD's
-#: cubic B-splines have no clamped knots.
-CURVE_SAMPLES = 64
+class _Names:
+    """Unique prim names among siblings, from any text."""
+
+    def __init__(self):
+        self.used = set()
+
+    def __call__(self, name: str) -> str:
+        cleaned = _prim_name(name)
+        while cleaned in self.used:
+            cleaned += "_"
+        self.used.add(cleaned)
+        return cleaned
+
+
+#: Width of written curves, in metres (divided by the stage's metres per unit).
+CURVE_WIDTH_METERS = 0.005
+
+#: Primvars that writers turn into USD's own attributes rather than plain primvars.
+_SURFACE_PRIMVARS = ("st", "normals")
+
+
+def _rows(matrices):
+    """Column-vector #N by 4 by 4 matrices as a Vt.Matrix4dArray (USD's row vectors)."""
+    from pxr import Vt
+
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(np.asarray(matrices, np.float64), -1, -2)))
+
+
+def _extent(points) -> np.ndarray:
+    return np.stack([points.min(0), points.max(0)]) if len(points) else np.zeros((2, 3), np.float32)
 
 
 class UsdWriter(OutputWriter):
-    """The Mesh-valued outputs as time-sampled UsdGeomMeshes ``/rig/<name>``, and Curve-valued
-    ones as time-sampled linear BasisCurves (sampled densely), in one file whose format follows
-    the suffix (.usda text, .usdc/.usd binary). Samples are added to an in-memory stage as frames
-    come; ``commit`` exports it to a temporary and renames it into place. Per-vertex primvars
-    that keep the same array on every frame (bind-time weights) are written once, as default
-    values."""
+    """The run as one USD file whose format follows the suffix (.usda text, .usdc/.usd binary).
 
-    def __init__(self, path, frames, fps, rig=None):
+    - The stage: time codes (= frames) per second, start and end; ``upAxis`` and
+      ``metersPerUnit`` from the first mesh output's source (its metadata; Y and 1.0 when the
+      source says nothing, as for the procedural characters, which are in metres).
+    - Each Mesh-valued output is a UsdGeomMesh ``/rig/<name>`` with points, extent and normals
+      (vertex interpolation, :mod:`nodes.algo.normals`) time-sampled at every frame,
+      ``primvars:st`` (texCoord2f, vertex) from the source's TEXCOORD_0, and its other per-vertex
+      primvars as vertex primvars (written once, as default values, while they keep the same
+      array on every frame, like bind-time weights).
+    - Each Curve-valued output is a BasisCurves ``/rig/<name>``: a cubic curve with
+      ``basis = bspline`` and the control points of the uniform B-spline that draws exactly the
+      same curve (:mod:`nodes.algo.uniform_bspline`), a polyline as a linear curve through its
+      points; constant widths of ``CURVE_WIDTH_METERS``; points and extent time-sampled.
+    - With ``bake="skel"`` (``--bake skel``) every Mesh output becomes a UsdSkel character
+      instead: ``/rig/<name>`` a SkelRoot holding the Skeleton (the skin's joints and their
+      ancestors; bind transforms from the inverse bind matrices, rest transforms from the first
+      frame), a SkelAnimation (joint transforms and blend shape weights at every frame) and the
+      bind mesh, bound with classicLinear skinning and ``bake_targets`` BlendShapes (offsets and
+      normal offsets): the bake :mod:`nodes.io.character` makes for glTF, so both files play
+      back alike. An output without a skin is refused (write it as a point cache).
+
+    Samples are added to an in-memory stage as frames come (a skel bake keeps what its fit
+    needs, see :mod:`nodes.algo.bake`); ``commit`` exports to a temporary and renames it into
+    place.
+    """
+
+    #: The keyword options this writer takes (the CLI's ``--bake`` and ``--bake-targets``).
+    options = ("bake", "bake_targets")
+
+    def __init__(self, path, frames, fps, rig=None, bake=None, bake_targets=None):
+        if bake not in (None, "skel"):
+            raise ValueError(f"unknown USD bake {bake!r}: the one bake is 'skel'")
+        if bake_targets is not None and bake is None:
+            raise ValueError("bake_targets (--bake-targets) shapes a UsdSkel bake: give bake='skel' (--bake skel) "
+                             "too, or write .glb")
         self.path = Path(path)
         self.frames = [float(f) for f in frames]
         self.fps = float(fps)
+        self.rig = rig
+        self.recorder = BakeRecorder(rig, frames, bake_targets) if bake == "skel" else None
         self.stage = None
         self.written: list[float] = []
         remove_stale_temporaries(self.path.parent)
 
-    def _open(self, outputs):
+    def _open(self, frame, outputs):
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
         meshes = [name for name, value in outputs.items() if isinstance(value, Mesh)]
         curves = [name for name, value in outputs.items() if isinstance(value, Curve)]
         if not meshes:
             raise ValueError("the rig has no mesh output to write as USD")
+        metadata = outputs[meshes[0]].metadata
         stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if metadata.get("up_axis") == "Z" else UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, float(metadata.get("meters_per_unit", 1.0)))
         stage.SetTimeCodesPerSecond(self.fps)
         stage.SetFramesPerSecond(self.fps)
         stage.SetStartTimeCode(self.frames[0])
         stage.SetEndTimeCode(self.frames[-1])
         root = UsdGeom.Xform.Define(stage, "/rig")
         stage.SetDefaultPrim(root.GetPrim())
-        used = set()
-
-        def prim_name(name):
-            cleaned = _prim_name(name)
-            while cleaned in used:
-                cleaned += "_"
-            used.add(cleaned)
-            return cleaned
-
-        self.meshes = {}
-        for name in meshes:
-            first = outputs[name]
-            mesh = UsdGeom.Mesh.Define(stage, f"/rig/{prim_name(name)}")
-            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
-            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
-            api = UsdGeom.PrimvarsAPI(mesh)
-            primvars = {key: _create_primvar(api, key, np.asarray(array), Sdf)
-                        for key, array in first.primvars.items() if len(np.asarray(array)) == len(first.points)}
-            # key -> the array seen on every frame so far (None once it changed: time samples)
-            self.meshes[name] = (mesh.CreatePointsAttr(), mesh.CreateExtentAttr(), primvars,
-                                 {key: first.primvars[key] for key in primvars})
+        self.prim_names = _Names()
+        self.stage = stage
+        self.meshes = {} if self.recorder is not None else {name: self._define_mesh(name, outputs[name], frame)
+                                                            for name in meshes}
+        width = CURVE_WIDTH_METERS / UsdGeom.GetStageMetersPerUnit(stage)
         self.curves = {}
         for name in curves:
-            basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{prim_name(name)}")
-            basis.CreateTypeAttr(UsdGeom.Tokens.linear)
-            basis.CreateCurveVertexCountsAttr(Vt.IntArray([CURVE_SAMPLES]))
-            basis.CreateWidthsAttr(Vt.FloatArray([0.005]))
-            self.curves[name] = basis.CreatePointsAttr()
-        self.stage = stage
+            curve = outputs[name]
+            basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{self.prim_names(name)}")
+            basis.CreateTypeAttr(UsdGeom.Tokens.cubic if curve.degree == 3 else UsdGeom.Tokens.linear)
+            basis.CreateBasisAttr(UsdGeom.Tokens.bspline)
+            basis.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+            basis.CreateCurveVertexCountsAttr(Vt.IntArray([len(curve.points)]))
+            widths = Vt.FloatArray([width])
+            basis.CreateWidthsAttr(widths)
+            basis.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            self.curves[name] = (basis.CreatePointsAttr(), basis.CreateExtentAttr(), widths)
+
+    def _define_mesh(self, name, first, frame):
+        Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
+        mesh = UsdGeom.Mesh.Define(self.stage, f"/rig/{self.prim_names(name)}")
+        _define_surface(mesh, first)
+        api = UsdGeom.PrimvarsAPI(mesh)
+        primvars = {key: _create_primvar(api, key, np.asarray(array), Sdf) for key, array in first.primvars.items()
+                    if len(np.asarray(array)) == len(first.points) and key not in _SURFACE_PRIMVARS}
+        # key -> the array seen on every frame so far (None once it changed: time samples)
+        return (mesh.GetPointsAttr(), mesh.GetExtentAttr(), mesh.GetNormalsAttr(), primvars,
+                {key: first.primvars[key] for key in primvars},
+                mesh_normals(bind_mesh(self.rig, name, first, frame)))
 
     def write(self, frame, outputs):
-        from pxr import Usd, Vt
+        from pxr import Usd, UsdGeom, Vt
 
         if self.stage is None:
-            self._open(outputs)
+            self._open(frame, outputs)
         code = Usd.TimeCode(float(frame))
-        for name, (points_attr, extent_attr, primvars, constant) in self.meshes.items():
+        for name, (points_attr, extent_attr, normals_attr, primvars, constant, normals) in self.meshes.items():
             value = outputs[name]
             points = np.asarray(value.points, dtype=np.float32)
             points_attr.Set(Vt.Vec3fArray.FromNumpy(points), code)
-            if len(points):
-                extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), code)
+            extent_attr.Set(Vt.Vec3fArray.FromNumpy(_extent(points)), code)
+            normals_attr.Set(Vt.Vec3fArray.FromNumpy(normals(value.points).astype(np.float32)), code)
             for key, (primvar, convert) in primvars.items():
                 if key not in value.primvars:
                     continue
@@ -352,19 +414,31 @@ class UsdWriter(OutputWriter):
                         primvar.Set(convert(np.asarray(kept)), Usd.TimeCode(earlier))
                     constant[key] = None
                 primvar.Set(convert(np.asarray(value.primvars[key])), code)
-        for name, points_attr in self.curves.items():
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(outputs[name].sample(CURVE_SAMPLES), dtype=np.float32)),
-                            code)
+        for name, (points_attr, extent_attr, widths) in self.curves.items():
+            curve = outputs[name]
+            control = uniform_bspline_points(curve) if curve.degree == 3 else curve.points
+            points = Vt.Vec3fArray.FromNumpy(np.asarray(control, dtype=np.float32))
+            points_attr.Set(points, code)
+            extent_attr.Set(UsdGeom.Curves.ComputeExtent(points, widths), code)
+        if self.recorder is not None:
+            self.recorder.record(frame, outputs)
+            unskinned = [kept.name for kept in self.recorder.outputs.values() if kept.binding is None]
+            if unskinned:
+                raise ValueError(f"a UsdSkel bake (--bake skel) needs skinned meshes, but output {unskinned[0]!r} has no "
+                                 f"skin node upstream: write it as a point cache (without --bake skel)")
         self.written.append(float(frame))
 
     def commit(self):
         if self.stage is None:
             raise ValueError("no frame was evaluated: nothing to write")
-        for points_attr, extent_attr, primvars, constant in self.meshes.values():
+        for points_attr, extent_attr, normals_attr, primvars, constant, normals in self.meshes.values():
             for key, kept in constant.items():
                 if kept is not None:
                     primvar, convert = primvars[key]
                     primvar.Set(convert(np.asarray(kept)))
+        if self.recorder is not None:
+            for baked in self.recorder.finish():
+                _define_character(self.stage, f"/rig/{self.prim_names(baked.name)}", baked)
         with atomic_path(self.path) as temporary:
             if not self.stage.GetRootLayer().Export(str(temporary)):
                 raise ValueError(f"cannot write USD file {str(self.path)!r}")
@@ -372,6 +446,94 @@ class UsdWriter(OutputWriter):
 
     def abort(self):
         self.stage = None
+        self.recorder = None
+
+
+def _define_surface(mesh, first: Mesh) -> None:
+    """Topology, vertex-interpolated normals and ``primvars:st`` of a UsdGeomMesh."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
+    mesh.CreatePointsAttr()
+    mesh.CreateExtentAttr()
+    mesh.CreateNormalsAttr()
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    st = first.primvars.get("st")
+    if st is not None and np.shape(st) == (first.vertex_count, 2):
+        primvar = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                         UsdGeom.Tokens.vertex)
+        primvar.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, dtype=np.float32)))
+
+
+def _joint_paths(names, parents) -> list[str]:
+    """UsdSkel joint paths (``root/child/...``) of #H joints, parents first."""
+    paths, siblings = [], {}
+    for name, parent in zip(names, parents):
+        prefix = paths[parent] + "/" if parent >= 0 else ""
+        unique = siblings.setdefault(prefix, _Names())
+        paths.append(prefix + unique(name))
+    return paths
+
+
+def _define_character(stage, path: str, baked) -> None:
+    """A SkelRoot at ``path`` with the Skeleton, SkelAnimation, bound mesh and blend shapes of
+    one :class:`~nodes.io.character.BakedMesh`."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+    from ..algo.keyframes import world_matrices
+
+    joints, binding, fit = baked.joints, baked.binding, baked.fit
+    UsdSkel.Root.Define(stage, path)
+    paths = _joint_paths(joints.names, joints.parents)
+    skeleton = UsdSkel.Skeleton.Define(stage, f"{path}/Skeleton")
+    skeleton.CreateJointsAttr(paths)
+    skeleton.CreateJointNamesAttr([p.rsplit("/", 1)[-1] for p in paths])
+    bind = world_matrices(baked.local[0], joints.parents)
+    bind[joints.skin_rows] = np.linalg.inv(binding.inverse_bind)
+    skeleton.CreateBindTransformsAttr(_rows(bind))
+    skeleton.CreateRestTransformsAttr(_rows(baked.local[0]))
+
+    shapes = [f"bake_{k}" for k in range(len(fit.targets))]
+    animation = UsdSkel.Animation.Define(stage, f"{path}/Animation")
+    animation.CreateJointsAttr(paths)
+    animation.CreateBlendShapesAttr(shapes)
+    translations, rotations, scales = (animation.CreateTranslationsAttr(), animation.CreateRotationsAttr(),
+                                       animation.CreateScalesAttr())
+    weights = animation.CreateBlendShapeWeightsAttr()
+    for index, frame in enumerate(baked.frames):
+        code = Usd.TimeCode(float(frame))
+        t, r, s = UsdSkel.DecomposeTransforms(_rows(baked.local[index]))
+        translations.Set(t, code)
+        rotations.Set(r, code)
+        scales.Set(s, code)
+        weights.Set(Vt.FloatArray.FromNumpy(fit.weights[index].astype(np.float32)), code)
+    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+
+    bind_mesh = baked.mesh
+    mesh = UsdGeom.Mesh.Define(stage, f"{path}/{_prim_name(bind_mesh.name or 'mesh')}")
+    _define_surface(mesh, bind_mesh)
+    points = np.asarray(bind_mesh.points, dtype=np.float32)
+    mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(points))
+    mesh.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(_extent(points)))
+    mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(baked.normals.astype(np.float32)))
+    api = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    api.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+    api.CreateJointsAttr([paths[r] for r in joints.skin_rows])
+    width = binding.indices.shape[1]
+    api.CreateJointIndicesPrimvar(False, width).Set(Vt.IntArray.FromNumpy(binding.indices.astype(np.int32).ravel()))
+    api.CreateJointWeightsPrimvar(False, width).Set(Vt.FloatArray.FromNumpy(binding.weights.astype(np.float32).ravel()))
+    api.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+    api.CreateSkinningMethodAttr(UsdSkel.Tokens.classicLinear)
+    api.CreateBlendShapesAttr(shapes)
+    targets = []
+    for k, shape in enumerate(shapes):
+        blend_shape = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(shape))
+        blend_shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(fit.targets[k].astype(np.float32)))
+        blend_shape.CreateNormalOffsetsAttr(Vt.Vec3fArray.FromNumpy(baked.normal_deltas[k].astype(np.float32)))
+        targets.append(blend_shape.GetPath())
+    api.CreateBlendShapeTargetsRel().SetTargets(targets)
 
 
 def write_usd(path, frames, fps, outputs) -> None:
