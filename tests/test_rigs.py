@@ -2,6 +2,8 @@
 from pathlib import Path
 
 import numpy as np
+
+from rigraph.values import sample_curve
 import pytest
 import yaml
 
@@ -99,7 +101,7 @@ def test_run_writes_usd_with_curves_and_each_resculptors_weights(tmp_path):
         assert np.allclose(written, expected["mesh"].points, atol=1e-6)
         curve = np.asarray(UsdGeom.BasisCurves(stage.GetPrimAtPath("/rig/bulge_curve")).GetPointsAttr().Get(frame))
         drawn = evaluate_uniform_bspline(curve, np.linspace(0.0, len(curve) - 3, 64))  # USD's B-spline basis
-        assert np.allclose(drawn, expected["bulge_curve"].sample(64), atol=1e-6)
+        assert np.allclose(drawn, sample_curve(expected["bulge_curve"], 64), atol=1e-6)
 
 
 @pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")

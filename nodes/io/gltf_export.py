@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries
+from rigraph.formats import OutputWriter, atomic_path, remove_stale_temporaries
 
 from ..algo.transforms import matrix_to_trs, trs_to_matrix
 from .character import BakedMesh, BakeRecorder
@@ -349,5 +349,3 @@ class GltfWriter(OutputWriter):
     def abort(self):
         self.recorder = None
 
-
-register_writer((".glb", ".gltf"), GltfWriter)

@@ -1,5 +1,5 @@
-"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`; importing this module
-registers the core's OBJ sequence writer with per-frame normals, ``vn``).
+"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`; the node library
+registers the core's OBJ sequence writer with per-frame normals, :func:`obj_sequence_writer`).
 
 Positions (``v``) and faces (``f``) only: polygons are fan-triangulated; corners may be written
 ``i``, ``i/t``, ``i//n`` or ``i/t/n`` and indices may be negative (relative to the last vertex
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigraph.formats import ObjSequenceWriter, register_writer
+from rigraph.formats import ObjSequenceWriter
 from rigraph.values import Mesh
 
 from ..algo.normals import mesh_normals
@@ -70,5 +70,6 @@ def _obj_normals(rig, name, frame, mesh):
     return mesh_normals(bind_mesh(rig, name, mesh, frame))
 
 
-# The core's OBJ sequence writer, with per-frame normals (vn) as nodes.algo.normals computes them.
-register_writer(".obj", partial(ObjSequenceWriter, normals=_obj_normals))
+#: The core's OBJ sequence writer with per-frame normals (``vn``) as :mod:`nodes.algo.normals`
+#: computes them, welded on each output's bind mesh.
+obj_sequence_writer = partial(ObjSequenceWriter, normals=_obj_normals)
