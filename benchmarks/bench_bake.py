@@ -37,7 +37,7 @@ from nodes.algo.bake import bind_space_corrections, blend_skinning_matrices, fit
 from nodes.algo.skinning import skinning_matrices  # noqa: E402
 from nodes.io.character import trace_mesh_output  # noqa: E402
 from rigraph.cli import main  # noqa: E402
-from tests.interchange import gltf_playback  # noqa: E402
+from tests.interchange import GltfPlayback  # noqa: E402
 
 MODELS = ROOT.parent / "shared" / "models"
 COUNTS = (1, 2, 4, 8, 12, 16, 24, 32)
@@ -100,8 +100,8 @@ def bench(name, path):
         assert main(["run", str(path), "--out", str(out)]) == 0
         seconds = time.perf_counter() - started
         start, _ = rig.frame_range
-        error = max(np.linalg.norm(gltf_playback(out, start + f, rig.fps) - outputs[f], axis=1).max()
-                    for f in range(frames))
+        playback = GltfPlayback(out)
+        error = max(np.linalg.norm(playback(start + f, rig.fps) - outputs[f], axis=1).max() for f in range(frames))
         print(f"exported with K = 8 ({out.stat().st_size / 1e6:.2f} MB, run and write {seconds:.2f} s): playback "
               f"error {100 * error / largest:.3f}% of the largest correction")
 

@@ -64,24 +64,34 @@ def usd_compliance_problems(path) -> list[str]:
     return [f"{e.GetName()}: {e.GetMessage()}" for e in errors if e.GetType() == UsdValidation.ValidationErrorType.Error]
 
 
-def gltf_playback(path, frame: float, fps: float) -> np.ndarray:
-    """#V by 3 points of the first mesh of an exported glTF at ``frame``, as glTF plays it:
-    LBS (when skinned) of the bind points plus the weighted morph targets, read with our reader."""
-    from nodes.algo.skinning import skin_points_lbs_reference, skinning_matrices
-    from nodes.io.gltf import load_gltf, morph_targets, morph_weights
+class GltfPlayback:
+    """The first mesh of an exported glTF as glTF plays it, read once with our reader:
+    ``playback(frame, fps)`` is #V by 3, LBS (when skinned) of the bind points plus the weighted
+    morph targets."""
 
-    document = load_gltf(path)
-    index = document.find_mesh(None)
-    time = frame / fps
-    clip = 0 if document.clip_names() else None
-    points = document.mesh(index).points + np.tensordot(morph_weights(document, clip, index, time),
-                                                        morph_targets(document, index), axes=1)
-    if not document.instances_of(index):
-        return points
-    binding = document.binding(index, 0)
-    pose = document.pose(clip, time)
-    matrices = skinning_matrices(pose.matrices, binding.joint_nodes, binding.inverse_bind)
-    return skin_points_lbs_reference(points, matrices, binding.indices, binding.weights)
+    def __init__(self, path):
+        from nodes.io.gltf import load_gltf, morph_targets
+
+        self.document = load_gltf(path)
+        self.index = self.document.find_mesh(None)
+        self.clip = 0 if self.document.clip_names() else None
+        self.bind = self.document.mesh(self.index).points
+        self.targets = morph_targets(self.document, self.index)
+        skinned = bool(self.document.instances_of(self.index))
+        self.binding = self.document.binding(self.index, 0) if skinned else None
+
+    def __call__(self, frame: float, fps: float) -> np.ndarray:
+        from nodes.algo.skinning import skin_points_lbs_reference, skinning_matrices
+        from nodes.io.gltf import morph_weights
+
+        time = frame / fps
+        points = self.bind + np.tensordot(morph_weights(self.document, self.clip, self.index, time), self.targets,
+                                          axes=1)
+        if self.binding is None:
+            return points
+        pose = self.document.pose(self.clip, time)
+        matrices = skinning_matrices(pose.matrices, self.binding.joint_nodes, self.binding.inverse_bind)
+        return skin_points_lbs_reference(points, matrices, self.binding.indices, self.binding.weights)
 
 
 def usdskel_playback(path, frames) -> dict:

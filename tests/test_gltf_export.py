@@ -12,7 +12,7 @@ from nodes.io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
 from nodes.io.gltf_export import influences, joint_trs
 from nodes.values import Binding
 from tests.helpers import MODELS, ROOT, needs_models
-from tests.interchange import (exported, gltf_errors, gltf_issues, gltf_playback, needs_gltf_validator, rig_lbs,
+from tests.interchange import (GltfPlayback, exported, gltf_errors, gltf_issues, needs_gltf_validator, rig_lbs,
                                run_cli)
 
 RIGS = ROOT / "rigs"
@@ -43,10 +43,11 @@ def playback_errors(rig_path, path, frames=None):
     """(largest playback error, largest correction) over the rig's frames, in world units."""
     rig = rigraph.load(rig_path)
     start, end = frames or rig.frame_range
+    playback = GltfPlayback(path)
     worst = largest = 0.0
     for frame in range(start, end + 1):
         out = rig.evaluate(frame)["mesh"].points
-        worst = max(worst, float(np.linalg.norm(gltf_playback(path, frame, rig.fps) - out, axis=1).max()))
+        worst = max(worst, float(np.linalg.norm(playback(frame, rig.fps) - out, axis=1).max()))
         largest = max(largest, float(np.linalg.norm(out - rig_lbs(rig, "mesh", frame), axis=1).max()))
     return worst, largest
 
@@ -93,9 +94,10 @@ def test_a_rig_reading_the_export_reproduces_the_bake(export):
     original = rigraph.load(RIGS / "neck.yaml")
     diagonal = original.evaluate(1)["mesh"].bounding_box_diagonal()
     assert back.pull("body.targets").shape == (8, original.evaluate(1)["mesh"].vertex_count, 3)
+    playback = GltfPlayback(path)
     for frame in range(1, 49):
         points = back.evaluate(frame)["mesh"].points
-        assert np.abs(points - gltf_playback(path, frame, 24.0)).max() <= 1e-9 * diagonal
+        assert np.abs(points - playback(frame, 24.0)).max() <= 1e-9 * diagonal
     for frame in (14, 38):   # the full nod and the turn
         correction = np.linalg.norm(original.evaluate(frame)["mesh"].points - rig_lbs(original, "mesh", frame), axis=1)
         error = np.linalg.norm(back.evaluate(frame)["mesh"].points - original.evaluate(frame)["mesh"].points, axis=1)
@@ -120,8 +122,9 @@ def test_gltf_with_an_embedded_buffer_holds_what_the_glb_holds(export):
         "arm", ".gltf", "--bake-targets", "3", frames="1-6")
     assert gltf_errors(text) == []
     assert text.read_text().lstrip().startswith("{")
+    binary, text = GltfPlayback(binary), GltfPlayback(text)
     for frame in range(1, 7):
-        assert np.array_equal(gltf_playback(binary, frame, 24.0), gltf_playback(text, frame, 24.0))
+        assert np.array_equal(binary(frame, 24.0), text(frame, 24.0))
 
 
 @needs_models()
@@ -194,9 +197,9 @@ def test_a_mesh_without_a_skin_is_written_as_morph_targets_alone(morph_only):
     rig_path, out = morph_only
     document = load_gltf(out)
     assert not document.document.skins and not document.instances
-    rig = rigraph.load(rig_path)
+    rig, playback = rigraph.load(rig_path), GltfPlayback(out)
     for frame in range(1, 7):                  # lift and scale: rank 2, so two targets are exact
-        assert np.abs(gltf_playback(out, frame, rig.fps) - rig.evaluate(frame)["mesh"].points).max() < 1e-5
+        assert np.abs(playback(frame, rig.fps) - rig.evaluate(frame)["mesh"].points).max() < 1e-5
 
 
 @needs_gltf_validator()

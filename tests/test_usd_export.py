@@ -8,7 +8,7 @@ import rigraph
 from nodes.algo.normals import normals_function
 from nodes.io.gltf import load_gltf, surface_mesh
 from tests.helpers import MODELS, ROOT, needs_models
-from tests.interchange import exported, gltf_playback, usd_compliance_problems, usdskel_playback
+from tests.interchange import GltfPlayback, exported, usd_compliance_problems, usdskel_playback
 
 RIGS = ROOT / "rigs"
 CESIUM = MODELS / "CesiumMan" / "glTF-Binary" / "CesiumMan.glb"
@@ -100,9 +100,10 @@ def test_a_skel_bake_skinned_by_usd_core_equals_the_gltf_playback(export, rig, f
     start, end = (int(f) for f in frames.split("-"))
     played = usdskel_playback(usd, range(start, end + 1))
     diagonal = load_gltf(glb).mesh(0).bounding_box_diagonal()
+    playback = GltfPlayback(glb)
     moved = 0.0
     for frame, points in played.items():
-        expected = gltf_playback(glb, frame, 24.0)
+        expected = playback(frame, 24.0)
         assert np.abs(points - expected).max() <= 1e-5 * diagonal, frame
         moved = max(moved, np.abs(expected - played[start]).max())
     assert moved > 0.01 * diagonal                                  # the character does move
