@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml examples/rigraph-noise-method/pyproject.toml
 	  npm install --silent --no-audit --no-fund --prefix $(VENV)/node $(GLTF_VALIDATOR) \
 	    || echo "npm could not install $(GLTF_VALIDATOR): the glTF validation tests will be skipped"; \
 	else echo "npm not found: the glTF validation tests will be skipped"; fi
+	@# headless Chromium for the viewer's browser test; skipped where apt-get is not there or fails
+	command -v chromium >/dev/null || ! command -v apt-get >/dev/null || \
+	  (DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1 || (apt-get update -q >/dev/null 2>&1 && \
+	   DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1)) || echo "chromium not installed: its test will skip"
 	touch $(STAMP)
 
 demo: $(STAMP)
