@@ -10,9 +10,9 @@ GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
 
 $(STAMP): pyproject.toml examples/rigraph-noise-method/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip setuptools wheel
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -m pip install --quiet -e examples/rigraph-noise-method
+	$(BIN)/python -m pip install -qq --upgrade pip setuptools wheel
+	$(BIN)/python -m pip install -qq -e '.[test]'
+	$(BIN)/python -m pip install -qq -e examples/rigraph-noise-method
 	if command -v npm >/dev/null 2>&1; then \
 	  npm install --silent --no-audit --no-fund --prefix $(VENV)/node $(GLTF_VALIDATOR) \
 	    || echo "npm could not install $(GLTF_VALIDATOR): the glTF validation tests will be skipped"; \
