@@ -574,10 +574,12 @@ def _define_character(stage, path: str, baked) -> None:
         weights.Set(Vt.FloatArray.FromNumpy(fit.weights[index].astype(np.float32)), code)
     UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
 
-    bind_mesh = baked.mesh
-    mesh = UsdGeom.Mesh.Define(stage, f"{path}/{_prim_name(bind_mesh.name or 'mesh')}")
-    _define_surface(mesh, bind_mesh)
-    points = np.asarray(bind_mesh.points, dtype=np.float32)
+    source = baked.mesh
+    children = _Names()
+    children.used.update(("Skeleton", "Animation"))
+    mesh = UsdGeom.Mesh.Define(stage, f"{path}/{children(source.name or 'mesh')}")
+    _define_surface(mesh, source)
+    points = np.asarray(source.points, dtype=np.float32)
     mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(points))
     mesh.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(_extent(points)))
     mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(baked.normals.astype(np.float32)))
