@@ -36,6 +36,7 @@ def part_outputs(part: procedural.Part, name: str) -> dict:
         indices=part.indices,
         weights=part.weights,
         mesh_name=name,
+        parents=part.parents,
     )
     outputs = {"mesh": mesh, "skeleton": skeleton, "binding": binding}
     outputs.update({f"{curve}_curve": Curve(points, degree=3) for curve, points in part.curves.items()})
@@ -50,7 +51,7 @@ _RINGS = "Rings of vertices along the part (more: a smoother bend)."
 _SEGMENTS = "Vertices around each ring."
 
 
-@register_node("capsule_character", version=1)
+@register_node("capsule_character", version=2)
 class CapsuleCharacter(Node):
     """A capsule (a tube with round caps) on a chain of evenly spaced joints: the simplest part
     that shows linear blend skinning's creasing when a joint bends."""
@@ -74,7 +75,7 @@ class CapsuleCharacter(Node):
         return part_outputs(part, self.name)
 
 
-@register_node("arm_character", version=1)
+@register_node("arm_character", version=2)
 class ArmCharacter(Node):
     """A straight arm along +X (shoulder at the origin, then elbow and wrist) with a tapering
     upper arm and forearm and a rounded hand. Bending the elbow by +angle about Z raises the
@@ -101,7 +102,7 @@ class ArmCharacter(Node):
         return part_outputs(part, self.name)
 
 
-@register_node("head_character", version=1)
+@register_node("head_character", version=2)
 class HeadCharacter(Node):
     """A bust: shoulders, a neck rising from y = 0, and a head with a jaw and a nose (+Z) on the
     chain torso, neck_0 ... neck_{n-1}, head. Tilting the head by +angle about X nods it forward

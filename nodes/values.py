@@ -92,6 +92,9 @@ class Binding:
     - ``indices``: #V by N joint indices (into the #J joints); ``weights``: #V by N weights
       summing to 1 per vertex.
     - ``mesh_name``: the bound mesh, for messages.
+    - ``parents``: #J index of each joint's parent among these joints (its nearest ancestor that
+      is one of them; -1 for none), or None where the reader does not give them (offset curve
+      skinning needs them).
     """
 
     joint_names: tuple
@@ -100,6 +103,7 @@ class Binding:
     indices: np.ndarray
     weights: np.ndarray
     mesh_name: str = ""
+    parents: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
@@ -107,3 +111,28 @@ class Binding:
         object.__setattr__(self, "inverse_bind", readonly(self.inverse_bind, np.float64))
         object.__setattr__(self, "indices", readonly(self.indices, np.int64))
         object.__setattr__(self, "weights", readonly(self.weights, np.float64))
+        if self.parents is not None:
+            parents = readonly(self.parents, np.int64)
+            if parents.shape != (len(self.joint_names),) or np.any(parents >= len(parents)) or np.any(parents < -1):
+                raise ValueError(f"binding of {self.mesh_name!r}: parents must be #J = {len(self.joint_names)} "
+                                 f"joint indices or -1, got {parents.tolist()[:8]}")
+            object.__setattr__(self, "parents", parents)
+
+
+def joint_parents(joint_nodes, node_parents) -> np.ndarray:
+    """#J parent of each joint among a skin's joints: the nearest ancestor (through ``node_parents``,
+    #N parent node indices, -1 for roots) that is itself one of the #J ``joint_nodes``; -1 for none."""
+    joint_nodes = np.asarray(joint_nodes, dtype=np.int64)
+    node_parents = np.asarray(node_parents, dtype=np.int64)
+    joint_of = np.full(len(node_parents), -1, dtype=np.int64)
+    joint_of[joint_nodes[::-1]] = np.arange(len(joint_nodes))[::-1]  # a node listed twice: its first joint
+    parents = np.full(len(joint_nodes), -1, dtype=np.int64)
+    ancestor = node_parents[joint_nodes]
+    pending = ancestor >= 0
+    while pending.any():  # one step up the hierarchy for every joint still looking
+        found = pending & (joint_of[np.maximum(ancestor, 0)] >= 0)
+        parents[found] = joint_of[ancestor[found]]
+        pending &= ~found
+        ancestor = np.where(pending, node_parents[np.maximum(ancestor, 0)], -1)
+        pending &= ancestor >= 0
+    return parents

@@ -30,7 +30,7 @@ from rigraph.values import Mesh
 from ..algo.keyframes import (PATHS, Clip, hierarchy_levels, local_matrices, make_channel_group, make_clip,
                               sample_clip, world_matrices)
 from ..algo.transforms import matrix_to_trs, trs_to_matrix
-from ..values import Binding, Pose, Skeleton
+from ..values import Binding, Pose, Skeleton, joint_parents
 
 
 class GltfError(ValueError):
@@ -380,7 +380,8 @@ class GltfFile:
         indices = np.where(values != 0.0, indices, 0)
         values = normalize_weights(values, f"{self.path}: mesh {name!r}")
         joint_names = tuple(self.node_names[n] for n in joint_nodes)
-        return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name)
+        return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name,
+                       parents=joint_parents(joint_nodes, self.parents))
 
     # -- animations ----------------------------------------------------------------------------
 

@@ -29,7 +29,7 @@ import numpy as np
 from rigraph.formats import OutputWriter, atomic_path, register_writer, remove_stale_temporaries, write_outputs
 from rigraph.values import Mesh
 
-from ..values import Binding, Curve, Pose, Skeleton
+from ..values import Binding, Curve, Pose, Skeleton, joint_parents
 from .gltf import file_key, normalize_weights
 
 
@@ -175,7 +175,9 @@ class UsdSkelFile:
 
         bind = _columns(self._skeleton_query(entry.skel_path).GetJointWorldBindTransforms())
         inverse_bind = np.linalg.inv(bind[joint_nodes]) @ np.linalg.inv(world)
-        binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name)
+        skeleton_parents = self._skeleton_query(entry.skel_path).GetTopology().GetParentIndices()
+        binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name,
+                          parents=joint_parents(joint_nodes, np.asarray(skeleton_parents, dtype=np.int64)))
         method = "dual_quaternion" if str(query.GetSkinningMethod()) == "dualQuaternion" else "linear"
         result = (Mesh(points, faces, name=entry.name), binding, method)
         self._bindings[entry.prim_path] = result
