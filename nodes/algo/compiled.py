@@ -1,0 +1,35 @@
+"""Serial and threaded builds of one numba kernel body.
+
+A per-frame kernel is written once as a plain function whose outer loop is ``numba.prange``;
+:func:`serial_and_threaded` compiles it twice (``prange`` is a plain ``range`` in the serial
+build), under two names so each gets its own on-disk cache file. Callers pick the threaded
+build for big meshes only: under CPU contention numba's workers can stall a frame by a
+scheduler quantum, which costs more than they give: measured on this project's shared two-core
+machine, delta mush on 100k vertices took 17 ms serial and 21 to 100 ms threaded. So the
+deformers run serial unless asked.
+"""
+from __future__ import annotations
+
+import types
+
+import numba
+
+def serial_and_threaded(body, name: str, fastmath: bool = False) -> dict:
+    """``{False: serial, True: threaded}`` compiled copies of ``body``.
+
+    ``fastmath`` stays off for kernels with identity cases that must hold bit for bit:
+    contracting ``a * b - b * a`` into a fused multiply-add does not give 0.
+    """
+    kernels = {}
+    for threaded in (False, True):
+        label = f"{name}_{'threaded' if threaded else 'serial'}"
+        function = types.FunctionType(body.__code__, body.__globals__, label)
+        function.__qualname__ = label
+        kernels[threaded] = numba.njit(parallel=threaded, fastmath=fastmath, cache=True)(function)
+    return kernels
+
+
+def use_threads(count: int, threaded: bool | None = None) -> bool:
+    """Whether to run the threaded build on ``count`` items: only when ``threaded`` is true, the
+    work is big enough to share (4096 items) and numba has more than one thread."""
+    return bool(threaded) and count >= 4096 and numba.get_num_threads() > 1

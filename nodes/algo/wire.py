@@ -1,0 +1,253 @@
+"""Wire deformers (Singh and Fiume, "Wires", SIGGRAPH 1998; Maya's ``wire``), as
+``../shared/design/PEERS.md`` pins them.
+
+A wire curve ``W`` (animated) moves the mesh near a base curve ``R`` (its bind state). Spaces:
+the reference mesh, ``R`` and ``W`` are in one space (world space for the nodes); the mesh being
+deformed is in that space too.
+
+- Bind (once, on the reference mesh ``P0``): for every vertex ``u_p``, the parameter of the point
+  of ``R`` closest to ``p0`` (exact: the curve is projected onto, not sampled), and the density
+  ``F = f(|p0 - R(u_p)| / r)`` with ``f(x) = (1 - x^2)^2`` below 1 and 0 beyond (``r`` the
+  dropoff distance). Only the vertices with ``F > 0`` are kept; the rest are never touched.
+- Deform, with ``c = R(u_p)``: scale about the curve, ``p1 = p + (s - 1) F (p - c)``; rotate
+  about ``c`` by ``rotation * F * theta``, ``theta`` the angle from ``R'(u_p)`` to
+  ``W'(u_p)`` about their cross product (none when they are parallel); translate by
+  ``F (W(u_p) - R(u_p))``; blend ``p + envelope (p' - p)``.
+
+The scale step is written ``p + (s - 1) F (p - c)`` (the page's ``c + (1 + (s - 1) F)(p - c)``
+rearranged) and the wire is evaluated as ``R + (W - R)``, the difference curve's control points
+being exactly zero when ``W`` equals ``R``: so ``W = R`` with ``s = 1`` gives back every point
+bit for bit, as the page requires.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from rigraph.values import readonly
+from nodes.values import Curve
+
+from .compiled import serial_and_threaded, use_threads
+from .curve import closest_parameters, derivative, evaluate, span_coefficients
+
+
+@dataclass(frozen=True, eq=False)
+class WireBinding:
+    """A wire's bind data on its reference mesh (bind space).
+
+    - ``vertex_count``: #V of the reference mesh.
+    - ``indices``: #A vertices within the dropoff distance of the base curve (``F > 0``), ascending.
+    - ``parameters``: #A ``u_p``; ``falloff``: #A densities ``F`` in (0, 1].
+    - ``base_points``: #A by 3 ``R(u_p)``; ``base_derivatives``: #A by 3 ``R'(u_p)``.
+    - ``base``: the base curve ``R``; ``dropoff_distance``: ``r``.
+    """
+
+    vertex_count: int
+    indices: np.ndarray
+    parameters: np.ndarray
+    falloff: np.ndarray
+    base_points: np.ndarray
+    base_derivatives: np.ndarray
+    base: Curve
+    dropoff_distance: float
+
+    def __post_init__(self):
+        for name in ("indices", "parameters", "falloff", "base_points", "base_derivatives"):
+            object.__setattr__(self, name, readonly(getattr(self, name)))
+
+    @property
+    def affected_count(self) -> int:
+        return len(self.indices)
+
+    def __repr__(self):
+        return f"WireBinding({self.affected_count} of {self.vertex_count} vertices, r = {self.dropoff_distance:g})"
+
+
+def wire_density(x) -> np.ndarray:
+    """``f(x) = (1 - x^2)^2`` for ``0 <= x < 1``, exactly 0 from 1 on (#V values)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.where(x < 1.0, (1.0 - x * x) ** 2, 0.0)
+
+
+def closest_on_curve(curve: Curve, points) -> tuple[np.ndarray, np.ndarray]:
+    """Exact closest points of ``curve`` to #V ``points``: ``u`` (#V) and distances (#V).
+
+    A polyline is projected onto every one of its segments (its nearest control points can
+    miss the nearest segment); a cubic goes through :func:`nodes.algo.curve.closest_parameters`
+    (dense candidates refined by Newton's method to ~1e-12 in ``u``).
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if curve.degree != 1:
+        return closest_parameters(curve, points)
+    a, b = curve.points[:-1], curve.points[1:]
+    ab = b - a
+    length2 = np.einsum("sd,sd->s", ab, ab)
+    best_u = np.zeros(len(points))
+    best = np.full(len(points), np.inf)
+    segments = len(a)
+    for first in range(0, len(points), 4096):  # chunks of vertices, vectorized over segments
+        chunk = points[first:first + 4096]
+        along = np.einsum("vsd,sd->vs", chunk[:, None] - a[None], ab)
+        t = np.clip(np.divide(along, length2, out=np.zeros_like(along), where=length2 > 0), 0.0, 1.0)
+        foot = a[None] + t[..., None] * ab[None]
+        distance2 = np.einsum("vsd,vsd->vs", chunk[:, None] - foot, chunk[:, None] - foot)
+        nearest = np.argmin(distance2, axis=1)
+        rows = np.arange(len(chunk))
+        best[first:first + 4096] = distance2[rows, nearest]
+        best_u[first:first + 4096] = (nearest + t[rows, nearest]) / segments
+    return best_u, np.sqrt(best)
+
+
+def bind_wire(points, base: Curve, dropoff_distance: float) -> WireBinding:
+    """Bind a wire on the reference mesh's #V by 3 ``points`` around ``base`` (bind space)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not dropoff_distance > 0.0:
+        raise ValueError(f"dropoff_distance must be > 0, got {dropoff_distance}")
+    u, distance = closest_on_curve(base, points)
+    falloff = wire_density(distance / dropoff_distance)
+    affected = np.flatnonzero(falloff > 0.0)
+    u = u[affected]
+    return WireBinding(len(points), affected, u, falloff[affected], evaluate(base, u).reshape(-1, 3),
+                       derivative(base, u).reshape(-1, 3), base, float(dropoff_distance))
+
+
+def check_wire(binding: WireBinding, wire: Curve) -> None:
+    """Raise ``ValueError`` unless ``wire`` has the base curve's degree and control point count."""
+    base = binding.base
+    if wire.degree != base.degree or wire.points.shape != base.points.shape:
+        raise ValueError(f"the wire curve has {len(wire.points)} control points of degree {wire.degree} but the "
+                         f"base curve has {len(base.points)} of degree {base.degree}: give both curves the same "
+                         f"control point count and degree (the base is the wire's bind state)")
+
+
+def _difference_coefficients(binding: WireBinding, wire: Curve):
+    """Span polynomials of ``W - R`` and of its derivative (#spans by terms by 3 each)."""
+    difference = span_coefficients(Curve(wire.points - binding.base.points, wire.degree))
+    spans = difference.shape[0]
+    powers = np.arange(1, difference.shape[1])
+    slope = difference[:, 1:] * powers[None, :, None] * spans
+    return np.ascontiguousarray(difference), np.ascontiguousarray(slope)
+
+
+def _wire_body(points, indices, parameters, falloff, base_points, base_derivatives, difference, slope,
+               scale, rotation, envelope, out):
+    spans = difference.shape[0]
+    for a in numba.prange(indices.shape[0]):
+        v = indices[a]
+        f = falloff[a]
+        x = parameters[a] * spans
+        j = int(math.floor(x))
+        if j > spans - 1:
+            j = spans - 1
+        if j < 0:
+            j = 0
+        t = x - j
+        dx, dy, dz = 0.0, 0.0, 0.0  # (W - R)(u)
+        for k in range(difference.shape[1] - 1, -1, -1):
+            dx = dx * t + difference[j, k, 0]
+            dy = dy * t + difference[j, k, 1]
+            dz = dz * t + difference[j, k, 2]
+        sx, sy, sz = 0.0, 0.0, 0.0  # (W - R)'(u)
+        for k in range(slope.shape[1] - 1, -1, -1):
+            sx = sx * t + slope[j, k, 0]
+            sy = sy * t + slope[j, k, 1]
+            sz = sz * t + slope[j, k, 2]
+        px, py, pz = points[v, 0], points[v, 1], points[v, 2]
+        cx, cy, cz = base_points[a, 0], base_points[a, 1], base_points[a, 2]
+        # 1. scale about the curve
+        k1 = (scale - 1.0) * f
+        x1 = px + k1 * (px - cx)
+        y1 = py + k1 * (py - cy)
+        z1 = pz + k1 * (pz - cz)
+        # 2. rotation from R'(u) to W'(u) = R'(u) + (W - R)'(u), about c
+        rx, ry, rz = base_derivatives[a, 0], base_derivatives[a, 1], base_derivatives[a, 2]
+        wx, wy, wz = rx + sx, ry + sy, rz + sz
+        ax = ry * wz - rz * wy
+        ay = rz * wx - rx * wz
+        az = rx * wy - ry * wx
+        sine = math.sqrt(ax * ax + ay * ay + az * az)
+        amount = rotation * f
+        # W' = R' exactly (the difference's slope is 0: an unchanged wire) turns nothing
+        if (sx != 0.0 or sy != 0.0 or sz != 0.0) and sine > 0.0 and amount != 0.0:
+            angle = amount * math.atan2(sine, rx * wx + ry * wy + rz * wz)
+            ax, ay, az = ax / sine, ay / sine, az / sine
+            qx, qy, qz = x1 - cx, y1 - cy, z1 - cz
+            cosine, sin_angle = math.cos(angle), math.sin(angle)
+            along = (ax * qx + ay * qy + az * qz) * (1.0 - cosine)
+            x1 = cx + qx * cosine + (ay * qz - az * qy) * sin_angle + ax * along
+            y1 = cy + qy * cosine + (az * qx - ax * qz) * sin_angle + ay * along
+            z1 = cz + qz * cosine + (ax * qy - ay * qx) * sin_angle + az * along
+        # 3. translation with the wire
+        x1 += f * dx
+        y1 += f * dy
+        z1 += f * dz
+        if envelope == 1.0:
+            out[v, 0], out[v, 1], out[v, 2] = x1, y1, z1
+        else:
+            out[v, 0] = px + envelope * (x1 - px)
+            out[v, 1] = py + envelope * (y1 - py)
+            out[v, 2] = pz + envelope * (z1 - pz)
+
+
+_wire_kernels = serial_and_threaded(_wire_body, "_wire", fastmath=True)
+
+
+def deform_wire(binding: WireBinding, points, wire: Curve, scale: float = 1.0, rotation: float = 1.0,
+                envelope: float = 1.0, threaded: bool | None = None) -> np.ndarray:
+    """The wire's per-frame deformation of #V by 3 ``points`` (the deformer's input mesh, in the
+    bind space of ``binding``) by the wire curve ``wire`` this frame: #V by 3 new points.
+
+    Vertices beyond the dropoff distance are copied bit for bit. ``threaded``: use numba's
+    threads (see :func:`nodes.algo.compiled.use_threads`).
+    """
+    points = _checked_points(binding, points)
+    check_wire(binding, wire)
+    out = points.copy()
+    if binding.affected_count == 0:
+        return out
+    difference, slope = _difference_coefficients(binding, wire)
+    kernel = _wire_kernels[use_threads(binding.affected_count, threaded)]
+    kernel(points, binding.indices, binding.parameters, binding.falloff, binding.base_points,
+           binding.base_derivatives, difference, slope, float(scale), float(rotation), float(envelope), out)
+    return out
+
+
+def deform_wire_reference(binding: WireBinding, points, wire: Curve, scale: float = 1.0, rotation: float = 1.0,
+                          envelope: float = 1.0) -> np.ndarray:
+    """Plain numpy version of :func:`deform_wire` (same contract), for the tests."""
+    points = _checked_points(binding, points)
+    check_wire(binding, wire)
+    out = points.copy()
+    index, f = binding.indices, binding.falloff[:, None]
+    if len(index) == 0:
+        return out
+    difference = Curve(wire.points - binding.base.points, wire.degree)
+    d = evaluate(difference, binding.parameters).reshape(-1, 3)
+    base_slope = binding.base_derivatives
+    wire_slope = base_slope + derivative(difference, binding.parameters).reshape(-1, 3)
+    p = points[index]
+    c = binding.base_points
+    p1 = p + (scale - 1.0) * f * (p - c)
+    axis = np.cross(base_slope, wire_slope)
+    sine = np.linalg.norm(axis, axis=1)
+    angle = rotation * f[:, 0] * np.arctan2(sine, np.einsum("ad,ad->a", base_slope, wire_slope))
+    turn = (sine > 0.0) & (angle != 0.0)
+    axis = axis[turn] / sine[turn, None]
+    q = p1[turn] - c[turn]
+    cosine, sin_angle = np.cos(angle[turn])[:, None], np.sin(angle[turn])[:, None]
+    rotated = q * cosine + np.cross(axis, q) * sin_angle + axis * np.einsum("ad,ad->a", axis, q)[:, None] * (1 - cosine)
+    p1[turn] = c[turn] + rotated
+    moved = p1 + f * d
+    out[index] = moved if envelope == 1.0 else p + envelope * (moved - p)
+    return out
+
+
+def _checked_points(binding, points) -> np.ndarray:
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.shape != (binding.vertex_count, 3):
+        raise ValueError(f"the mesh has {points.shape[0] if points.ndim == 2 else '?'} points but the deformer was "
+                         f"bound to a reference mesh of {binding.vertex_count}: bind it on the same mesh")
+    return points
