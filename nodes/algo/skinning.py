@@ -290,3 +290,130 @@ def _as_arrays(points, matrices, indices, weights):
     weights = np.ascontiguousarray(weights, dtype=np.float32 if weights.dtype == np.float32 else np.float64)
     _check_shapes(points, matrices, indices, weights)
     return points, matrices, indices, weights
+
+
+# ---------------------------------------------------------------------------------------------
+# Offset curve skinning
+# ---------------------------------------------------------------------------------------------
+
+def _offset_curve_body(points, vertices, chains, split, parameters, curve_points, positions, rotations, out):
+    for e in numba.prange(vertices.shape[0]):
+        v = vertices[e]
+        a, b, c = chains[v, 0], chains[v, 1], chains[v, 2]
+        u = parameters[v]
+        bx, by, bz, bw = rotations[b, 0], rotations[b, 1], rotations[b, 2], rotations[b, 3]
+        ax, ay, az, aw = rotations[a, 0], rotations[a, 1], rotations[a, 2], rotations[a, 3]
+        if ax * bx + ay * by + az * bz + aw * bw < 0.0:
+            ax, ay, az, aw = -ax, -ay, -az, -aw
+        if c < 0:  # a segment from a to b
+            wa, wb = 1.0 - u, u
+            x = wa * positions[a, 0] + wb * positions[b, 0]
+            y = wa * positions[a, 1] + wb * positions[b, 1]
+            z = wa * positions[a, 2] + wb * positions[b, 2]
+            qx, qy, qz, qw = wa * ax + wb * bx, wa * ay + wb * by, wa * az + wb * bz, wa * aw + wb * bw
+        else:  # the quadratic through a, b (at t) and c
+            t = split[v]
+            wa, wb, wc = (1.0 - u) * (1.0 - u), 2.0 * u * (1.0 - u), u * u
+            ka, kc, km = (1.0 - t) * (1.0 - t), t * t, 1.0 / (2.0 * t * (1.0 - t))
+            mx = (positions[b, 0] - ka * positions[a, 0] - kc * positions[c, 0]) * km
+            my = (positions[b, 1] - ka * positions[a, 1] - kc * positions[c, 1]) * km
+            mz = (positions[b, 2] - ka * positions[a, 2] - kc * positions[c, 2]) * km
+            x = wa * positions[a, 0] + wb * mx + wc * positions[c, 0]
+            y = wa * positions[a, 1] + wb * my + wc * positions[c, 1]
+            z = wa * positions[a, 2] + wb * mz + wc * positions[c, 2]
+            cx, cy, cz, cw = rotations[c, 0], rotations[c, 1], rotations[c, 2], rotations[c, 3]
+            if cx * bx + cy * by + cz * bz + cw * bw < 0.0:
+                cx, cy, cz, cw = -cx, -cy, -cz, -cw
+            qx = wa * ax + wb * bx + wc * cx
+            qy = wa * ay + wb * by + wc * cy
+            qz = wa * az + wb * bz + wc * cz
+            qw = wa * aw + wb * bw + wc * cw
+        inverse = 1.0 / np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        qx, qy, qz, qw = qx * inverse, qy * inverse, qz * inverse, qw * inverse
+        vx = points[v, 0] - curve_points[v, 0]
+        vy = points[v, 1] - curve_points[v, 1]
+        vz = points[v, 2] - curve_points[v, 2]
+        # rotate (vx, vy, vz) by q: v + w s + u x s with s = 2 u x v
+        sx = 2.0 * (qy * vz - qz * vy)
+        sy = 2.0 * (qz * vx - qx * vz)
+        sz = 2.0 * (qx * vy - qy * vx)
+        out[v, 0] = x + vx + qw * sx + (qy * sz - qz * sy)
+        out[v, 1] = y + vy + qw * sy + (qz * sx - qx * sz)
+        out[v, 2] = z + vz + qw * sz + (qx * sy - qy * sx)
+
+
+_ocs_kernels = {False: _compiled(_offset_curve_body, "_ocs_serial", False),
+                True: _compiled(_offset_curve_body, "_ocs_parallel", True)}
+
+
+def offset_curve_joints(skinning_matrices, bind_positions) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame joint data of offset curve skinning: #J by 3 posed joint positions (each joint's
+    skinning matrix applied to its bind position, in world space) and #J by 4 unit quaternions
+    of the rotation parts ``R`` of the matrices (``A = R S``, as for DQS)."""
+    matrices = np.asarray(skinning_matrices, dtype=np.float64)
+    positions = np.einsum("jik,jk->ji", matrices[:, :3, :3], bind_positions) + matrices[:, :3, 3]
+    rotation, _ = polar_decompose(matrices[:, :3, :3])
+    return np.ascontiguousarray(positions), np.ascontiguousarray(matrix_to_quat(rotation))
+
+
+def skin_points_offset_curve(points, skinning_matrices, binding, parallel=False) -> np.ndarray:
+    """Offset curve skinning (``../shared/design/PEERS.md``): ``p' = C(u) + Q(u) (p - C0(u))``.
+
+    - ``points``: #V by 3 input points in bind space (the reference mesh, or a correction of it).
+    - ``skinning_matrices``: #J by 4 by 4 (as for LBS).
+    - ``binding``: an :class:`~nodes.algo.offset_curve.OffsetCurveBinding` (the bind data).
+
+    ``C`` is each vertex's influence curve through the posed joints and ``Q`` the normalized blend
+    of the chain joints' rotations (quaternions in the hemisphere of the bending joint's) by the
+    curve's Bernstein basis at ``u``; vertices without a chain are skinned by DQS. Returns #V by 3
+    points in world space.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
+    _check_shapes(points, matrices, np.asarray(binding.indices), np.asarray(binding.weights))
+    if binding.chains.size and binding.chains.max() >= len(matrices):
+        raise SkinningError(f"the offset curve chains use joint {int(binding.chains.max())} but there are "
+                            f"{len(matrices)} skinning matrices: connect the pose of the binding's skeleton")
+    out = np.empty_like(points)
+    unchained = binding.unchained
+    if len(unchained):
+        out[unchained] = skin_points_dqs(points[unchained], matrices, *binding.unchained_influences,
+                                         parallel=parallel)
+    if len(binding.chained):
+        positions, rotations = offset_curve_joints(matrices, binding.bind_positions)
+        kernel = _ocs_kernels[_threaded(parallel, len(binding.chained))]
+        kernel(points, binding.chained, binding.chains, binding.split, binding.parameters, binding.curve_points,
+               positions, rotations, out)
+    return out
+
+
+def skin_points_offset_curve_reference(points, skinning_matrices, binding) -> np.ndarray:
+    """Plain numpy offset curve skinning (same contract as :func:`skin_points_offset_curve`)."""
+    points = np.asarray(points, dtype=np.float64)
+    matrices = np.asarray(skinning_matrices, dtype=np.float64)
+    out = np.empty_like(points)
+    unchained, chained = binding.unchained, binding.chained
+    if len(unchained):
+        out[unchained] = skin_points_dqs_reference(points[unchained], matrices, binding.indices[unchained],
+                                                   binding.weights[unchained])
+    positions, rotations = offset_curve_joints(matrices, binding.bind_positions)
+    a, b, c = binding.chains[chained].T
+    u = binding.parameters[chained][:, None]
+    segment = c < 0
+    c = np.where(segment, b, c)
+    t = np.where(segment, 0.5, binding.split[chained])[:, None]
+    pa, pb, pc = positions[a], positions[b], positions[c]
+    middle = (pb - (1 - t) ** 2 * pa - t ** 2 * pc) / (2 * t * (1 - t))
+    quadratic = np.where(segment[:, None], 0.0, 1.0)
+    basis = np.concatenate([(1 - u) ** 2, 2 * u * (1 - u), u ** 2], axis=1) * quadratic
+    basis += np.concatenate([1 - u, u, 0 * u], axis=1) * (1 - quadratic)
+    curve = basis[:, :1] * pa + basis[:, 1:2] * np.where(segment[:, None], pb, middle) + basis[:, 2:] * pc
+    qb = rotations[b]
+    flip = lambda q: np.where(np.sum(q * qb, axis=1, keepdims=True) < 0, -q, q)  # noqa: E731
+    q = basis[:, :1] * flip(rotations[a]) + basis[:, 1:2] * qb + basis[:, 2:] * flip(rotations[c])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    offsets = points[chained] - binding.curve_points[chained]
+    u_part, w_part = q[:, :3], q[:, 3:]
+    s = 2.0 * np.cross(u_part, offsets)
+    out[chained] = curve + offsets + w_part * s + np.cross(u_part, s)
+    return out
