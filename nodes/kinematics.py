@@ -20,7 +20,9 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh
 
 from .algo.keyframes import interpolate_keys, world_matrices
-from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
+from .algo.offset_curve import OffsetCurveBinding
+from .algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_lbs,
+                            skin_points_offset_curve, skinning_matrices)
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io import usd as _usd  # noqa: F401  (registers the USD writer)
 from .io.gltf import load_gltf
@@ -28,10 +30,10 @@ from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh
 from .values import Binding, Pose, Skeleton
 
-Method = Literal["linear", "dual_quaternion"]
+Method = Literal["linear", "dual_quaternion", "offset_curve"]
 
 
-@register_node("gltf_mesh", version=1)
+@register_node("gltf_mesh", version=2)
 class GltfMesh(Node):
     """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
 
@@ -65,7 +67,7 @@ class GltfAnimation(Node):
         return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
 
 
-@register_node("usd_mesh", version=1)
+@register_node("usd_mesh", version=2)
 class UsdMesh(Node):
     """A skinned mesh of a UsdSkel character at its bind pose, with its binding."""
 
@@ -240,20 +242,23 @@ def _compact(binding: Binding) -> tuple:
 PARALLEL_VERTICES = 20_000
 
 
-@register_node("skin", version=1)
+@register_node("skin", version=2)
 class Skin(Deformer):
-    """Skin a mesh by its binding to a pose: linear blend or dual quaternion skinning.
+    """Skin a mesh by its binding to a pose: linear blend, dual quaternion or offset curve skinning.
 
     Dual quaternions follow UsdSkel: each joint's skinning matrix is split ``A = R S`` (right
     polar decomposition); the stretches ``S`` (scale, shear) blend linearly and apply first, the
     rigid parts blend as dual quaternions flipped to the hemisphere of the vertex's
-    largest-weight joint.
+    largest-weight joint. Offset curve skinning (``../shared/design/PEERS.md``) moves each vertex
+    with a curve through its bending joint, its parent and its child, carrying its bind offset by
+    the blended joint rotations; it needs the binding from an ``offset_curve_bind`` node.
     """
 
     binding = In(Binding, doc="How the mesh is bound (gltf_mesh.binding, usd_mesh.binding).")
     pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
     method = In(Method, default="linear",
-                doc="linear (LBS) or dual_quaternion (DQS: no candy-wrapper collapse under twist).")
+                doc="linear (LBS), dual_quaternion (DQS: no candy-wrapper collapse under twist) or offset_curve "
+                    "(offsets carried along joint-chain curves; binding from offset_curve_bind).")
     parallel = In(bool, default=True,
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
@@ -265,11 +270,19 @@ class Skin(Deformer):
                 f"{self.name}: the binding of {binding.mesh_name!r} has weights for {len(binding.weights)} "
                 f"vertices but mesh {mesh.name!r} has {mesh.vertex_count}: connect the binding of the same mesh"
             )
+        if i.method == "offset_curve" and not isinstance(binding, OffsetCurveBinding):
+            raise ValueError(
+                f"{self.name}.binding: method offset_curve needs the binding's offset curve bind data: connect "
+                f"binding from an offset_curve_bind node (inputs: {{binding: <character>.binding, reference: "
+                f"<character>.mesh}}), which computes it once")
         try:
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
-            skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
-            points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
+            if i.method == "offset_curve":
+                points = skin_points_offset_curve(mesh.points, matrices, binding, parallel=parallel)
+            else:
+                skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
+                points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(points)}
