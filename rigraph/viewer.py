@@ -39,9 +39,10 @@ def panels_at(rig, frame: float, stack: str | None = None, weights: bool = False
     composites = [entry for entry in info["entries"] if entry in rig.composites]
     graph = rig.graph
     plugs = [info["source"], info["kinematic"], info["out"]]
-    curve_plugs = {kind: [rig.views(entry)[kind] for entry in composites]
+    views = [rig.views(entry) for entry in composites]  # an entry shows only the views it has
+    curve_plugs = {kind: [view[kind] for view in views if kind in view]
                    for kind in ("reference_curve", "kinematic_curve", "resculpted_curve")}
-    weight_plugs = [rig.views(entry)["weights"] for entry in composites] if weights else []
+    weight_plugs = [view["weights"] for view in views if "weights" in view] if weights else []
     everything = plugs + [p for kind in curve_plugs.values() for p in kind] + weight_plugs
     values = dict(zip(everything, graph.pull_many(everything, float(frame))))
     reference, kinematic, result = (values[p] for p in plugs)
