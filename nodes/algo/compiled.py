@@ -25,7 +25,9 @@ def serial_and_threaded(body, name: str, fastmath: bool = False) -> dict:
         label = f"{name}_{'threaded' if threaded else 'serial'}"
         function = types.FunctionType(body.__code__, body.__globals__, label)
         function.__qualname__ = label
-        kernels[threaded] = numba.njit(parallel=threaded, fastmath=fastmath, cache=True)(function)
+        # numpy's error model: a division by zero gives inf instead of a check that keeps loops scalar
+        kernels[threaded] = numba.njit(parallel=threaded, fastmath=fastmath, error_model="numpy",
+                                       cache=True)(function)
     return kernels
 
 

@@ -124,12 +124,75 @@ def check_wire(binding: WireBinding, wire: Curve) -> None:
 
 
 def _difference_coefficients(binding: WireBinding, wire: Curve):
-    """Span polynomials of ``W - R`` and of its derivative (#spans by terms by 3 each)."""
+    """Span polynomials of ``W - R`` (#spans by 4 by 3) and of its derivative (#spans by 3 by
+    3), padded with zero terms to those of a cubic (which leaves their values exactly as they are)."""
     difference = span_coefficients(Curve(wire.points - binding.base.points, wire.degree))
-    spans = difference.shape[0]
-    powers = np.arange(1, difference.shape[1])
-    slope = difference[:, 1:] * powers[None, :, None] * spans
-    return np.ascontiguousarray(difference), np.ascontiguousarray(slope)
+    spans, terms = difference.shape[:2]
+    padded = np.zeros((spans, 4, 3))
+    padded[:, :terms] = difference
+    powers = np.arange(1, 4)
+    return padded, np.ascontiguousarray(padded[:, 1:] * powers[None, :, None] * spans)
+
+
+@numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
+def _atan_unit(t):
+    """atan(t) for t in [0, 1]: two half-angle reductions (to t <= tan(pi/16)), then the odd
+    Taylor series to t^23 (truncation below 1e-18); branch-free, so loops calling it vectorize."""
+    u = t / (1.0 + math.sqrt(1.0 + t * t))
+    w = u / (1.0 + math.sqrt(1.0 + u * u))
+    z = w * w
+    s = -1.0 / 23.0
+    s = 1.0 / 21.0 + z * s
+    s = -1.0 / 19.0 + z * s
+    s = 1.0 / 17.0 + z * s
+    s = -1.0 / 15.0 + z * s
+    s = 1.0 / 13.0 + z * s
+    s = -1.0 / 11.0 + z * s
+    s = 1.0 / 9.0 + z * s
+    s = -1.0 / 7.0 + z * s
+    s = 1.0 / 5.0 + z * s
+    s = -1.0 / 3.0 + z * s
+    s = 1.0 + z * s
+    return 4.0 * w * s
+
+
+@numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
+def _angle(sine, cosine):
+    """atan2(sine, cosine) for sine >= 0, in [0, pi]."""
+    r = math.sqrt(sine * sine + cosine * cosine)
+    half = 2.0 * _atan_unit(sine / max(r + abs(cosine), 1e-300))
+    return half if cosine >= 0.0 else math.pi - half
+
+
+@numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
+def _sin_cos(angle):
+    """sin and cos of an angle in [0, pi], by Taylor series about pi/2 (to degree 21: truncation
+    below 2e-17)."""
+    p = angle - 0.5 * math.pi
+    z = p * p
+    s = 1.0 / 51090942171709440000.0  # the odd terms of sin p, from 1/21! down
+    s = -1.0 / 121645100408832000.0 + z * s
+    s = 1.0 / 355687428096000.0 + z * s
+    s = -1.0 / 1307674368000.0 + z * s
+    s = 1.0 / 6227020800.0 + z * s
+    s = -1.0 / 39916800.0 + z * s
+    s = 1.0 / 362880.0 + z * s
+    s = -1.0 / 5040.0 + z * s
+    s = 1.0 / 120.0 + z * s
+    s = -1.0 / 6.0 + z * s
+    s = 1.0 + z * s
+    c = 1.0 / 2432902008176640000.0  # the even terms of cos p, from 1/20! down
+    c = -1.0 / 6402373705728000.0 + z * c
+    c = 1.0 / 20922789888000.0 + z * c
+    c = -1.0 / 87178291200.0 + z * c
+    c = 1.0 / 479001600.0 + z * c
+    c = -1.0 / 3628800.0 + z * c
+    c = 1.0 / 40320.0 + z * c
+    c = -1.0 / 720.0 + z * c
+    c = 1.0 / 24.0 + z * c
+    c = -0.5 + z * c
+    c = 1.0 + z * c
+    return c, -p * s  # sin(angle) = cos(p), cos(angle) = -sin(p)
 
 
 def _wire_body(points, indices, parameters, falloff, base_points, base_derivatives, difference, slope,
@@ -139,22 +202,16 @@ def _wire_body(points, indices, parameters, falloff, base_points, base_derivativ
         v = indices[a]
         f = falloff[a]
         x = parameters[a] * spans
-        j = int(math.floor(x))
-        if j > spans - 1:
-            j = spans - 1
-        if j < 0:
-            j = 0
+        j = min(max(int(math.floor(x)), 0), spans - 1)
         t = x - j
-        dx, dy, dz = 0.0, 0.0, 0.0  # (W - R)(u)
-        for k in range(difference.shape[1] - 1, -1, -1):
-            dx = dx * t + difference[j, k, 0]
-            dy = dy * t + difference[j, k, 1]
-            dz = dz * t + difference[j, k, 2]
-        sx, sy, sz = 0.0, 0.0, 0.0  # (W - R)'(u)
-        for k in range(slope.shape[1] - 1, -1, -1):
-            sx = sx * t + slope[j, k, 0]
-            sy = sy * t + slope[j, k, 1]
-            sz = sz * t + slope[j, k, 2]
+        # (W - R)(u) and its slope: span polynomials padded to cubics, unrolled so the loop over
+        # vertices is the innermost one (and vectorizes)
+        dx = ((difference[j, 3, 0] * t + difference[j, 2, 0]) * t + difference[j, 1, 0]) * t + difference[j, 0, 0]
+        dy = ((difference[j, 3, 1] * t + difference[j, 2, 1]) * t + difference[j, 1, 1]) * t + difference[j, 0, 1]
+        dz = ((difference[j, 3, 2] * t + difference[j, 2, 2]) * t + difference[j, 1, 2]) * t + difference[j, 0, 2]
+        sx = (slope[j, 2, 0] * t + slope[j, 1, 0]) * t + slope[j, 0, 0]
+        sy = (slope[j, 2, 1] * t + slope[j, 1, 1]) * t + slope[j, 0, 1]
+        sz = (slope[j, 2, 2] * t + slope[j, 1, 2]) * t + slope[j, 0, 2]
         px, py, pz = points[v, 0], points[v, 1], points[v, 2]
         cx, cy, cz = base_points[a, 0], base_points[a, 1], base_points[a, 2]
         # 1. scale about the curve
@@ -170,12 +227,11 @@ def _wire_body(points, indices, parameters, falloff, base_points, base_derivativ
         az = rx * wy - ry * wx
         sine = math.sqrt(ax * ax + ay * ay + az * az)
         amount = rotation * f
-        # W' = R' exactly (the difference's slope is 0: an unchanged wire) turns nothing
+        # an unchanged slope (W' = R' exactly), parallel slopes or no rotation turn nothing
         if (sx != 0.0 or sy != 0.0 or sz != 0.0) and sine > 0.0 and amount != 0.0:
-            angle = amount * math.atan2(sine, rx * wx + ry * wy + rz * wz)
+            sin_angle, cosine = _sin_cos(amount * _angle(sine, rx * wx + ry * wy + rz * wz))
             ax, ay, az = ax / sine, ay / sine, az / sine
             qx, qy, qz = x1 - cx, y1 - cy, z1 - cz
-            cosine, sin_angle = math.cos(angle), math.sin(angle)
             along = (ax * qx + ay * qy + az * qz) * (1.0 - cosine)
             x1 = cx + qx * cosine + (ay * qz - az * qy) * sin_angle + ax * along
             y1 = cy + qy * cosine + (az * qx - ax * qz) * sin_angle + ay * along
@@ -184,12 +240,9 @@ def _wire_body(points, indices, parameters, falloff, base_points, base_derivativ
         x1 += f * dx
         y1 += f * dy
         z1 += f * dz
-        if envelope == 1.0:
-            out[v, 0], out[v, 1], out[v, 2] = x1, y1, z1
-        else:
-            out[v, 0] = px + envelope * (x1 - px)
-            out[v, 1] = py + envelope * (y1 - py)
-            out[v, 2] = pz + envelope * (z1 - pz)
+        out[v, 0] = px + envelope * (x1 - px)
+        out[v, 1] = py + envelope * (y1 - py)
+        out[v, 2] = pz + envelope * (z1 - pz)
 
 
 _wire_kernels = serial_and_threaded(_wire_body, "_wire", fastmath=True)
