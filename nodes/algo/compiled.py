@@ -1,4 +1,5 @@
-"""Serial and threaded builds of one numba kernel body.
+"""What the peers' per-frame kernels share: serial and threaded builds of one numba kernel body,
+and the check of the points a bound deformer is given.
 
 A per-frame kernel is written once as a plain function whose outer loop is ``numba.prange``;
 :func:`serial_and_threaded` compiles it twice (``prange`` is a plain ``range`` in the serial
@@ -13,6 +14,7 @@ from __future__ import annotations
 import types
 
 import numba
+import numpy as np
 
 def serial_and_threaded(body, name: str, fastmath: bool = False) -> dict:
     """``{False: serial, True: threaded}`` compiled copies of ``body``.
@@ -35,3 +37,13 @@ def use_threads(count: int, threaded: bool | None = None) -> bool:
     """Whether to run the threaded build on ``count`` items: only when ``threaded`` is true, the
     work is big enough to share (4096 items) and numba has more than one thread."""
     return bool(threaded) and count >= 4096 and numba.get_num_threads() > 1
+
+
+def bound_points(points, vertex_count: int, deformer: str) -> np.ndarray:
+    """``points`` as a contiguous #V by 3 float array, or a ``ValueError`` when the mesh does not
+    have the #V vertices of the reference ``deformer`` was bound on."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.shape != (vertex_count, 3):
+        raise ValueError(f"the mesh has {points.shape[0] if points.ndim == 2 else '?'} points but {deformer} was "
+                         f"bound to a reference mesh of {vertex_count}: bind it on the same mesh")
+    return points

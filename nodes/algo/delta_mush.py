@@ -31,7 +31,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .compiled import serial_and_threaded, use_threads
+from .compiled import bound_points, serial_and_threaded, use_threads
 from .topology import SurfaceTopology, weld_surface
 
 
@@ -219,7 +219,7 @@ def _proper_face_numbers(topology: SurfaceTopology) -> np.ndarray:
 def deform_delta_mush(binding: DeltaMushBinding, points, threaded: bool | None = None) -> np.ndarray:
     """Delta mush of the #V by 3 input ``points`` (the deformed mesh, same vertices as the
     reference): #V by 3 new points, identical on every copy of a welded point."""
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "delta mush")
     parallel = use_threads(binding.topology.welded_count, threaded)
     welded = np.ascontiguousarray(points[binding.topology.representatives])
     smoothed = smooth_points(welded, binding.smooth_indptr, binding.smooth_indices, binding.iterations,
@@ -232,7 +232,7 @@ def deform_delta_mush(binding: DeltaMushBinding, points, threaded: bool | None =
 
 def deform_delta_mush_reference(binding: DeltaMushBinding, points) -> np.ndarray:
     """Plain numpy version of :func:`deform_delta_mush` (same contract), for the tests."""
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "delta mush")
     topology = binding.topology
     x = points[topology.representatives].copy()
     counts = np.diff(binding.smooth_indptr)
@@ -266,11 +266,3 @@ def frames_reference(binding: DeltaMushBinding, x) -> np.ndarray:
                 frames[i] = np.stack([t, np.cross(n, t), n], axis=1)
                 break
     return frames
-
-
-def _checked_points(binding, points) -> np.ndarray:
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    if points.shape != (binding.vertex_count, 3):
-        raise ValueError(f"the mesh has {points.shape[0] if points.ndim == 2 else '?'} points but delta mush was "
-                         f"bound to a reference mesh of {binding.vertex_count}: bind it on the same mesh")
-    return points

@@ -24,7 +24,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .compiled import serial_and_threaded, use_threads
+from .compiled import bound_points, serial_and_threaded, use_threads
 
 #: A lattice whose edge vectors span less than this fraction of the volume of the box with the
 #: same edge lengths is flat: its local coordinates are not defined.
@@ -204,7 +204,7 @@ def deform_lattice(binding: LatticeBinding, points, offsets, envelope: float = 1
     """The lattice's per-frame deformation of #V by 3 ``points`` (in the lattice's space) by the
     control-point ``offsets`` ((l+1)(m+1)(n+1) by 3): #V by 3 new points. Outside points, and
     every point when all offsets are zero, are copied bit for bit."""
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "the lattice")
     offsets = check_offsets(binding, offsets)
     out = points.copy()
     if len(binding.indices) == 0 or not np.any(offsets):
@@ -220,7 +220,7 @@ def deform_lattice(binding: LatticeBinding, points, offsets, envelope: float = 1
 
 def deform_lattice_reference(binding: LatticeBinding, points, offsets, envelope: float = 1.0) -> np.ndarray:
     """Plain numpy version of :func:`deform_lattice` (same contract), for the tests."""
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "the lattice")
     offsets = check_offsets(binding, offsets)
     out = points.copy()
     l, m, n = binding.divisions
@@ -231,11 +231,3 @@ def deform_lattice_reference(binding: LatticeBinding, points, offsets, envelope:
     moved = np.einsum("ai,aj,ak,kjid->ad", bs, bt, bu, grid)
     out[binding.indices] = points[binding.indices] + envelope * moved
     return out
-
-
-def _checked_points(binding, points) -> np.ndarray:
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    if points.shape != (binding.vertex_count, 3):
-        raise ValueError(f"the mesh has {points.shape[0] if points.ndim == 2 else '?'} points but the lattice was "
-                         f"bound to a reference mesh of {binding.vertex_count}: bind it on the same mesh")
-    return points

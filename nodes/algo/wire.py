@@ -30,7 +30,7 @@ import numpy as np
 from rigraph.values import readonly
 from nodes.values import Curve
 
-from .compiled import serial_and_threaded, use_threads
+from .compiled import bound_points, serial_and_threaded, use_threads
 from .curve import closest_parameters, derivative, evaluate, span_coefficients
 
 
@@ -256,7 +256,7 @@ def deform_wire(binding: WireBinding, points, wire: Curve, scale: float = 1.0, r
     Vertices beyond the dropoff distance are copied bit for bit. ``threaded``: use numba's
     threads (see :func:`nodes.algo.compiled.use_threads`).
     """
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "the wire")
     check_wire(binding, wire)
     out = points.copy()
     if binding.affected_count == 0:
@@ -271,7 +271,7 @@ def deform_wire(binding: WireBinding, points, wire: Curve, scale: float = 1.0, r
 def deform_wire_reference(binding: WireBinding, points, wire: Curve, scale: float = 1.0, rotation: float = 1.0,
                           envelope: float = 1.0) -> np.ndarray:
     """Plain numpy version of :func:`deform_wire` (same contract), for the tests."""
-    points = _checked_points(binding, points)
+    points = bound_points(points, binding.vertex_count, "the wire")
     check_wire(binding, wire)
     out = points.copy()
     index, f = binding.indices, binding.falloff[:, None]
@@ -296,11 +296,3 @@ def deform_wire_reference(binding: WireBinding, points, wire: Curve, scale: floa
     moved = p1 + f * d
     out[index] = moved if envelope == 1.0 else p + envelope * (moved - p)
     return out
-
-
-def _checked_points(binding, points) -> np.ndarray:
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    if points.shape != (binding.vertex_count, 3):
-        raise ValueError(f"the mesh has {points.shape[0] if points.ndim == 2 else '?'} points but the deformer was "
-                         f"bound to a reference mesh of {binding.vertex_count}: bind it on the same mesh")
-    return points
