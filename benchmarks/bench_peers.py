@@ -46,6 +46,9 @@ FRAMES = np.linspace(2.05, 34.95, 30)
 def refined_rig():
     text = (ROOT / "rigs" / "compare.yaml").read_text()
     text = text.replace("arm: {type: arm_character}", "arm: {type: arm_character, params: {rings: 780, segments: 128}}")
+    text = text.replace("params: {method: linear}}", "params: {method: linear, parallel: false}}")
+    text = text.replace("params: {method: dual_quaternion}}", "params: {method: dual_quaternion, parallel: false}}")
+    text = text.replace("params: {method: offset_curve}}", "params: {method: offset_curve, parallel: false}}")
     return rigraph.loads(text, base=ROOT / "rigs")
 
 

@@ -37,6 +37,12 @@ def split_sheet():
     return np.vstack([points, points[left]]), faces
 
 
+def sheet_with_a_loose_point():
+    """The sheet and a vertex no face uses (no neighbours, no area: the world axes stand in)."""
+    points, faces = sheet()
+    return np.vstack([points, [[0.5, 0.5, 0.3]]]), faces
+
+
 def gltf_mesh(name):
     from nodes.io.gltf import load_gltf
 
@@ -50,6 +56,7 @@ MESHES = {
     "capsule": lambda: (lambda p: (p.points, p.faces))(procedural.capsule(rings=30, segments=20)),
     "sheet": sheet,
     "split sheet": split_sheet,
+    "loose point": sheet_with_a_loose_point,
 }
 REAL = ["Fox", "CesiumMan"]
 

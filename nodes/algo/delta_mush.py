@@ -24,6 +24,7 @@ deformed input share one space (world space for the nodes).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numba
@@ -113,48 +114,89 @@ def _face_cross_body(x, faces, out):
         out[f, 2] = ux * vy - uy * vx
 
 
+@numba.njit(error_model="numpy", inline="always", cache=True)
+def _first_frame(i, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices):
+    """t and n of welded point ``i`` from its first neighbour, and whether that frame is usable
+    (the point has area around it and the neighbour is not along the normal); straight-line code,
+    which keeps the loop over points fast."""
+    nx, ny, nz = 0.0, 0.0, 0.0
+    for e in range(face_indptr[i], face_indptr[i + 1]):
+        f = face_indices[e]
+        nx += crosses[f, 0]
+        ny += crosses[f, 1]
+        nz += crosses[f, 2]
+    length = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / length, ny / length, nz / length
+    j = ring_indices[min(ring_indptr[i], ring_indices.shape[0] - 1)]
+    dx, dy, dz = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1], x[j, 2] - x[i, 2]
+    along = dx * nx + dy * ny + dz * nz
+    px, py, pz = dx - along * nx, dy - along * ny, dz - along * nz
+    size = math.sqrt(px * px + py * py + pz * pz)
+    usable = length > 0.0 and ring_indptr[i + 1] > ring_indptr[i] and size > 1e-12 * math.sqrt(dx * dx + dy * dy + dz * dz)
+    return px / size, py / size, pz / size, nx, ny, nz, usable
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _frame_at(i, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices):
+    """The frame of welded point ``i`` in full (see the module docstring): t and n, the next
+    neighbours tried where the first one lies along the normal, the world axes where none does."""
+    tx, ty, tz, nx, ny, nz, usable = _first_frame(i, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices)
+    if usable:
+        return tx, ty, tz, nx, ny, nz
+    if nx == nx and ring_indptr[i + 1] > ring_indptr[i]:  # the normal exists (not 0 / 0)
+        for e in range(ring_indptr[i] + 1, ring_indptr[i + 1]):
+            j = ring_indices[e]
+            dx, dy, dz = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1], x[j, 2] - x[i, 2]
+            along = dx * nx + dy * ny + dz * nz
+            px, py, pz = dx - along * nx, dy - along * ny, dz - along * nz
+            size = math.sqrt(px * px + py * py + pz * pz)
+            if size > 1e-12 * math.sqrt(dx * dx + dy * dy + dz * dz):
+                return px / size, py / size, pz / size, nx, ny, nz
+    return 1.0, 0.0, 0.0, 0.0, 0.0, 1.0  # no area or no usable neighbour: the world axes
+
+
+def _write_frame(i, tx, ty, tz, nx, ny, nz, out):
+    out[i, 0, 0], out[i, 1, 0], out[i, 2, 0] = tx, ty, tz
+    out[i, 0, 1], out[i, 1, 1], out[i, 2, 1] = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+    out[i, 0, 2], out[i, 1, 2], out[i, 2, 2] = nx, ny, nz
+
+
+_write_frame_compiled = numba.njit(inline="always", cache=True)(_write_frame)
+
+
 def _frames_body(x, crosses, face_indptr, face_indices, ring_indptr, ring_indices, out):
-    """#W by 3 by 3 frames: columns t, b, n (see the module docstring)."""
+    """#W by 3 by 3 frames: columns t, b = n x t, n."""
     for i in numba.prange(x.shape[0]):
-        nx, ny, nz = 0.0, 0.0, 0.0
-        for e in range(face_indptr[i], face_indptr[i + 1]):
-            f = face_indices[e]
-            nx += crosses[f, 0]
-            ny += crosses[f, 1]
-            nz += crosses[f, 2]
-        length = np.sqrt(nx * nx + ny * ny + nz * nz)
-        tx, ty, tz = 0.0, 0.0, 0.0
-        found = False
-        if length > 0.0:
-            nx, ny, nz = nx / length, ny / length, nz / length
-            for e in range(ring_indptr[i], ring_indptr[i + 1]):
-                j = ring_indices[e]
-                dx, dy, dz = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1], x[j, 2] - x[i, 2]
-                along = dx * nx + dy * ny + dz * nz
-                tx, ty, tz = dx - along * nx, dy - along * ny, dz - along * nz
-                size = np.sqrt(tx * tx + ty * ty + tz * tz)
-                scale = np.sqrt(dx * dx + dy * dy + dz * dz)
-                if size > 1e-12 * scale:
-                    tx, ty, tz = tx / size, ty / size, tz / size
-                    found = True
-                    break
-        if not found:  # no area or no usable neighbour: the world axes
-            tx, ty, tz = 1.0, 0.0, 0.0
-            nx, ny, nz = 0.0, 0.0, 1.0
-        bx = ny * tz - nz * ty
-        by = nz * tx - nx * tz
-        bz = nx * ty - ny * tx
-        out[i, 0, 0], out[i, 1, 0], out[i, 2, 0] = tx, ty, tz
-        out[i, 0, 1], out[i, 1, 1], out[i, 2, 1] = bx, by, bz
-        out[i, 0, 2], out[i, 1, 2], out[i, 2, 2] = nx, ny, nz
+        tx, ty, tz, nx, ny, nz = _frame_at(i, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices)
+        _write_frame_compiled(i, tx, ty, tz, nx, ny, nz, out)
 
 
-def _rebuild_body(smoothed, frames, deltas, weld, out):
-    for v in numba.prange(weld.shape[0]):
-        w = weld[v]
-        for d in range(3):
-            out[v, d] = (smoothed[w, d] + frames[w, d, 0] * deltas[w, 0] + frames[w, d, 1] * deltas[w, 1]
-                         + frames[w, d, 2] * deltas[w, 2])
+def _rebuild_point(i, x, tx, ty, tz, nx, ny, nz, deltas, out):
+    bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+    d0, d1, d2 = deltas[i, 0], deltas[i, 1], deltas[i, 2]
+    out[i, 0] = x[i, 0] + tx * d0 + bx * d1 + nx * d2
+    out[i, 1] = x[i, 1] + ty * d0 + by * d1 + ny * d2
+    out[i, 2] = x[i, 2] + tz * d0 + bz * d1 + nz * d2
+
+
+_rebuild_point_compiled = numba.njit(inline="always", cache=True)(_rebuild_point)
+
+
+def _rebuild_body(x, crosses, face_indptr, face_indices, ring_indptr, ring_indices, deltas, out, unusable):
+    """``S(P)_i + F_i delta_i`` for every welded point whose first-neighbour frame is usable; the
+    others are marked in ``unusable`` for :func:`_rebuild_rest`."""
+    for i in numba.prange(x.shape[0]):
+        tx, ty, tz, nx, ny, nz, usable = _first_frame(i, x, crosses, face_indptr, face_indices, ring_indptr,
+                                                      ring_indices)
+        unusable[i] = not usable
+        _rebuild_point_compiled(i, x, tx, ty, tz, nx, ny, nz, deltas, out)
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _rebuild_rest(points, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices, deltas, out):
+    for i in points:
+        tx, ty, tz, nx, ny, nz = _frame_at(i, x, crosses, face_indptr, face_indices, ring_indptr, ring_indices)
+        _rebuild_point_compiled(i, x, tx, ty, tz, nx, ny, nz, deltas, out)
 
 
 _smooth_kernels = serial_and_threaded(_smooth_step, "_mush_smooth")
@@ -174,13 +216,17 @@ def smooth_points(points, indptr, indices, iterations: int, step: float, threade
     return x
 
 
-def point_frames(binding: DeltaMushBinding, points, threaded: bool = False) -> np.ndarray:
-    """#W by 3 by 3 frames (columns t, b, n) of #W by 3 welded ``points``."""
+def _face_crosses(binding: DeltaMushBinding, points, threaded: bool) -> np.ndarray:
     crosses = np.empty((len(binding.faces), 3))
     _cross_kernels[threaded](points, binding.faces, crosses)
+    return crosses
+
+
+def point_frames(binding: DeltaMushBinding, points, threaded: bool = False) -> np.ndarray:
+    """#W by 3 by 3 frames (columns t, b, n) of #W by 3 welded ``points``."""
     frames = np.empty((len(points), 3, 3))
-    _frame_kernels[threaded](points, crosses, binding.face_indptr, binding.face_indices, binding.ring_indptr,
-                             binding.ring_indices, frames)
+    _frame_kernels[threaded](points, _face_crosses(binding, points, threaded), binding.face_indptr,
+                             binding.face_indices, binding.ring_indptr, binding.ring_indices, frames)
     return frames
 
 
@@ -220,14 +266,19 @@ def deform_delta_mush(binding: DeltaMushBinding, points, threaded: bool | None =
     """Delta mush of the #V by 3 input ``points`` (the deformed mesh, same vertices as the
     reference): #V by 3 new points, identical on every copy of a welded point."""
     points = bound_points(points, binding.vertex_count, "delta mush")
-    parallel = use_threads(binding.topology.welded_count, threaded)
-    welded = np.ascontiguousarray(points[binding.topology.representatives])
+    topology = binding.topology
+    parallel = use_threads(topology.welded_count, threaded)
+    welded = points[topology.representatives] if topology.has_copies else points  # smooth_points copies
     smoothed = smooth_points(welded, binding.smooth_indptr, binding.smooth_indices, binding.iterations,
                              binding.step, parallel)
-    frames = point_frames(binding, smoothed, parallel)
-    out = np.empty_like(points)
-    _rebuild_kernels[parallel](smoothed, frames, binding.deltas, binding.topology.weld, out)
-    return out
+    out = np.empty_like(smoothed)
+    unusable = np.empty(len(smoothed), dtype=np.bool_)
+    crosses = _face_crosses(binding, smoothed, parallel)
+    csr = (binding.face_indptr, binding.face_indices, binding.ring_indptr, binding.ring_indices)
+    _rebuild_kernels[parallel](smoothed, crosses, *csr, binding.deltas, out, unusable)
+    if unusable.any():  # points without area, or whose first neighbour lies along the normal
+        _rebuild_rest(np.flatnonzero(unusable), smoothed, crosses, *csr, binding.deltas, out)
+    return out[topology.weld] if topology.has_copies else out
 
 
 def deform_delta_mush_reference(binding: DeltaMushBinding, points) -> np.ndarray:
