@@ -112,7 +112,7 @@ def compare():
     start, end = rig.frame_range
     frames = list(range(start, end + 1))
     render_animation([compare_panels(rig, f) for f in frames], animation, fps=rig.fps, title="compare",
-                     captions=[f"frame {f}" for f in frames], size=(200 * len(panels), 300), **camera)
+                     captions=[f"frame {f}" for f in frames], size=(270 * len(panels), 340), **camera)
     print(f"compare: {len(rig.stacks)} stacks in {time.perf_counter() - started:.1f}s -> "
           f"{picture.relative_to(ROOT)}, {animation.relative_to(ROOT)}")
     return [picture, animation]
