@@ -114,7 +114,7 @@ def test_the_stack_matches_the_math_modules_step_by_step():
 def test_a_wired_reference_replaces_the_source_mesh():
     text = RIG.replace("inputs: {curve: lifted.out, base: arm.bicep_curve}",
                        "inputs: {curve: lifted.out, base: arm.bicep_curve, reference: other.mesh}")
-    text = text.replace("    stacks:", "").replace("stacks:\n", "  other: {type: arm_character, params: {rings: 30, segments: 16, radius: 0.1}}\nstacks:\n")
+    text = text.replace("stacks:\n", "  other: {type: arm_character, params: {rings: 30, segments: 16, radius: 0.1}}\nstacks:\n")
     rig = load(text)
     assert rig.graph.source("bulge/bind.reference") == "other.mesh"
     assert rig.pull("bulge.reference") is rig.pull("other.mesh")
