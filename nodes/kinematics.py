@@ -17,7 +17,7 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import interpolate_keys, world_matrices
-from .algo.offset_curve import OffsetCurveBinding
+from .algo.offset_curve import OffsetCurveBinding, bind_offset_curve
 from .algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_lbs,
                             skin_points_offset_curve, skinning_matrices)
 from .algo.transforms import euler_to_quat, quat_to_matrix
@@ -333,14 +333,16 @@ class Skin(Deformer):
     rigid parts blend as dual quaternions flipped to the hemisphere of the vertex's
     largest-weight joint. Offset curve skinning (``../shared/design/PEERS.md``) moves each vertex
     with a curve through its bending joint, its parent and its child, carrying its bind offset by
-    the blended joint rotations; it needs the binding from an ``offset_curve_bind`` node.
+    the blended joint rotations; it binds on the skin's input mesh (once: the engine keeps it
+    while the binding and the mesh are unchanged), or takes the bind of an ``offset_curve_bind``
+    node connected as the binding (to bind on another reference).
     """
 
     binding = In(Binding, doc="How the mesh is bound (gltf_mesh.binding, usd_mesh.binding).")
     pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
     method = In(Method, default="linear",
                 doc="linear (LBS), dual_quaternion (DQS: no candy-wrapper collapse under twist) or offset_curve "
-                    "(offsets carried along joint-chain curves; binding from offset_curve_bind).")
+                    "(offsets carried along joint-chain curves; the binding needs its joints' parents).")
     parallel = In(bool, default=True,
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
@@ -363,10 +365,10 @@ class Skin(Deformer):
                 f"vertices but mesh {mesh.name!r} has {mesh.vertex_count}: connect the binding of the same mesh"
             )
         if i.method == "offset_curve" and not isinstance(binding, OffsetCurveBinding):
-            raise ValueError(
-                f"{self.name}.binding: method offset_curve needs the binding's offset curve bind data: connect "
-                f"binding from an offset_curve_bind node (inputs: {{binding: <character>.binding, reference: "
-                f"<character>.mesh}}), which computes it once")
+            # bound on this skin's input mesh, once per (binding, mesh) content: bind-time work
+            binding = i.memo("offset_curve_binding",
+                             lambda: bind_offset_curve(binding, mesh.points, where=f"{self.name}.binding: "),
+                             "binding", "mesh")
         try:
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES

@@ -18,7 +18,6 @@ nodes:
       interpolation: smooth
       keyframes:
         elbow: {rotate: [[1, [0, 0, 0]], [18, [0, 0, 100]], [36, [0, 0, 0]]]}
-  chains: {type: offset_curve_bind, inputs: {binding: arm.binding, reference: arm.mesh}}
   lifted:                                  # the wire curve: the bicep curve, sculpted
     type: curve_sculpt
     inputs: {curve: arm.bicep_curve}
@@ -41,7 +40,7 @@ stacks:
   offset_curve:
     mesh: arm.mesh
     deformers:
-      - ocs: {type: skin, inputs: {binding: chains.out, pose: anim.pose}, params: {method: offset_curve}}
+      - ocs: {type: skin, inputs: {binding: arm.binding, pose: anim.pose}, params: {method: offset_curve}}
   wire:
     mesh: arm.mesh
     deformers:

@@ -190,11 +190,19 @@ def test_a_lattice_around_a_mesh_without_extent_fails_at_compute(tmp_path):
         rig.evaluate(1)
 
 
-def test_offset_curve_skinning_without_its_bind_says_what_to_connect():
-    rig = load(RIG.replace("binding: chains.out", "binding: arm.binding"))
-    rig.set("skin.method", "offset_curve")
-    with pytest.raises(ComputeError, match=r"skin\.binding: method offset_curve needs .* offset_curve_bind"):
-        rig.evaluate(4)
+def test_offset_curve_skinning_binds_on_its_input_once_without_a_bind_node(monkeypatch):
+    import nodes.kinematics
+
+    calls = []
+    real = nodes.kinematics.bind_offset_curve
+    monkeypatch.setattr(nodes.kinematics, "bind_offset_curve", lambda *a, **k: calls.append(1) or real(*a, **k))
+    plain = load(RIG.replace("binding: chains.out", "binding: arm.binding"))
+    plain.set("skin.method", "offset_curve")
+    wired = load()
+    wired.set("skin.method", "offset_curve")
+    for frame in (3, 6, 9, 12):
+        assert np.array_equal(plain.pull("skin.out", frame).points, wired.pull("skin.out", frame).points)
+    assert len(calls) == 1  # the skin's own bind, once; the wired rig's comes from offset_curve_bind
 
 
 def test_peers_are_listed_documented_and_in_the_schema(capsys):
@@ -238,3 +246,13 @@ def test_the_comparison_rig_shows_each_peer_at_its_telling_frame():
         assert (moved == 0.0) == (name == "linear"), name
         assert moved < 0.2 * diagonal, name
         assert np.abs(rig.evaluate(1)[name].points - rest).max() <= 1e-9 * diagonal, name
+
+
+def test_rigraph_view_shows_only_the_views_a_peer_has():
+    from rigraph.view import Session, Shown
+
+    session = Session(load())
+    picture = session.evaluate(12, Shown(reference=True, curves={("bulge", "resculpted_curve")},
+                                         colour="box.weights"))
+    assert sorted(picture.stacks["body"]["curves"]) == [("bulge", "reference_curve"), ("bulge", "resculpted_curve")]
+    assert picture.stacks["body"]["colors"].max() == 1.0  # the lattice's inside
