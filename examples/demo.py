@@ -79,7 +79,7 @@ def compare_figures(rig, frame=COMPARE_FRAME) -> dict:
     from nodes.algo.measure import bend_figures
 
     rest = rig.pull("arm.mesh")
-    rest_elbow = rig.pull("arm.skeleton").rest_local[:2, :3, 3].sum(axis=0)  # shoulder at the origin
+    rest_elbow = np.linalg.inv(rig.pull("arm.binding").inverse_bind[1])[:3, 3]  # joint 1 is the elbow
     elbow = rig.pull("anim.pose", frame).matrices[1, :3, 3]
     return {name: bend_figures(rig.pull(f"{name}.out", frame).points, rest.faces, rest.points, elbow, rest_elbow,
                                **BEND) for name in rig.stacks}
