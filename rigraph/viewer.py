@@ -125,9 +125,10 @@ def panels_at(rig, frame: float, stack: str | None = None, weights: bool = False
     resculpted = info["out"] != info["kinematic"]
     turn = reference_turn(rig, stack) if turn is None else np.asarray(turn, dtype=np.float64)
     plugs = [info["source"], info["kinematic"], info["out"]]
+    views = [rig.views(entry) for entry in composites]  # an entry shows only the views it has
     kinds = ("reference_curve", "kinematic_curve", "resculpted_curve") if curves else ()
-    curve_plugs = {kind: [rig.views(entry)[kind] for entry in composites] for kind in kinds}
-    weight_plugs = [rig.views(entry)["weights"] for entry in composites] if weights else []
+    curve_plugs = {kind: [view[kind] for view in views if kind in view] for kind in kinds}
+    weight_plugs = [view["weights"] for view in views if "weights" in view] if weights else []
     everything = plugs + [p for kind in curve_plugs.values() for p in kind] + weight_plugs
     values = dict(zip(everything, rig.graph.pull_many(everything, float(frame))))
     reference, kinematic, result = (values[p] for p in plugs)
