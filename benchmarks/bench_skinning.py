@@ -4,11 +4,15 @@
    our per-frame work, ``evaluate_frame`` (clip sampling, world matrices, skinning matrices,
    skinning), against ``UsdSkel.SkinPoints`` alone on the same joint transforms and influences,
    for LBS and DQS.
-   Ours runs serial and threaded (numba, all threads) against UsdSkel serial and threaded.
+   Ours runs serial and threaded (numba, all threads) against UsdSkel serial and threaded. The
+   character's vertices are listed along the chain, as a limb's are in a file; the same
+   vertices in random order are measured too (every neighbour in the list then has other
+   joints, the worst case for our grouped influences).
 2. Loading CesiumMan and evaluating every frame of its walk at 24 fps through the nodes.
 
 3. The issue's measure: the same character written as a .glb and a whole ``Rig.evaluate(time=t)``
-   of ``gltf_mesh -> gltf_animation -> skin`` at a new time per call (engine overhead included).
+   of ``gltf_mesh -> gltf_animation -> skin`` at a new time per call (engine overhead included),
+   serial against UsdSkel serial and threaded against UsdSkel threaded.
 
 Run: ``python benchmarks/bench_skinning.py``.
 """
@@ -27,14 +31,16 @@ from pathlib import Path
 import numpy as np
 
 from nodes.algo.keyframes import local_matrices, make_channel_group, make_clip, sample_clip, world_matrices, hierarchy_levels
-from nodes.algo.skinning import compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
+from nodes.algo.skinning import influence_layout, skin_points_dqs, skin_points_lbs, skinning_matrices
 from nodes.algo.transforms import euler_to_quat, trs_to_matrix
 
 VERTICES, INFLUENCES, JOINTS, KEYS = 100_000, 4, 60, 48
 MODELS = Path(__file__).resolve().parent.parent.parent / "shared" / "models"
 
 
-def synthetic_character(seed=0):
+def synthetic_character(seed=0, shuffled=False):
+    """The chain and its mesh: points around the chain's axis, listed by height (``shuffled``:
+    in random order), each weighted to the four joints nearest its height."""
     rng = np.random.default_rng(seed)
     parents = np.arange(-1, JOINTS - 1)
     translation = np.tile([0.0, 1.0 / JOINTS, 0.0], (JOINTS, 1))
@@ -51,15 +57,17 @@ def synthetic_character(seed=0):
         make_channel_group("translation", "LINEAR", np.arange(JOINTS), [times] * JOINTS, translations),
     ])
     heights = rng.uniform(0.0, 1.0, VERTICES)
+    if not shuffled:
+        heights = np.sort(heights)
     points = np.stack([rng.normal(scale=0.1, size=VERTICES), heights, rng.normal(scale=0.1, size=VERTICES)], axis=1)
     nearest = np.clip((heights * JOINTS).astype(np.int64), 0, JOINTS - 1)
     indices = np.clip(nearest[:, None] + np.arange(-1, INFLUENCES - 1), 0, JOINTS - 1)
     weights = rng.uniform(0.1, 1.0, size=(VERTICES, INFLUENCES))
     weights /= weights.sum(axis=1, keepdims=True)
-    compact = compact_influences(indices, weights)            # bind-time, as the skin node does
+    layout = influence_layout(indices, weights)               # bind-time, as the skin node does
     return dict(parents=parents, levels=levels, translation=translation, rotation=rotation, scale=scale,
                 rest_local=rest_local, inverse_bind=np.linalg.inv(rest_world), clip=clip,
-                points=points, indices=indices, weights=weights, compact=compact)
+                points=points, indices=indices, weights=weights, layout=layout)
 
 
 def evaluate_frame(character, seconds, method, parallel=False):
@@ -70,7 +78,8 @@ def evaluate_frame(character, seconds, method, parallel=False):
                            character["levels"])
     matrices = skinning_matrices(world, np.arange(JOINTS), character["inverse_bind"])
     skin = skin_points_dqs if method == "dual_quaternion" else skin_points_lbs
-    return skin(character["points"], matrices, *character["compact"], parallel=parallel), matrices
+    return skin(character["points"], matrices, character["indices"], character["weights"], parallel=parallel,
+                layout=character["layout"]), matrices
 
 
 def write_glb(character, path):
@@ -159,16 +168,18 @@ def bench_engine(repeats=30):
             usd_matrices = Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(matrices, 1, 2)))
             buffers = [Vt.Vec3fArray.FromNumpy(points32) for _ in range(repeats + 1)]
 
+            serial = parallel == "false"
+
             def usd(k=0):
                 UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights,
-                                   INFLUENCES, buffers[k])
+                                   INFLUENCES, buffers[k], serial)
 
             peer = median_time(usd, repeats)
             check = Vt.Vec3fArray.FromNumpy(points32)
             UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights, INFLUENCES, check)
             error = np.abs(np.asarray(check) - mesh.points).max()
-            threads = "threaded" if parallel == "true" else "serial"
-            print(f"  {method:16s} {threads:8s} ours {ours * 1e3:6.2f} ms, UsdSkel.SkinPoints (serial) {peer * 1e3:6.2f} ms, "
+            threads = "serial" if serial else "threaded"
+            print(f"  {method:16s} {threads:8s} ours {ours * 1e3:6.2f} ms, UsdSkel.SkinPoints ({threads}) {peer * 1e3:6.2f} ms, "
                   f"ratio {ours / peer:.2f}x (target <= 0.5x) | max difference {error:.1e}")
 
 
@@ -182,15 +193,16 @@ def median_time(function, repeats):
     return float(np.median(samples))
 
 
-def bench_synthetic(repeats=30):
+def bench_synthetic(repeats=30, shuffled=False):
     from pxr import Gf, UsdSkel, Vt
 
-    character = synthetic_character()
+    character = synthetic_character(shuffled=shuffled)
     times = np.linspace(0.013, 1.97, repeats + 1)
     usd_indices = Vt.IntArray.FromNumpy(character["indices"].astype(np.int32).ravel())
     usd_weights = Vt.FloatArray.FromNumpy(character["weights"].astype(np.float32).ravel())
     points32 = character["points"].astype(np.float32)
-    print(f"{VERTICES} vertices, {INFLUENCES} influences, {JOINTS} joints (median of {repeats} frames)")
+    print(f"{VERTICES} vertices, {INFLUENCES} influences, {JOINTS} joints, {'in random order' if shuffled else 'along the chain'} "
+          f"(median of {repeats} frames)")
     for method, token in (("linear", "classicLinear"), ("dual_quaternion", "dualQuaternion")):
         ours = median_time(lambda k=0: evaluate_frame(character, times[k], method), repeats)
         threaded = median_time(lambda k=0: evaluate_frame(character, times[k], method, True), repeats)
@@ -236,4 +248,5 @@ def bench_cesium_man():
 if __name__ == "__main__":
     bench_engine()      # first: UsdSkel's threaded run below leaves TBB workers competing for cores
     bench_synthetic()
+    bench_synthetic(shuffled=True)
     bench_cesium_man()

@@ -19,7 +19,7 @@ from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import hierarchy_levels, world_matrices
 from .algo.offset_curve import OffsetCurveBinding, bind_offset_curve
-from .algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_lbs,
+from .algo.skinning import (SkinningError, influence_layout, skin_points_dqs, skin_points_lbs,
                             skin_points_offset_curve, skinning_matrices)
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
@@ -371,7 +371,7 @@ class PoseNode(Node):
 PARALLEL_VERTICES = 20_000
 
 
-@register_node("skin", version=2)
+@register_node("skin", version=3)
 class Skin(Deformer):
     """Skin a mesh by its binding to a pose: linear blend, dual quaternion or offset curve skinning.
 
@@ -420,13 +420,18 @@ class Skin(Deformer):
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
             if i.method == "offset_curve":
-                points = skin_points_offset_curve(mesh.points, matrices, binding, parallel=parallel)
+                # the layout of the DQS-skinned vertices' influences: bind-time work
+                layout = i.memo("unchained_layout", lambda: influence_layout(*binding.unchained_influences),
+                                "binding", "mesh")
+                points = skin_points_offset_curve(mesh.points, matrices, binding, parallel=parallel,
+                                                  unchained_layout=layout)
             else:
                 skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
-                # The binding's influences in compact types (uint8/uint16 indices): bind-time work.
-                compact = i.memo("compact_influences", lambda: compact_influences(binding.indices, binding.weights),
-                                 "binding")
-                points = skin(mesh.points, matrices, *compact, parallel=parallel)
+                # The binding's influences grouped by joints for the kernels: bind-time work.
+                layout = i.memo("influence_layout", lambda: influence_layout(binding.indices, binding.weights),
+                                "binding")
+                points = skin(mesh.points, matrices, binding.indices, binding.weights, parallel=parallel,
+                              layout=layout)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(frozen(points))}

@@ -20,7 +20,6 @@ first. Entries are pickles: point ``RIGRAPH_CACHE`` only at a folder you own.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 import pickle
@@ -74,13 +73,16 @@ def value_nbytes(value, depth: int = 0) -> int:
     if depth > 4 or value is None or isinstance(value, (bool, int, float, str, bytes)):
         return 64 if not isinstance(value, (str, bytes)) else 64 + len(value)
     if isinstance(value, (list, tuple)):
+        if all(type(v) is str for v in value):  # names (a pose's, a skeleton's): no recursion
+            return 64 + 64 * len(value) + sum(map(len, value))
         if len(value) > 64:
             return 64 + sum(value_nbytes(v, depth + 1) for v in value[:64]) * len(value) // 64
         return 64 + sum(value_nbytes(v, depth + 1) for v in value)
     if isinstance(value, dict):
         return 64 + sum(value_nbytes(v, depth + 1) for v in value.values())
-    if dataclasses.is_dataclass(value):
-        return 64 + sum(value_nbytes(getattr(value, f.name), depth + 1) for f in dataclasses.fields(value))
+    fields = getattr(type(value), "__dataclass_fields__", None)
+    if fields is not None:
+        return 64 + sum(value_nbytes(getattr(value, name, None), depth + 1) for name in fields)
     state = getattr(value, "__dict__", None)
     if state is not None:
         return 64 + sum(value_nbytes(v, depth + 1) for v in state.values())

@@ -3,8 +3,9 @@ data, plus analytic cases (rigid motion, bind pose, the candy-wrapper twist)."""
 import numpy as np
 import pytest
 
-from nodes.algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_dqs_reference, skin_points_lbs,
-                                 skin_points_lbs_reference, skinning_matrices)
+from nodes.algo.skinning import (CHUNK, SkinningError, compact_influences, dual_quaternion_joints,
+                                 dual_quaternion_joints_reference, influence_layout, skin_points_dqs,
+                                 skin_points_dqs_reference, skin_points_lbs, skin_points_lbs_reference, skinning_matrices)
 from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
 
 RNG = np.random.default_rng(3)
@@ -162,3 +163,71 @@ def test_pose_node_errors():
     assert PoseNode.check({"keyframes": {"elbow": {"spin": [[1, [0, 0, 0]]]}}})
     assert PoseNode.check({"keyframes": {"elbow": {"rotate": [[1, [0, 0]]]}}})
     assert not PoseNode.check({"keyframes": {"elbow": {"rotate": [[1, [0, 0, 0]]]}}})
+
+
+# -- the grouped influence layout and the compiled joint data -----------------------------------
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("influences", [1, 4, 8])
+def test_grouped_kernels_match_the_reference_whatever_the_vertex_order(method, influences):
+    fast, reference, _ = METHODS[method]
+    points, matrices, indices, weights = random_rig(vertices=3000, joints=6, influences=influences)
+    layout = influence_layout(indices, weights)
+    # every group's vertices read the same joints, and every vertex is in exactly one task
+    assert sorted(layout.order.tolist()) == list(range(3000))
+    for task, group in enumerate(layout.chunk_group):
+        members = layout.order[layout.chunks[task]:layout.chunks[task + 1]]
+        assert 0 < len(members) <= CHUNK
+        for v in members:
+            joints = sorted(indices[v][weights[v] != 0].tolist())
+            assert layout.joints[group, :layout.widths[group]].tolist() == joints
+    expected = reference(points, matrices, indices, weights)
+    ours = fast(points, matrices, indices, weights, layout=layout)
+    assert np.abs(ours - expected).max() < 1e-12
+    assert np.array_equal(ours, fast(points, matrices, indices, weights))  # the layout is made when not given
+    shuffle = RNG.permutation(3000)
+    again = fast(points[shuffle], matrices, indices[shuffle], weights[shuffle])
+    assert np.abs(again - expected[shuffle]).max() < 1e-12
+    assert np.array_equal(fast(points, matrices, indices, weights, parallel=True, layout=layout), ours)
+
+
+def test_dqs_pivot_decides_the_hemisphere_within_a_group():
+    # joints turned +130 and -130 degrees about x: their quaternions (w >= 0) lie in opposite
+    # hemispheres, so vertices with the same two joints blend differently by which one weighs more
+    points = RNG.normal(size=(400, 3))
+    matrices = trs_to_matrix(np.zeros((2, 3)), euler_to_quat([[130.0, 0, 0], [-130.0, 0, 0]]), np.ones((2, 3)))
+    real = dual_quaternion_joints(matrices)[0]
+    assert np.dot(real[0], real[1]) < 0.0
+    indices = np.tile([0, 1], (400, 1))
+    w0 = np.linspace(0.05, 0.95, 400)
+    weights = np.stack([w0, 1 - w0], axis=1)
+    layout = influence_layout(indices, weights)
+    assert len(layout.joints) == 2 and sorted(layout.pivots.tolist()) == [0, 1]
+    ours = skin_points_dqs(points, matrices, indices, weights, layout=layout)
+    assert np.abs(ours - skin_points_dqs_reference(points, matrices, indices, weights)).max() < 1e-12
+
+
+def test_a_layout_for_other_vertices_is_refused():
+    points, matrices, indices, weights = random_rig(vertices=50)
+    layout = influence_layout(indices[:40], weights[:40])
+    with pytest.raises(SkinningError, match="layout is for 40 vertices, the points are 50"):
+        skin_points_lbs(points, matrices, indices, weights, layout=layout)
+
+
+@pytest.mark.parametrize("case", ["rigid", "stretch", "reflection", "flat"])
+def test_compiled_dual_quaternion_joints_match_the_svd_reference(case):
+    joints = 40
+    matrices = trs_to_matrix(RNG.normal(size=(joints, 3)), quat_normalize(RNG.normal(size=(joints, 4))),
+                             np.ones((joints, 3)) if case == "rigid" else RNG.uniform(0.3, 2.0, size=(joints, 3)))
+    if case != "rigid":
+        matrices[:, :3, :3] = matrices[:, :3, :3] @ (np.eye(3) + 0.3 * RNG.normal(size=(joints, 3, 3)))
+    if case == "reflection":
+        matrices[::2, :3, 0] *= -1.0
+    if case == "flat":  # scaled to nothing along one axis: the SVD fallback
+        matrices[:, :3, :3] = matrices[:, :3, :3] @ np.diag([1.0, 1.0, 1e-12])
+    fast, reference = dual_quaternion_joints(matrices), dual_quaternion_joints_reference(matrices)
+    for ours, expected in zip(fast[:3], reference[:3]):
+        assert np.abs(ours - expected).max() < 1e-9
+    assert fast[3] == reference[3] == (case != "rigid")
+    real = fast[0]
+    assert np.allclose(np.linalg.norm(real, axis=1), 1.0, atol=1e-14) and np.all(real[:, 3] >= 0.0)

@@ -1,26 +1,35 @@
-"""What the peers' per-frame kernels share: serial and threaded builds of one numba kernel body,
+"""What the per-frame kernels share: serial and threaded builds of one numba kernel body,
 and the check of the points a bound deformer is given.
 
 A per-frame kernel is written once as a plain function whose outer loop is ``numba.prange``;
 :func:`serial_and_threaded` compiles it twice (``prange`` is a plain ``range`` in the serial
 build), under two names so each gets its own on-disk cache file. Callers pick the threaded
-build for big meshes only: under CPU contention numba's workers can stall a frame by a
-scheduler quantum, which costs more than they give: measured on this project's shared two-core
-machine, delta mush on 100k vertices took 17 ms serial and 21 to 100 ms threaded. So the
-deformers run serial unless asked.
+build for big meshes only (:func:`use_threads`).
+
+numba's threads are OpenMP's (libgomp), whose idle workers spin for a while after every
+parallel loop before they sleep. A frame runs many short loops, and on a shared two-core
+machine the spinning worker takes the core the next loop's main thread needs: measured on this
+project's machine, a threaded 100k-vertex LBS took 8 to 12 ms a frame with the default spin
+and 0.8 to 1.1 ms with none (serial: 0.8 to 1.0 ms). So unless the environment says otherwise,
+the workers sleep at once (``GOMP_SPINCOUNT=0``, set here before numba starts its threads).
 """
 from __future__ import annotations
 
+import os
 import types
 
-import numba
-import numpy as np
+os.environ.setdefault("GOMP_SPINCOUNT", "0")
 
-def serial_and_threaded(body, name: str, fastmath: bool = False) -> dict:
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def serial_and_threaded(body, name: str, fastmath=False) -> dict:
     """``{False: serial, True: threaded}`` compiled copies of ``body``.
 
-    ``fastmath`` stays off for kernels with identity cases that must hold bit for bit:
-    contracting ``a * b - b * a`` into a fused multiply-add does not give 0.
+    ``fastmath`` (numba's: a bool or a set of flags) stays off for kernels with identity cases
+    that must hold bit for bit: contracting ``a * b - b * a`` into a fused multiply-add does
+    not give 0.
     """
     kernels = {}
     for threaded in (False, True):

@@ -19,16 +19,26 @@ Dual quaternion skinning follows UsdSkel (``UsdSkelSkinPoints`` with ``dualQuate
   on ties); the sum is normalized and applied to the blended stretched point.
 
 The numba kernels are the per-frame code; ``*_reference`` are plain numpy versions the tests
-compare against.
+compare against. The kernels read the influences from an :class:`InfluenceLayout` made once at
+bind time: vertices grouped by the joints they are weighted to, so each group's loop holds its
+joints' data in registers and vectorizes over the group's vertices.
 """
 from __future__ import annotations
 
-import types
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 
+from rigraph.values import readonly
+
+from .compiled import serial_and_threaded, use_threads
 from .transforms import dual_quat_from_rt, matrix_to_quat, polar_decompose, quat_multiply, quat_conjugate
+
+
+#: The floating-point freedom the kernels take: fused multiply-adds, never reordered sums (so a
+#: vectorized loop and its scalar remainder give the same bits).
+_CONTRACT = {"contract"}
 
 
 class SkinningError(ValueError):
@@ -72,49 +82,179 @@ def _out_of_range(bad, indices, joint_count):
 
 
 # ---------------------------------------------------------------------------------------------
+# The influence layout (bind-time)
+# ---------------------------------------------------------------------------------------------
+
+#: Most vertices per task of the per-frame kernels: a task's vertices belong to one group and
+#: are gathered into buffers of this length that stay in the first-level cache.
+CHUNK = 512
+
+
+@dataclass(frozen=True, eq=False)
+class InfluenceLayout:
+    """A skin's influences laid out for the per-frame kernels (bind-time, from
+    :func:`influence_layout`).
+
+    Vertices are grouped by the joints they are weighted to (their non-zero weights, in
+    ascending joint order) and by their DQS pivot (the joint of their largest weight, the first
+    on ties). Within a group every vertex reads the same few joints, so the kernels hold those
+    joints' matrices or dual quaternions in registers and run over the group's vertices in
+    loops that vectorize, with the weights stored group by group.
+
+    - ``vertex_count``: #V; ``order``: #V vertex indices (int32), group after group, ascending
+      within a group.
+    - ``chunks``: #C + 1 positions in ``order`` where each task starts (a group is one or more
+      tasks of at most :data:`CHUNK` vertices; the last entry is #V); ``chunk_group``: #C the
+      group of each task.
+    - ``joints``: #G by K joint indices of each group's slots (K: the most non-zero weights of
+      any vertex; -1 past a group's ``widths``); ``pivots``: #G the pivot joint.
+    - ``weights``: K by #V: ``weights[k, p]`` is the weight of slot ``k`` of vertex ``order[p]``.
+    - ``low``, ``high``: the smallest and largest joint index of all influences (zero weights
+      included), checked against the number of skinning matrices every frame.
+    """
+
+    vertex_count: int
+    order: np.ndarray
+    chunks: np.ndarray
+    chunk_group: np.ndarray
+    joints: np.ndarray
+    widths: np.ndarray
+    pivots: np.ndarray
+    weights: np.ndarray
+    low: int
+    high: int
+
+    def __post_init__(self):
+        for name in ("order", "chunks", "chunk_group", "joints", "widths", "pivots", "weights"):
+            object.__setattr__(self, name, readonly(getattr(self, name)))
+
+    def __repr__(self):
+        return f"InfluenceLayout({self.vertex_count} vertices in {len(self.joints)} groups of up to {self.weights.shape[0]} joints)"
+
+
+def influence_layout(indices, weights) -> InfluenceLayout:
+    """Bind-time: the :class:`InfluenceLayout` of #V by N joint ``indices`` (any integer type)
+    and ``weights`` (float64 or float32; zeros are dropped). The kernels compute with the same
+    weights in ascending joint order, so results equal a per-vertex blend up to rounding."""
+    indices = np.asarray(indices)
+    weights = np.asarray(weights)
+    if indices.shape != weights.shape or indices.ndim != 2:
+        raise SkinningError(f"influences must be #V by N: indices {indices.shape}, weights {weights.shape}")
+    if indices.dtype.kind not in "iu":
+        indices = indices.astype(np.int64)
+    count, width = indices.shape
+    joints = indices.astype(np.int64)
+    weights = weights.astype(np.float64)
+    low, high = (int(joints.min()), int(joints.max())) if joints.size else (0, -1)
+    nonzero = weights != 0.0
+    pivot = (joints[np.arange(count), np.argmax(weights, axis=1)] if width else np.full(count, -1, np.int64))
+    past = high + 1                                             # sorts after every joint
+    slots = np.argsort(np.where(nonzero, joints, past), axis=1, kind="stable")
+    used = int(nonzero.sum(axis=1).max()) if count else 0
+    slots = slots[:, :used]
+    slot_joints = np.where(np.take_along_axis(nonzero, slots, 1), np.take_along_axis(joints, slots, 1), -1)
+    slot_weights = np.take_along_axis(weights, slots, 1)        # 0 where a vertex has fewer joints
+    keys = np.concatenate([slot_joints, pivot[:, None]], axis=1)
+    groups, group_of = np.unique(keys, axis=0, return_inverse=True)
+    group_of = group_of.ravel()
+    order = np.argsort(group_of, kind="stable")
+    sizes = np.bincount(group_of, minlength=len(groups))
+    tasks = -(-sizes // CHUNK)                                  # tasks per group
+    chunk_group = np.repeat(np.arange(len(groups)), tasks)
+    within = np.arange(len(chunk_group)) - np.repeat(np.cumsum(tasks) - tasks, tasks)
+    starts = np.repeat(np.cumsum(sizes) - sizes, tasks) + within * CHUNK
+    return InfluenceLayout(
+        count, order.astype(np.int32), np.append(starts, count).astype(np.int64), chunk_group.astype(np.int64),
+        np.ascontiguousarray(groups[:, :used], dtype=np.int64), (groups[:, :used] >= 0).sum(axis=1).astype(np.int64),
+        np.ascontiguousarray(groups[:, used], dtype=np.int64), np.ascontiguousarray(slot_weights[order].T),
+        low, high)
+
+
+def _checked_layout(points, matrices, indices, weights, layout) -> InfluenceLayout:
+    """The layout to skin with (made from the influences when none is given), checked against
+    the points and the number of skinning matrices."""
+    if layout is None:
+        _check_shapes(points, matrices, np.asarray(indices), np.asarray(weights))
+        layout = influence_layout(indices, weights)
+    elif layout.vertex_count != len(points):
+        raise SkinningError(f"the influence layout is for {layout.vertex_count} vertices, the points are "
+                            f"{len(points)}: make it from the same binding")
+    if matrices.ndim != 3 or matrices.shape[1:] != (4, 4):
+        raise SkinningError(f"skinning matrices must be #J by 4 by 4, got {matrices.shape}")
+    if layout.vertex_count and (layout.low < 0 or layout.high >= len(matrices)):
+        if indices is None:
+            raise SkinningError(f"joint indices {layout.low} to {layout.high} but {len(matrices)} joints")
+        indices = np.asarray(indices)
+        bad = int(np.any((indices < 0) | (indices >= len(matrices)), axis=1).sum())
+        raise _out_of_range(bad, indices, len(matrices))
+    return layout
+
+
+# ---------------------------------------------------------------------------------------------
 # Linear blend skinning
 # ---------------------------------------------------------------------------------------------
 
-def _lbs_body(points, matrices, indices, weights, out):
-    joint_count = matrices.shape[0]
-    bad = 0
-    for v in numba.prange(points.shape[0]):
-        px, py, pz = points[v, 0], points[v, 1], points[v, 2]
-        x = 0.0
-        y = 0.0
-        z = 0.0
-        for k in range(indices.shape[1]):
-            j = np.int64(indices[v, k])
-            if j < 0 or j >= joint_count:
-                bad += 1
-                continue
-            w = np.float64(weights[v, k])
-            if w == 0.0:
-                continue
-            x += w * (matrices[j, 0] * px + matrices[j, 1] * py + matrices[j, 2] * pz + matrices[j, 3])
-            y += w * (matrices[j, 4] * px + matrices[j, 5] * py + matrices[j, 6] * pz + matrices[j, 7])
-            z += w * (matrices[j, 8] * px + matrices[j, 9] * py + matrices[j, 10] * pz + matrices[j, 11])
-        out[v, 0] = x
-        out[v, 1] = y
-        out[v, 2] = z
-    return bad
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _gather(points, order, start, count, buffer, first, stop):
+    """Rows 0, 1, 2 of ``buffer`` <- the x, y, z of vertices ``order[start:start + count]``;
+    rows ``first`` to ``stop - 1`` <- 0 (the sums)."""
+    for i in range(count):
+        v = order[start + i]
+        buffer[0, i] = points[v, 0]
+        buffer[1, i] = points[v, 1]
+        buffer[2, i] = points[v, 2]
+    for row in range(first, stop):
+        for i in range(count):
+            buffer[row, i] = 0.0
 
 
-def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False) -> np.ndarray:
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _lbs_slot(buffer, weights, count, m):
+    """Rows 3, 4, 5 of ``buffer`` += ``w (M p)`` for the points in rows 0, 1, 2: one joint's
+    12-entry ``m`` (the rows of its 3 by 4 matrix) for a task's vertices."""
+    m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10, m11 = m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9], m[10], m[11]
+    px, py, pz, x, y, z = buffer[0], buffer[1], buffer[2], buffer[3], buffer[4], buffer[5]
+    for i in range(count):
+        w = weights[i]
+        a, b, c = px[i], py[i], pz[i]
+        x[i] += w * (m0 * a + m1 * b + m2 * c + m3)
+        y[i] += w * (m4 * a + m5 * b + m6 * c + m7)
+        z[i] += w * (m8 * a + m9 * b + m10 * c + m11)
+
+
+def _lbs_body(points, rows, order, chunks, chunk_group, joints, widths, weights, out):
+    for task in numba.prange(chunk_group.shape[0]):
+        start = chunks[task]
+        count = chunks[task + 1] - start
+        group = chunk_group[task]
+        buffer = np.empty((6, CHUNK))
+        _gather(points, order, start, count, buffer, 3, 6)
+        for k in range(widths[group]):
+            _lbs_slot(buffer, weights[k, start:start + count], count, rows[joints[group, k]])
+        for i in range(count):
+            v = order[start + i]
+            out[v, 0] = buffer[3, i]
+            out[v, 1] = buffer[4, i]
+            out[v, 2] = buffer[5, i]
+
+
+def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False, layout=None) -> np.ndarray:
     """Linear blend skinning: ``p' = Σ_k w_k M_{i_k} p``.
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
-    ``weights``: #V by N (any integer type; float64 or float32, see :func:`compact_influences`).
+    ``weights``: #V by N (any integer type; float64 or float32). ``layout``: their
+    :func:`influence_layout`, made once at bind time (made here when not given).
     Returns #V by 3 skinned points (world space). ``parallel``: use every numba thread (from 4096
     vertices up; it pays on an idle multi-core machine, but under CPU contention numba's OpenMP
     workers can stall a frame by a scheduler quantum, so it is off by default).
     """
-    points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
+    layout = _checked_layout(points, matrices, indices, weights, layout)
     out = np.empty_like(points)
     rows = np.ascontiguousarray(matrices[:, :3, :].reshape(-1, 12))
-    bad = _lbs_kernels[_threaded(parallel, len(points))](points, rows, indices, weights, out)
-    if bad:
-        raise _out_of_range(bad, indices, len(matrices))
+    _lbs_kernels[use_threads(len(points), parallel)](points, rows, layout.order, layout.chunks, layout.chunk_group,
+                                                   layout.joints, layout.widths, layout.weights, out)
     return out
 
 
@@ -136,12 +276,12 @@ def skin_points_lbs_reference(points, skinning_matrices, indices, weights) -> np
 # Dual quaternion skinning
 # ---------------------------------------------------------------------------------------------
 
-def dual_quaternion_joints(skinning_matrices):
-    """Per-joint DQS data of #J by 4 by 4 skinning matrices.
+def dual_quaternion_joints_reference(skinning_matrices):
+    """Per-joint DQS data of #J by 4 by 4 skinning matrices (plain numpy: an SVD per joint).
 
-    Returns ``real`` (#J by 4, unit quaternions of ``R``), ``dual`` (#J by 4), ``stretch``
-    (#J by 3 by 3, the ``S`` of ``A = R S``) and ``has_stretch`` (whether any ``S`` differs from
-    the identity by more than 1e-6).
+    Returns ``real`` (#J by 4, unit quaternions of ``R``, ``w >= 0``), ``dual`` (#J by 4),
+    ``stretch`` (#J by 3 by 3, the ``S`` of ``A = R S``) and ``has_stretch`` (whether any ``S``
+    differs from the identity by more than 1e-6).
     """
     matrices = np.asarray(skinning_matrices, dtype=np.float64)
     rotation, stretch = polar_decompose(matrices[:, :3, :3])
@@ -150,51 +290,142 @@ def dual_quaternion_joints(skinning_matrices):
     return real, dual, stretch, has_stretch
 
 
-def _dqs_body(points, dq, stretch, has_stretch, indices, weights, out):
-    joint_count = dq.shape[0]
-    influence_count = indices.shape[1]
-    bad = 0
-    for v in numba.prange(points.shape[0]):
-        px, py, pz = points[v, 0], points[v, 1], points[v, 2]
-        pivot = -1
-        best = -1.0
-        for k in range(influence_count):
-            j = np.int64(indices[v, k])
-            if j >= 0 and j < joint_count and (pivot < 0 or weights[v, k] > best):
-                best = np.float64(weights[v, k])
-                pivot = j
-        if pivot < 0:
-            bad += 1
-            continue
-        a0, a1, a2, a3 = dq[pivot, 0], dq[pivot, 1], dq[pivot, 2], dq[pivot, 3]
-        r0, r1, r2, r3 = 0.0, 0.0, 0.0, 0.0
-        d0, d1, d2, d3 = 0.0, 0.0, 0.0, 0.0
-        sx, sy, sz = 0.0, 0.0, 0.0
-        for k in range(influence_count):
-            j = np.int64(indices[v, k])
-            if j < 0 or j >= joint_count:
-                bad += 1
-                continue
-            w = np.float64(weights[v, k])
-            if w == 0.0:
-                continue
-            if has_stretch:
-                sx += w * (stretch[j, 0, 0] * px + stretch[j, 0, 1] * py + stretch[j, 0, 2] * pz)
-                sy += w * (stretch[j, 1, 0] * px + stretch[j, 1, 1] * py + stretch[j, 1, 2] * pz)
-                sz += w * (stretch[j, 2, 0] * px + stretch[j, 2, 1] * py + stretch[j, 2, 2] * pz)
-            q0, q1, q2, q3 = dq[j, 0], dq[j, 1], dq[j, 2], dq[j, 3]
-            if q0 * a0 + q1 * a1 + q2 * a2 + q3 * a3 < 0.0:
-                w = -w
-            r0 += w * q0
-            r1 += w * q1
-            r2 += w * q2
-            r3 += w * q3
-            d0 += w * dq[j, 4]
-            d1 += w * dq[j, 5]
-            d2 += w * dq[j, 6]
-            d3 += w * dq[j, 7]
-        if not has_stretch:
-            sx, sy, sz = px, py, pz
+@numba.njit(error_model="numpy", inline="always", cache=True)
+def _det3(x):
+    return (x[0, 0] * (x[1, 1] * x[2, 2] - x[1, 2] * x[2, 1]) - x[0, 1] * (x[1, 0] * x[2, 2] - x[1, 2] * x[2, 0])
+            + x[0, 2] * (x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0]))
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _polar(a, r):
+    """``r`` <- the rotation ``R`` of the right polar decomposition ``a = R S`` of a 3 by 3 ``a``
+    (as :func:`~nodes.algo.transforms.polar_decompose`: for ``det a < 0`` the negated orthogonal
+    factor). Higham's scaled Newton iteration ``X <- (g X + X^-T / g) / 2``, quadratically
+    convergent; an SVD where ``a`` is close to singular."""
+    x = a.copy()
+    size = np.sqrt(np.sum(x * x))
+    if not abs(_det3(x)) > 1e-9 * size * size * size:
+        u, _, vt = np.linalg.svd(np.ascontiguousarray(a))
+        r[:, :] = u @ vt
+    else:
+        cof = np.empty((3, 3))
+        for _ in range(64):
+            for i in range(3):
+                i1, i2 = (i + 1) % 3, (i + 2) % 3
+                for k in range(3):
+                    k1, k2 = (k + 1) % 3, (k + 2) % 3
+                    cof[i, k] = x[i1, k1] * x[i2, k2] - x[i1, k2] * x[i2, k1]  # X^-T = cof / det
+            det = x[0, 0] * cof[0, 0] + x[0, 1] * cof[0, 1] + x[0, 2] * cof[0, 2]
+            gamma = np.sqrt(np.sqrt(np.sum(cof * cof)) / abs(det) / np.sqrt(np.sum(x * x)))
+            change = 0.0
+            for i in range(3):
+                for k in range(3):
+                    value = 0.5 * (gamma * x[i, k] + cof[i, k] / (gamma * det))
+                    change = max(change, abs(value - x[i, k]))
+                    x[i, k] = value
+            if change < 1e-15:
+                break
+        r[:, :] = x
+    if _det3(r) < 0.0:
+        r[:, :] = -r
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _dual_quaternion_joints(matrices, packed, stretch):
+    """Compiled :func:`dual_quaternion_joints_reference` into ``packed`` (#J by 8: real, dual)
+    and ``stretch`` (#J by 3 by 3); returns ``has_stretch``."""
+    has_stretch = False
+    r = np.empty((3, 3))
+    for j in range(matrices.shape[0]):
+        a = matrices[j, :3, :3]
+        _polar(a, r)
+        for i in range(3):  # S = R^T A, symmetrized
+            for k in range(3):
+                stretch[j, i, k] = r[0, i] * a[0, k] + r[1, i] * a[1, k] + r[2, i] * a[2, k]
+        for i in range(3):
+            for k in range(i + 1, 3):
+                value = 0.5 * (stretch[j, i, k] + stretch[j, k, i])
+                stretch[j, i, k] = value
+                stretch[j, k, i] = value
+        for i in range(3):
+            for k in range(3):
+                if abs(stretch[j, i, k] - (1.0 if i == k else 0.0)) > 1e-6:
+                    has_stretch = True
+        # Shepperd's method, as matrix_to_quat: the largest of four denominators
+        trace = r[0, 0] + r[1, 1] + r[2, 2]
+        if trace >= r[0, 0] and trace >= r[1, 1] and trace >= r[2, 2]:
+            s = np.sqrt(max(1.0 + trace, 1e-300)) * 2.0
+            qx, qy, qz, qw = (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s
+        elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
+            s = np.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 1e-300)) * 2.0
+            qx, qy, qz, qw = 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s
+        elif r[1, 1] >= r[2, 2]:
+            s = np.sqrt(max(1.0 - r[0, 0] + r[1, 1] - r[2, 2], 1e-300)) * 2.0
+            qx, qy, qz, qw = (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s
+        else:
+            s = np.sqrt(max(1.0 - r[0, 0] - r[1, 1] + r[2, 2], 1e-300)) * 2.0
+            qx, qy, qz, qw = (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s
+        length = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        sign = -1.0 / length if qw < 0.0 else 1.0 / length
+        qx, qy, qz, qw = qx * sign, qy * sign, qz * sign, qw * sign
+        tx, ty, tz = matrices[j, 0, 3], matrices[j, 1, 3], matrices[j, 2, 3]
+        packed[j, 0], packed[j, 1], packed[j, 2], packed[j, 3] = qx, qy, qz, qw
+        # dual = (t, 0) * real / 2
+        packed[j, 4] = 0.5 * (tx * qw + ty * qz - tz * qy)
+        packed[j, 5] = 0.5 * (-tx * qz + ty * qw + tz * qx)
+        packed[j, 6] = 0.5 * (tx * qy - ty * qx + tz * qw)
+        packed[j, 7] = 0.5 * (-tx * qx - ty * qy - tz * qz)
+    return has_stretch
+
+
+def dual_quaternion_joints(skinning_matrices):
+    """Per-joint DQS data of #J by 4 by 4 skinning matrices, compiled (the same contract as
+    :func:`dual_quaternion_joints_reference`, which the tests compare it with): ``real``,
+    ``dual``, ``stretch`` and ``has_stretch``."""
+    matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
+    packed = np.empty((len(matrices), 8))
+    stretch = np.empty((len(matrices), 3, 3))
+    has_stretch = _dual_quaternion_joints(matrices, packed, stretch)
+    return packed[:, :4], packed[:, 4:], stretch, bool(has_stretch)
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _dqs_slot(buffer, weights, count, q, s, has_stretch):
+    """Rows 3 to 10 of ``buffer`` += ``w q`` (the 8 numbers of one joint's dual quaternion, already
+    in the hemisphere of the group's pivot) and, with a stretch, rows 11 to 13 += ``w (S p)``."""
+    q0, q1, q2, q3, q4, q5, q6, q7 = q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7]
+    r0, r1, r2, r3, d0, d1, d2, d3 = buffer[3], buffer[4], buffer[5], buffer[6], buffer[7], buffer[8], buffer[9], buffer[10]
+    for i in range(count):
+        w = weights[i]
+        r0[i] += w * q0
+        r1[i] += w * q1
+        r2[i] += w * q2
+        r3[i] += w * q3
+        d0[i] += w * q4
+        d1[i] += w * q5
+        d2[i] += w * q6
+        d3[i] += w * q7
+    if has_stretch:
+        px, py, pz, sx, sy, sz = buffer[0], buffer[1], buffer[2], buffer[11], buffer[12], buffer[13]
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = s[0, 0], s[0, 1], s[0, 2], s[1, 0], s[1, 1], s[1, 2], s[2, 0], s[2, 1], s[2, 2]
+        for i in range(count):
+            w = weights[i]
+            a, b, c = px[i], py[i], pz[i]
+            sx[i] += w * (s0 * a + s1 * b + s2 * c)
+            sy[i] += w * (s3 * a + s4 * b + s5 * c)
+            sz[i] += w * (s6 * a + s7 * b + s8 * c)
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _dqs_finish(buffer, count, has_stretch, order, start, out):
+    """The blended dual quaternions of a task (rows 3 to 10) applied to its (stretched) points."""
+    for i in range(count):
+        if has_stretch:
+            sx, sy, sz = buffer[11, i], buffer[12, i], buffer[13, i]
+        else:
+            sx, sy, sz = buffer[0, i], buffer[1, i], buffer[2, i]
+        r0, r1, r2, r3 = buffer[3, i], buffer[4, i], buffer[5, i], buffer[6, i]
+        d0, d1, d2, d3 = buffer[7, i], buffer[8, i], buffer[9, i], buffer[10, i]
         inv2 = 1.0 / (r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3)
         inv = np.sqrt(inv2)
         qx, qy, qz, qw = r0 * inv, r1 * inv, r2 * inv, r3 * inv
@@ -206,41 +437,54 @@ def _dqs_body(points, dq, stretch, has_stretch, indices, weights, out):
         cx = 2.0 * (qy * sz - qz * sy)
         cy = 2.0 * (qz * sx - qx * sz)
         cz = 2.0 * (qx * sy - qy * sx)
-        out[v, 0] = sx + qw * cx + (qy * cz - qz * cy) + tx
-        out[v, 1] = sy + qw * cy + (qz * cx - qx * cz) + ty
-        out[v, 2] = sz + qw * cz + (qx * cy - qy * cx) + tz
-    return bad
+        buffer[3, i] = sx + qw * cx + (qy * cz - qz * cy) + tx
+        buffer[4, i] = sy + qw * cy + (qz * cx - qx * cz) + ty
+        buffer[5, i] = sz + qw * cz + (qx * cy - qy * cx) + tz
+    for i in range(count):
+        v = order[start + i]
+        out[v, 0] = buffer[3, i]
+        out[v, 1] = buffer[4, i]
+        out[v, 2] = buffer[5, i]
 
 
-def _compiled(body, name, parallel):
-    """``body`` compiled serial or threaded; a renamed copy, so the two get their own cache files."""
-    function = types.FunctionType(body.__code__, body.__globals__, name)
-    function.__qualname__ = name
-    return numba.njit(parallel=parallel, fastmath=True, cache=True)(function)
+def _dqs_body(points, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights, out):
+    for task in numba.prange(chunk_group.shape[0]):
+        start = chunks[task]
+        count = chunks[task + 1] - start
+        group = chunk_group[task]
+        buffer = np.empty((14, CHUNK))
+        _gather(points, order, start, count, buffer, 3, 14 if has_stretch else 11)
+        a = dq[pivots[group]]
+        q = np.empty(8)
+        for k in range(widths[group]):
+            j = joints[group, k]
+            sign = -1.0 if dq[j, 0] * a[0] + dq[j, 1] * a[1] + dq[j, 2] * a[2] + dq[j, 3] * a[3] < 0.0 else 1.0
+            for e in range(8):
+                q[e] = sign * dq[j, e]
+            _dqs_slot(buffer, weights[k, start:start + count], count, q, stretch[j], has_stretch)
+        _dqs_finish(buffer, count, has_stretch, order, start, out)
 
 
-_lbs_kernels = {False: _compiled(_lbs_body, "_lbs_serial", False), True: _compiled(_lbs_body, "_lbs_parallel", True)}
-_dqs_kernels = {False: _compiled(_dqs_body, "_dqs_serial", False), True: _compiled(_dqs_body, "_dqs_parallel", True)}
+_lbs_kernels = serial_and_threaded(_lbs_body, "_lbs", fastmath=_CONTRACT)
+_dqs_kernels = serial_and_threaded(_dqs_body, "_dqs", fastmath=_CONTRACT)
 
 
-def _threaded(parallel, vertex_count) -> bool:
-    return bool(parallel) and vertex_count >= 4096 and numba.get_num_threads() > 1
-
-
-def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False) -> np.ndarray:
+def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False, layout=None) -> np.ndarray:
     """Dual quaternion skinning with UsdSkel's choices (see the module docstring).
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
-    ``weights``: #V by N (as :func:`skin_points_lbs`). ``parallel`` as :func:`skin_points_lbs`.
+    ``weights``, ``layout`` and ``parallel`` as :func:`skin_points_lbs`.
     Returns #V by 3 skinned points (world space).
     """
-    points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
+    layout = _checked_layout(points, matrices, indices, weights, layout)
     real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
     packed = np.ascontiguousarray(np.concatenate([real, dual], axis=1))
     out = np.empty_like(points)
-    bad = _dqs_kernels[_threaded(parallel, len(points))](points, packed, stretch, has_stretch, indices, weights, out)
-    if bad:
-        raise _out_of_range(bad, indices, len(matrices))
+    _dqs_kernels[use_threads(len(points), parallel)](points, packed, np.ascontiguousarray(stretch), has_stretch,
+                                                   layout.order, layout.chunks, layout.chunk_group, layout.joints,
+                                                   layout.widths, layout.pivots, layout.weights, out)
     return out
 
 
@@ -248,7 +492,7 @@ def skin_points_dqs_reference(points, skinning_matrices, indices, weights) -> np
     """Plain numpy dual quaternion skinning (same contract as :func:`skin_points_dqs`)."""
     points, matrices, indices, weights = _as_arrays(points, skinning_matrices, indices, weights)
     _check_indices(indices, len(matrices))
-    real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
+    real, dual, stretch, has_stretch = dual_quaternion_joints_reference(matrices)
     pivot = indices[np.arange(len(indices)), np.argmax(weights, axis=1)]
     sign = np.where(np.sum(real[indices] * real[pivot][:, None, :], axis=-1) < 0.0, -1.0, 1.0)
     signed = weights * sign                                            # #V by N
@@ -342,8 +586,7 @@ def _offset_curve_body(points, vertices, chains, split, parameters, curve_points
         out[v, 2] = z + vz + qw * sz + (qx * sy - qy * sx)
 
 
-_ocs_kernels = {False: _compiled(_offset_curve_body, "_ocs_serial", False),
-                True: _compiled(_offset_curve_body, "_ocs_parallel", True)}
+_ocs_kernels = serial_and_threaded(_offset_curve_body, "_ocs", fastmath=True)
 
 
 def offset_curve_joints(skinning_matrices, bind_positions) -> tuple[np.ndarray, np.ndarray]:
@@ -356,7 +599,7 @@ def offset_curve_joints(skinning_matrices, bind_positions) -> tuple[np.ndarray, 
     return np.ascontiguousarray(positions), np.ascontiguousarray(matrix_to_quat(rotation))
 
 
-def skin_points_offset_curve(points, skinning_matrices, binding, parallel=False) -> np.ndarray:
+def skin_points_offset_curve(points, skinning_matrices, binding, parallel=False, unchained_layout=None) -> np.ndarray:
     """Offset curve skinning (``../shared/design/PEERS.md``): ``p' = C(u) + Q(u) (p - C0(u))``.
 
     - ``points``: #V by 3 input points in bind space (the reference mesh, or a correction of it).
@@ -365,8 +608,9 @@ def skin_points_offset_curve(points, skinning_matrices, binding, parallel=False)
 
     ``C`` is each vertex's influence curve through the posed joints and ``Q`` the normalized blend
     of the chain joints' rotations (quaternions in the hemisphere of the bending joint's) by the
-    curve's Bernstein basis at ``u``; vertices without a chain are skinned by DQS. Returns #V by 3
-    points in world space.
+    curve's Bernstein basis at ``u``; vertices without a chain are skinned by DQS
+    (``unchained_layout``: the :func:`influence_layout` of their influences, made once at bind
+    time; made here when not given). Returns #V by 3 points in world space.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
@@ -378,10 +622,10 @@ def skin_points_offset_curve(points, skinning_matrices, binding, parallel=False)
     unchained = binding.unchained
     if len(unchained):
         out[unchained] = skin_points_dqs(points[unchained], matrices, *binding.unchained_influences,
-                                         parallel=parallel)
+                                         parallel=parallel, layout=unchained_layout)
     if len(binding.chained):
         positions, rotations = offset_curve_joints(matrices, binding.bind_positions)
-        kernel = _ocs_kernels[_threaded(parallel, len(binding.chained))]
+        kernel = _ocs_kernels[use_threads(len(binding.chained), parallel)]
         kernel(points, binding.chained, binding.chains, binding.split, binding.parameters, binding.curve_points,
                positions, rotations, out)
     return out
