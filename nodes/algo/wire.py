@@ -27,21 +27,24 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from rigraph.values import readonly
+from rigraph.values import frozen, readonly
 from nodes.values import Curve
 
 from .compiled import bound_points, serial_and_threaded, use_threads
-from .curve import closest_parameters, derivative, evaluate, span_coefficients
+from .curve import closest_parameters, derivative, evaluate, span_coefficients, span_count
 
 
 @dataclass(frozen=True, eq=False)
 class WireBinding:
-    """A wire's bind data on its reference mesh (bind space).
+    """A wire's bind data on its reference mesh (bind space), laid out for the per-frame kernel.
 
     - ``vertex_count``: #V of the reference mesh.
-    - ``indices``: #A vertices within the dropoff distance of the base curve (``F > 0``), ascending.
-    - ``parameters``: #A ``u_p``; ``falloff``: #A densities ``F`` in (0, 1].
-    - ``base_points``: #A by 3 ``R(u_p)``; ``base_derivatives``: #A by 3 ``R'(u_p)``.
+    - ``indices``: #A vertices within the dropoff distance of the base curve (``F > 0``), in the
+      order of their parameters (so the vertices of one span of the base are together).
+    - ``parameters``: #A ``u_p`` (ascending); ``falloff``: #A densities ``F`` in (0, 1].
+    - ``base_points``: 3 by #A ``R(u_p)`` (rows x, y, z); ``base_derivatives``: 3 by #A ``R'(u_p)``.
+    - ``tasks``: #T + 1 positions where the kernel's tasks start (at most :data:`TASK` vertices,
+      all on one span of the base); ``task_span``: #T the span of each.
     - ``base``: the base curve ``R``; ``dropoff_distance``: ``r``.
     """
 
@@ -51,11 +54,13 @@ class WireBinding:
     falloff: np.ndarray
     base_points: np.ndarray
     base_derivatives: np.ndarray
+    tasks: np.ndarray
+    task_span: np.ndarray
     base: Curve
     dropoff_distance: float
 
     def __post_init__(self):
-        for name in ("indices", "parameters", "falloff", "base_points", "base_derivatives"):
+        for name in ("indices", "parameters", "falloff", "base_points", "base_derivatives", "tasks", "task_span"):
             object.__setattr__(self, name, readonly(getattr(self, name)))
 
     @property
@@ -64,6 +69,10 @@ class WireBinding:
 
     def __repr__(self):
         return f"WireBinding({self.affected_count} of {self.vertex_count} vertices, r = {self.dropoff_distance:g})"
+
+
+#: Most vertices per task of the per-frame kernel (its buffers stay in the first-level cache).
+TASK = 256
 
 
 def wire_density(x) -> np.ndarray:
@@ -109,9 +118,20 @@ def bind_wire(points, base: Curve, dropoff_distance: float) -> WireBinding:
     u, distance = closest_on_curve(base, points)
     falloff = wire_density(distance / dropoff_distance)
     affected = np.flatnonzero(falloff > 0.0)
+    affected = affected[np.argsort(u[affected], kind="stable")]
     u = u[affected]
-    return WireBinding(len(points), affected, u, falloff[affected], evaluate(base, u).reshape(-1, 3),
-                       derivative(base, u).reshape(-1, 3), base, float(dropoff_distance))
+    spans = span_count(base)
+    span = np.clip(np.floor(u * spans).astype(np.int64), 0, spans - 1)  # as the kernel locates u
+    starts = np.searchsorted(span, np.arange(spans + 1))
+    sizes = np.diff(starts)
+    per_span = -(-sizes // TASK)
+    task_span = np.repeat(np.arange(spans), per_span)
+    within = np.arange(len(task_span)) - np.repeat(np.cumsum(per_span) - per_span, per_span)
+    tasks = np.append(np.repeat(starts[:-1], per_span) + within * TASK, len(u))
+    return WireBinding(len(points), affected, u, falloff[affected],
+                       np.ascontiguousarray(evaluate(base, u).reshape(-1, 3).T),
+                       np.ascontiguousarray(derivative(base, u).reshape(-1, 3).T), tasks, task_span, base,
+                       float(dropoff_distance))
 
 
 def check_wire(binding: WireBinding, wire: Curve) -> None:
@@ -134,14 +154,29 @@ def _difference_coefficients(binding: WireBinding, wire: Curve):
     return padded, np.ascontiguousarray(padded[:, 1:] * powers[None, :, None] * spans)
 
 
+#: tan(pi / 8): above it, atan(t) = pi / 4 + atan((t - 1) / (t + 1)).
+_TAN_PI_8 = 0.41421356237309503
+
+
 @numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
-def _atan_unit(t):
-    """atan(t) for t in [0, 1]: two half-angle reductions (to t <= tan(pi/16)), then the odd
-    Taylor series to t^23 (truncation below 1e-18); branch-free, so loops calling it vectorize."""
-    u = t / (1.0 + math.sqrt(1.0 + t * t))
-    w = u / (1.0 + math.sqrt(1.0 + u * u))
-    z = w * w
-    s = -1.0 / 23.0
+def _angle(sine, cosine):
+    """atan2(sine, cosine) for sine >= 0, in [0, pi], with one division and no root: the
+    octant folds (``min / max`` of the two, then ``(t - 1) / (t + 1)`` above tan(pi / 8), one
+    quotient for both) leave ``|x| <= tan(pi / 8)``, where the odd Taylor series of atan to x^37
+    is exact to 1e-16. Branch-free, so loops calling it vectorize."""
+    c = abs(cosine)
+    low, high = min(sine, c), max(sine, c)
+    above = low > _TAN_PI_8 * high
+    x = (low - high if above else low) / max(low + high if above else high, 1e-300)
+    z = x * x
+    s = 1.0 / 37.0
+    s = -1.0 / 35.0 + z * s
+    s = 1.0 / 33.0 + z * s
+    s = -1.0 / 31.0 + z * s
+    s = 1.0 / 29.0 + z * s
+    s = -1.0 / 27.0 + z * s
+    s = 1.0 / 25.0 + z * s
+    s = -1.0 / 23.0 + z * s
     s = 1.0 / 21.0 + z * s
     s = -1.0 / 19.0 + z * s
     s = 1.0 / 17.0 + z * s
@@ -153,15 +188,9 @@ def _atan_unit(t):
     s = 1.0 / 5.0 + z * s
     s = -1.0 / 3.0 + z * s
     s = 1.0 + z * s
-    return 4.0 * w * s
-
-
-@numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
-def _angle(sine, cosine):
-    """atan2(sine, cosine) for sine >= 0, in [0, pi]."""
-    r = math.sqrt(sine * sine + cosine * cosine)
-    half = 2.0 * _atan_unit(sine / max(r + abs(cosine), 1e-300))
-    return half if cosine >= 0.0 else math.pi - half
+    angle = x * s + (0.25 * math.pi if above else 0.0)
+    angle = 0.5 * math.pi - angle if sine > c else angle
+    return math.pi - angle if cosine < 0.0 else angle
 
 
 @numba.njit(fastmath=True, error_model="numpy", inline="always", cache=True)
@@ -195,63 +224,125 @@ def _sin_cos(angle):
     return c, -p * s  # sin(angle) = cos(p), cos(angle) = -sin(p)
 
 
-def _wire_body(points, indices, parameters, falloff, base_points, base_derivatives, difference, slope,
-               scale, rotation, envelope, out):
-    spans = difference.shape[0]
-    for a in numba.prange(indices.shape[0]):
-        v = indices[a]
-        f = falloff[a]
-        x = parameters[a] * spans
-        j = min(max(int(math.floor(x)), 0), spans - 1)
-        t = x - j
-        # (W - R)(u) and its slope: span polynomials padded to cubics, unrolled so the loop over
-        # vertices is the innermost one (and vectorizes)
-        dx = ((difference[j, 3, 0] * t + difference[j, 2, 0]) * t + difference[j, 1, 0]) * t + difference[j, 0, 0]
-        dy = ((difference[j, 3, 1] * t + difference[j, 2, 1]) * t + difference[j, 1, 1]) * t + difference[j, 0, 1]
-        dz = ((difference[j, 3, 2] * t + difference[j, 2, 2]) * t + difference[j, 1, 2]) * t + difference[j, 0, 2]
-        sx = (slope[j, 2, 0] * t + slope[j, 1, 0]) * t + slope[j, 0, 0]
-        sy = (slope[j, 2, 1] * t + slope[j, 1, 1]) * t + slope[j, 0, 1]
-        sz = (slope[j, 2, 2] * t + slope[j, 1, 2]) * t + slope[j, 0, 2]
-        px, py, pz = points[v, 0], points[v, 1], points[v, 2]
-        cx, cy, cz = base_points[a, 0], base_points[a, 1], base_points[a, 2]
-        # 1. scale about the curve
-        k1 = (scale - 1.0) * f
-        x1 = px + k1 * (px - cx)
-        y1 = py + k1 * (py - cy)
-        z1 = pz + k1 * (pz - cz)
-        # 2. rotation from R'(u) to W'(u) = R'(u) + (W - R)'(u), about c
-        rx, ry, rz = base_derivatives[a, 0], base_derivatives[a, 1], base_derivatives[a, 2]
+#: The kernels' floating-point freedom: fused multiply-adds only. None of the identity cases
+#: contracts: an unchanged wire has a zero difference curve, whose terms stay exactly 0.
+_CONTRACT = {"contract"}
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _wire_curves(buffer, count, u, falloff, slopes, difference, slope, spans, span, rotation):
+    """A task's curve terms, from the span polynomials of ``W - R`` (constant over the task): rows
+    3 to 5 of ``buffer`` <- ``(W - R)(u)``, 6 to 8 <- ``R' x W'``, 9 <- its length, 10 <- ``R' . W'``,
+    11 <- the turn's share ``rotation * F`` (0 where nothing turns: an unchanged slope, parallel
+    slopes or no rotation)."""
+    d00, d01, d02, d10, d11, d12 = difference[0, 0], difference[0, 1], difference[0, 2], difference[1, 0], difference[1, 1], difference[1, 2]
+    d20, d21, d22, d30, d31, d32 = difference[2, 0], difference[2, 1], difference[2, 2], difference[3, 0], difference[3, 1], difference[3, 2]
+    s00, s01, s02, s10, s11, s12 = slope[0, 0], slope[0, 1], slope[0, 2], slope[1, 0], slope[1, 1], slope[1, 2]
+    s20, s21, s22 = slope[2, 0], slope[2, 1], slope[2, 2]
+    rdx, rdy, rdz = slopes[0], slopes[1], slopes[2]
+    dx, dy, dz, cx, cy, cz, sine, cosine, share = (buffer[3], buffer[4], buffer[5], buffer[6], buffer[7], buffer[8],
+                                                   buffer[9], buffer[10], buffer[11])
+    for i in range(count):
+        t = u[i] * spans - span
+        sx = (s20 * t + s10) * t + s00
+        sy = (s21 * t + s11) * t + s01
+        sz = (s22 * t + s12) * t + s02
+        dx[i] = ((d30 * t + d20) * t + d10) * t + d00
+        dy[i] = ((d31 * t + d21) * t + d11) * t + d01
+        dz[i] = ((d32 * t + d22) * t + d12) * t + d02
+        rx, ry, rz = rdx[i], rdy[i], rdz[i]
         wx, wy, wz = rx + sx, ry + sy, rz + sz
         ax = ry * wz - rz * wy
         ay = rz * wx - rx * wz
         az = rx * wy - ry * wx
-        sine = math.sqrt(ax * ax + ay * ay + az * az)
-        amount = rotation * f
-        # an unchanged slope (W' = R' exactly), parallel slopes or no rotation turn nothing
-        if (sx != 0.0 or sy != 0.0 or sz != 0.0) and sine > 0.0 and amount != 0.0:
-            sin_angle, cosine = _sin_cos(amount * _angle(sine, rx * wx + ry * wy + rz * wz))
-            ax, ay, az = ax / sine, ay / sine, az / sine
-            qx, qy, qz = x1 - cx, y1 - cy, z1 - cz
-            along = (ax * qx + ay * qy + az * qz) * (1.0 - cosine)
-            x1 = cx + qx * cosine + (ay * qz - az * qy) * sin_angle + ax * along
-            y1 = cy + qy * cosine + (az * qx - ax * qz) * sin_angle + ay * along
-            z1 = cz + qz * cosine + (ax * qy - ay * qx) * sin_angle + az * along
+        length = math.sqrt(ax * ax + ay * ay + az * az)
+        amount = rotation * falloff[i]
+        turns = ((sx != 0.0) | (sy != 0.0) | (sz != 0.0)) & (length > 0.0) & (amount != 0.0)
+        cx[i], cy[i], cz[i] = ax, ay, az
+        sine[i] = length
+        cosine[i] = rx * wx + ry * wy + rz * wz
+        share[i] = amount if turns else 0.0
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _wire_turns(buffer, count):
+    """Rows 12, 13 of ``buffer`` <- sin and cos of each vertex's turn ``share * theta``
+    (``theta = atan2(|R' x W'|, R' . W')``): a loop of polynomials and roots that vectorizes."""
+    sine, cosine, share, out_sine, out_cosine = buffer[9], buffer[10], buffer[11], buffer[12], buffer[13]
+    for i in range(count):
+        s, c = _sin_cos(share[i] * _angle(sine[i], cosine[i]))
+        out_sine[i] = s
+        out_cosine[i] = c
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _wire_moves(buffer, count, falloff, centres, scale, envelope):
+    """Rows 0 to 2 of ``buffer`` (the task's points) <- scaled about ``c = R(u)``, turned about
+    it, translated by ``F (W - R)(u)`` and blended by ``envelope``."""
+    px, py, pz, dx, dy, dz = buffer[0], buffer[1], buffer[2], buffer[3], buffer[4], buffer[5]
+    ax_, ay_, az_, length, share, sine, cosine = buffer[6], buffer[7], buffer[8], buffer[9], buffer[11], buffer[12], buffer[13]
+    ccx, ccy, ccz = centres[0], centres[1], centres[2]
+    for i in range(count):
+        f = falloff[i]
+        x, y, z = px[i], py[i], pz[i]
+        cx, cy, cz = ccx[i], ccy[i], ccz[i]
+        # 1. scale about the curve
+        k1 = (scale - 1.0) * f
+        x1 = x + k1 * (x - cx)
+        y1 = y + k1 * (y - cy)
+        z1 = z + k1 * (z - cz)
+        # 2. rotation from R'(u) to W'(u) about c (kept only where the vertex turns)
+        inverse = 1.0 / length[i]
+        ax, ay, az = ax_[i] * inverse, ay_[i] * inverse, az_[i] * inverse
+        s, c = sine[i], cosine[i]
+        qx, qy, qz = x1 - cx, y1 - cy, z1 - cz
+        along = (ax * qx + ay * qy + az * qz) * (1.0 - c)
+        x2 = cx + qx * c + (ay * qz - az * qy) * s + ax * along
+        y2 = cy + qy * c + (az * qx - ax * qz) * s + ay * along
+        z2 = cz + qz * c + (ax * qy - ay * qx) * s + az * along
+        turns = share[i] != 0.0
         # 3. translation with the wire
-        x1 += f * dx
-        y1 += f * dy
-        z1 += f * dz
-        out[v, 0] = px + envelope * (x1 - px)
-        out[v, 1] = py + envelope * (y1 - py)
-        out[v, 2] = pz + envelope * (z1 - pz)
+        x1 = (x2 if turns else x1) + f * dx[i]
+        y1 = (y2 if turns else y1) + f * dy[i]
+        z1 = (z2 if turns else z1) + f * dz[i]
+        px[i] = x + envelope * (x1 - x)
+        py[i] = y + envelope * (y1 - y)
+        pz[i] = z + envelope * (z1 - z)
 
 
-_wire_kernels = serial_and_threaded(_wire_body, "_wire", fastmath=True)
+def _wire_body(points, indices, tasks, task_span, parameters, falloff, base_points, base_derivatives, difference,
+               slope, scale, rotation, envelope, out):
+    spans = difference.shape[0]
+    for task in numba.prange(task_span.shape[0]):
+        start = tasks[task]
+        stop = tasks[task + 1]
+        count = stop - start
+        span = task_span[task]
+        buffer = np.empty((14, TASK))
+        for i in range(count):
+            v = indices[start + i]
+            buffer[0, i] = points[v, 0]
+            buffer[1, i] = points[v, 1]
+            buffer[2, i] = points[v, 2]
+        _wire_curves(buffer, count, parameters[start:stop], falloff[start:stop], base_derivatives[:, start:stop],
+                     difference[span], slope[span], spans, span, rotation)
+        _wire_turns(buffer, count)
+        _wire_moves(buffer, count, falloff[start:stop], base_points[:, start:stop], scale, envelope)
+        for i in range(count):
+            v = indices[start + i]
+            out[v, 0] = buffer[0, i]
+            out[v, 1] = buffer[1, i]
+            out[v, 2] = buffer[2, i]
+
+
+_wire_kernels = serial_and_threaded(_wire_body, "_wire", fastmath=_CONTRACT)
 
 
 def deform_wire(binding: WireBinding, points, wire: Curve, scale: float = 1.0, rotation: float = 1.0,
                 envelope: float = 1.0, threaded: bool | None = None) -> np.ndarray:
     """The wire's per-frame deformation of #V by 3 ``points`` (the deformer's input mesh, in the
-    bind space of ``binding``) by the wire curve ``wire`` this frame: #V by 3 new points.
+    bind space of ``binding``) by the wire curve ``wire`` this frame: #V by 3 new points
+    (read-only: a fresh array nobody else holds, ready for a mesh without another copy).
 
     Vertices beyond the dropoff distance are copied bit for bit. ``threaded``: use numba's
     threads (see :func:`nodes.algo.compiled.use_threads`).
@@ -259,13 +350,13 @@ def deform_wire(binding: WireBinding, points, wire: Curve, scale: float = 1.0, r
     points = bound_points(points, binding.vertex_count, "the wire")
     check_wire(binding, wire)
     out = points.copy()
-    if binding.affected_count == 0:
-        return out
-    difference, slope = _difference_coefficients(binding, wire)
-    kernel = _wire_kernels[use_threads(binding.affected_count, threaded)]
-    kernel(points, binding.indices, binding.parameters, binding.falloff, binding.base_points,
-           binding.base_derivatives, difference, slope, float(scale), float(rotation), float(envelope), out)
-    return out
+    if binding.affected_count:
+        difference, slope = _difference_coefficients(binding, wire)
+        kernel = _wire_kernels[use_threads(binding.affected_count, threaded)]
+        kernel(points, binding.indices, binding.tasks, binding.task_span, binding.parameters, binding.falloff,
+               binding.base_points, binding.base_derivatives, difference, slope, float(scale), float(rotation),
+               float(envelope), out)
+    return frozen(out)
 
 
 def deform_wire_reference(binding: WireBinding, points, wire: Curve, scale: float = 1.0, rotation: float = 1.0,
@@ -279,10 +370,10 @@ def deform_wire_reference(binding: WireBinding, points, wire: Curve, scale: floa
         return out
     difference = Curve(wire.points - binding.base.points, wire.degree)
     d = evaluate(difference, binding.parameters).reshape(-1, 3)
-    base_slope = binding.base_derivatives
+    base_slope = binding.base_derivatives.T
     wire_slope = base_slope + derivative(difference, binding.parameters).reshape(-1, 3)
     p = points[index]
-    c = binding.base_points
+    c = binding.base_points.T
     p1 = p + (scale - 1.0) * f * (p - c)
     axis = np.cross(base_slope, wire_slope)
     sine = np.linalg.norm(axis, axis=1)
