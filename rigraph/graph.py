@@ -27,6 +27,8 @@ How evaluation works (Gaffer's model):
   hash (an edit upstream starts them afresh); a missing state is re-simulated from the nearest
   earlier checkpoint, so any frame costs at most ``CHECKPOINT_EVERY`` steps once a later one was
   evaluated, and a result never depends on the order frames were evaluated in.
+  ``export_states(frame)`` / ``import_states(...)`` hand them to another graph of the same
+  definition (keyed by node name and hash), which then continues from ``frame`` (farm chunks).
 - **Threads.** Several threads may pull at once; edits wait for running pulls and pulls wait
   for a running edit (or batch), so no pull ever sees half an edit.
 """
@@ -588,6 +590,64 @@ class Graph:
             self._keep_state(entry, states, step_inputs, current, state)
             current += 1.0
         return state
+
+    # -- handing states to another graph (a farm chunk starting mid-shot)
+
+    def export_states(self, frame: float) -> dict[str, tuple[str, float, Any]]:
+        """The state of every stateful node at ``frame``, for a graph of the same definition to
+        continue from with :meth:`import_states`: ``{node name: (hash, frame, state)}``, where
+        ``hash`` (hex) is the hash of the node's inputs, which covers everything upstream.
+
+        A state that is not kept is simulated first (from the nearest kept state, or the start
+        frame); that pulls only the stateful nodes and what is upstream of them. States are the
+        nodes' own objects: never edit them.
+        """
+        frame = float(frame)
+        with self._lock.reading():
+            self._refresh()
+            return {name: (entry.node_digest.hex(), frame, self._state_at(entry, frame))
+                    for name in self._order if (entry := self._entries[name]).cls.stateful}
+
+    def import_states(self, states: dict[str, tuple[str, float, Any]]) -> None:
+        """Continue from states that :meth:`export_states` gave (possibly in another process):
+        each becomes its node's latest state, so the next frame steps from it instead of
+        re-simulating from the start. Results are the same either way (a state at frame f
+        depends only on the frames from the start to f); only the work differs.
+
+        Raises :class:`GraphError` for a node that is missing or not stateful, or whose hash
+        differs (its definition or something upstream of it is not the same: the state belongs
+        to another simulation); then no state is imported.
+        """
+        with self._lock.writing():
+            self._refresh()
+            checked = []
+            for name, (node_hash, frame, state) in states.items():
+                entry = self._entry(name)
+                if not entry.cls.stateful:
+                    raise GraphError(f"{name} is not a stateful node: it has no state to import")
+                if entry.node_digest.hex() != node_hash:
+                    raise GraphError(f"{name}: the state to import was simulated with other inputs (hash "
+                                     f"{node_hash[:12]}, here {entry.node_digest.hex()[:12]}): the node or "
+                                     f"something upstream of it differs; load the same rig in both graphs")
+                checked.append((entry.states, float(frame), state))
+            for kept, frame, state in checked:
+                with kept.lock:
+                    kept.latest_frame, kept.latest = frame, state
+
+    def _state_at(self, entry: _Entry, frame: float):
+        states = entry.states
+        with states.lock:
+            if states.latest_frame == frame:
+                return states.latest
+            if frame in states.checkpoints:
+                return states.checkpoints[frame]
+            memo: dict = {}
+            self._value(entry, entry.output_names[0], Context(frame, self.fps), memo)  # steps to frame
+            if states.latest_frame == frame:
+                return states.latest
+            # The output was cached but its state is not kept: re-simulate it.
+            inputs = self._inputs(entry, Context(frame + 1.0, self.fps), memo)
+            return self._state_before(entry, states, inputs, frame + 1.0)
 
     # -- bind-time entries of nodes (Inputs.memo)
 

@@ -84,6 +84,9 @@ class Mesh:
             self, "primvars", MappingProxyType({k: readonly(v) for k, v in dict(self.primvars).items()})
         )
 
+    def __reduce__(self):  # picklable (the persistent cache and farm workers receive meshes)
+        return (_rebuild_mesh, (self.points, self.faces, dict(self.primvars), self.name))
+
     @property
     def vertex_count(self) -> int:
         return len(self.points)
@@ -110,6 +113,11 @@ class Mesh:
 
     def __repr__(self):
         return f"Mesh({self.name!r}, {len(self.points)} points, {len(self.faces)} faces)"
+
+
+def _rebuild_mesh(points, faces, primvars, name) -> Mesh:
+    """A mesh from unpickled arrays, which nobody else holds: frozen in place, not copied."""
+    return Mesh(frozen(points), frozen(faces), {key: frozen(value) for key, value in primvars.items()}, name)
 
 
 @dataclass(frozen=True, eq=False)
