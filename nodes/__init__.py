@@ -10,9 +10,10 @@ import pkgutil as _pkgutil
 from rigraph.formats import register_writer as _register_writer
 
 from .io.usd import UsdWriter as _UsdWriter
+from .io.usd_chunks import UsdAssembler as _UsdAssembler
 
 for _module in sorted(m.name for m in _pkgutil.iter_modules(__path__) if not m.name.startswith("_")):
     if _module not in ("algo", "values", "io"):
         _importlib.import_module(f"{__name__}.{_module}")
 
-_register_writer((".usd", ".usda", ".usdc"), _UsdWriter)
+_register_writer((".usd", ".usda", ".usdc"), _UsdWriter, _UsdAssembler())

@@ -6,15 +6,28 @@ they are computed (:meth:`OutputWriter.write`), so a run never holds more than o
 finishes with :meth:`OutputWriter.commit`, which puts every file in place by renaming
 temporaries, or :meth:`OutputWriter.abort`, which removes what the run wrote and leaves files
 of earlier runs as they were. Temporaries are hidden files beside their targets named
-``.<name>.rigraph-<pid>-<random><suffix>``; :func:`remove_stale_temporaries` removes those of
-processes that are gone (a run that was killed), and every writer calls it when it opens.
+``.<name>.rigraph-<host>-<pid>-<random><suffix>`` (``host``: a short hash of the machine's
+name); :func:`remove_stale_temporaries` removes those of processes of this machine that are gone
+(a run that was killed), and every writer calls it when it opens. Temporaries of other machines
+sharing the folder are left alone: their processes cannot be checked from here.
+
+**Chunked runs** (:mod:`rigraph.farm`): the frames are split into chunks of consecutive frames
+written by several processes. A format that supports it registers an :class:`Assembler` with its
+writer: each chunk opens the format's own writer on a *part* path in a hidden staging folder
+beside the output (:func:`staging_folder`), with the run's frames, and writes its chunk's frames;
+once every chunk is written, the assembler puts the parts together into the output, atomically.
+OBJ sequences are assembled by renaming each frame's file into place; USD by merging the parts'
+layers (``nodes.io.usd_chunks``).
 """
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
 import secrets
+import shutil
+import socket
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -57,12 +70,47 @@ class OutputWriter:
 WriterFactory = Callable[..., OutputWriter]
 
 _writers: dict[str, WriterFactory] = {}
+_assemblers: dict[str, "Assembler"] = {}
 
 
-def register_writer(suffixes, factory: WriterFactory) -> None:
-    """Make ``rigraph run --out file.SUFFIX`` use ``factory`` for each of ``suffixes`` ('.usda'...)."""
+class Assembler:
+    """Puts together the parts of an output written in chunks of consecutive frames.
+
+    Part ``k`` is what the format's own writer wrote when opened on ``part(staging, path, k)``
+    with the run's frames (all of them, so that what a writer derives from the frame range is
+    the same in every part) and given the frames ``chunks[k]``. ``assemble`` must leave ``path``
+    exactly as one writer given every frame would have, atomically per file, and may leave the
+    parts behind (the caller removes the staging folder).
+    """
+
+    def part(self, staging: Path, path: Path, index: int) -> Path:
+        raise NotImplementedError
+
+    def assemble(self, path: Path, parts: Sequence[Path], chunks: Sequence[Sequence[float]], fps: float) -> None:
+        raise NotImplementedError
+
+
+def register_writer(suffixes, factory: WriterFactory, assembler: Assembler | None = None) -> None:
+    """Make ``rigraph run --out file.SUFFIX`` use ``factory`` for each of ``suffixes`` ('.usda'...);
+    with an ``assembler``, runs split into chunks (``rigraph run --workers``) can write it too."""
     for suffix in ([suffixes] if isinstance(suffixes, str) else suffixes):
         _writers[suffix.lower()] = factory
+        if assembler is not None:
+            _assemblers[suffix.lower()] = assembler
+        else:
+            _assemblers.pop(suffix.lower(), None)
+
+
+def assembler_for(path) -> Assembler:
+    """The :class:`Assembler` of ``path``'s format; ``ValueError`` when it has none."""
+    writer_for(path)
+    suffix = Path(path).suffix.lower()
+    try:
+        return _assemblers[suffix]
+    except KeyError:
+        known = ", ".join(sorted(_assemblers)) or "none"
+        raise ValueError(f"cannot write {str(path)!r} in chunks: format {suffix!r} has no assembler "
+                         f"(chunked formats: {known}); run without --workers") from None
 
 
 def writer_for(path) -> WriterFactory:
@@ -93,7 +141,14 @@ def writable_suffixes() -> list[str]:
     return sorted(_writers)
 
 
-_TEMPORARY = re.compile(r"^\..*\.rigraph-(\d+)-[0-9a-f]{8}")
+# ``.<name>.rigraph-<host>-<pid>-<random>...``; names without the host tag are older rigraph's.
+_TEMPORARY = re.compile(r"^\..*\.rigraph-(?:([0-9a-f]{8})-)?(\d+)-[0-9a-f]{8}")
+#: This machine's tag in temporaries' names.
+HOST_TAG = hashlib.blake2b(socket.gethostname().encode(), digest_size=4).hexdigest()
+
+
+def _temporary_name(stem: str, suffix: str) -> str:
+    return f".{stem}.rigraph-{HOST_TAG}-{os.getpid()}-{secrets.token_hex(4)}{suffix}"
 
 
 def temporary_beside(path) -> Path:
@@ -101,12 +156,25 @@ def temporary_beside(path) -> Path:
     :func:`remove_stale_temporaries` recognises it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(f".{path.stem}.rigraph-{os.getpid()}-{secrets.token_hex(4)}{path.suffix}")
+    return path.with_name(_temporary_name(path.stem, path.suffix))
+
+
+def staging_folder(path) -> Path:
+    """Create and return a new hidden folder beside ``path`` for the parts of a chunked run,
+    named as this process's temporary: it is removed with everything in it by
+    :func:`remove_stale_temporaries` once this process is gone. Frame-number marks (#) of
+    ``path`` are left out of its name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = path.with_name(_temporary_name(path.stem.replace("#", "").strip(".") or "out", ".parts"))
+    folder.mkdir()
+    return folder
 
 
 def remove_stale_temporaries(folder) -> list[Path]:
-    """Remove temporaries left in ``folder`` by rigraph processes that no longer run (a killed
-    run), including what libraries wrote beside them; returns what was removed."""
+    """Remove temporaries (and staging folders) left in ``folder`` by rigraph processes of this
+    machine that no longer run (a killed run), including what libraries wrote beside them;
+    returns what was removed."""
     removed = []
     try:
         names = os.listdir(folder)
@@ -114,11 +182,15 @@ def remove_stale_temporaries(folder) -> list[Path]:
         return removed
     for name in names:
         match = _TEMPORARY.match(name)
-        if match is None or _process_alive(int(match.group(1))):
+        if match is None or match.group(1) not in (None, HOST_TAG) or _process_alive(int(match.group(2))):
             continue
+        path = Path(folder) / name
         with contextlib.suppress(OSError):
-            os.unlink(os.path.join(folder, name))
-            removed.append(Path(folder) / name)
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                os.unlink(path)
+            removed.append(path)
     return removed
 
 
@@ -238,4 +310,24 @@ def _with_output_name(pattern: str, name: str) -> str:
     return str(path.with_name(f"{path.stem}.{name}{path.suffix}"))
 
 
-register_writer(".obj", ObjSequenceWriter)
+class ObjSequenceAssembler(Assembler):
+    """Every chunk writes its frames' files under their own names in the staging folder (one
+    pattern for all: their frames differ); assembling renames each into place."""
+
+    def part(self, staging, path, index):
+        return Path(staging) / Path(path).name
+
+    def assemble(self, path, parts, chunks, fps):
+        staging = Path(parts[0]).parent
+        names = sorted(name for name in os.listdir(staging) if not name.startswith("."))
+        if not names:
+            raise ValueError(f"cannot write {str(path)!r}: no frame was written")
+        for name in names:
+            target = Path(path).parent / name
+            if target.is_dir():
+                raise ValueError(f"cannot write {str(target)!r}: a folder of that name is in the way")
+        for name in names:
+            publish(staging / name, Path(path).parent / name)
+
+
+register_writer(".obj", ObjSequenceWriter, ObjSequenceAssembler())
