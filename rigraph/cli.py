@@ -1,6 +1,7 @@
 """The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
 
-Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
+Exit status: 0 on success, 1 when a compute fails (or a farm run does), 2 for a bad rig file or
+bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
 traceback, and a failed ``run`` or ``render`` leaves no partial output file.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
@@ -70,10 +72,31 @@ def _load(path, args=None):
 
 
 def command_run(args) -> int:
-    rig = _load(args.rig, args)
+    if args.workers is not None or args.scheduler is not None:
+        return _run_on_farm(args)
+    for path, out in zip(args.rig, _outputs(args)):
+        _run_serially(path, out, args)
+    return 0
+
+
+def _outputs(args) -> list:
+    """The output of each rig: ``--out`` with ``{rig}`` replaced by the rig file's name."""
+    if args.out is None:
+        return [None] * len(args.rig)
+    if len(args.rig) > 1 and "{rig}" not in args.out:
+        raise UsageError(f"--out {args.out}: {len(args.rig)} rigs would write one file; put {{rig}} in it (it becomes "
+                         f"each rig file's name)")
+    outs = [args.out.replace("{rig}", Path(path).stem) for path in args.rig]
+    if len(set(map(os.path.abspath, outs))) < len(outs):
+        raise UsageError(f"--out {args.out}: two rig files have the same name; give them different names")
+    return outs
+
+
+def _run_serially(path, out, args) -> None:
+    rig = _load(path, args)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
-    writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
+    writer = open_writer(out, frames, rig.fps, rig) if out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
@@ -90,20 +113,62 @@ def command_run(args) -> int:
         raise
     finally:
         progress.close()
-    elapsed = time.perf_counter() - started
-    if writer is not None:
-        print(f"wrote {args.out} ({len(frames)} frames in {elapsed:.2f}s)")
-    else:
-        print(f"evaluated {len(frames)} frames in {elapsed:.2f}s ({1000 * elapsed / len(frames):.2f} ms a frame)")
+    _report(out, len(frames), time.perf_counter() - started)
     if args.profile:
-        print_profile(rig)
+        print_profile(rig.graph.compute_counts(), rig.graph.compute_seconds())
+
+
+def _report(out, count: int, elapsed: float, where: str = "") -> None:
+    if out is not None:
+        print(f"wrote {out} ({count} frames in {elapsed:.2f}s{where})")
+    else:
+        print(f"evaluated {count} frames in {elapsed:.2f}s ({1000 * elapsed / count:.2f} ms a frame{where})")
+
+
+def _run_on_farm(args) -> int:
+    from . import farm
+
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("give --workers N (a cluster on this machine) or --scheduler ADDRESS (a running one), "
+                         "not both")
+    outs = _outputs(args)
+    ranges = []
+    for path in args.rig:  # every file checked (exit 2) before a cluster starts
+        rig = _load(path, args)
+        ranges.append(parse_frames(args.frames, rig.frame_range))
+    frames = ranges[0] if args.frames is not None else None
+    if args.workers is not None:
+        cluster = farm.local_client(args.workers)
+    else:
+        cluster = farm.scheduler_client(args.scheduler)
+    progress = Progress(sum(end - start + 1 for start, end in ranges), "run")
+    try:
+        with cluster as client:
+            result = farm.run(args.rig, out=args.out, client=client, frames=frames,
+                              persistent=not args.no_cache, progress=lambda done, total: progress.update(done))
+    except ComputeError as error:
+        args.loaded_rig = getattr(error, "rig", None)
+        raise
+    finally:
+        progress.close()
+    where = f" on {result.workers} worker{'s' if result.workers != 1 else ''}"
+    if len(result.rigs) == 1:
+        _report(outs[0], len(result.rigs[0].frames), result.seconds, where)
+    else:
+        for rig_run, out in zip(result.rigs, outs):
+            print(f"wrote {out} ({len(rig_run.frames)} frames)" if out else f"evaluated {rig_run.path}")
+        print(f"{sum(len(r.frames) for r in result.rigs)} frames of {len(result.rigs)} rigs in {result.seconds:.2f}s{where}")
+    if args.profile:
+        for rig_run in result.rigs:
+            if len(result.rigs) > 1:
+                print(f"{rig_run.path}:")
+            print_profile(rig_run.counts, rig_run.seconds)
     return 0
 
 
-def print_profile(rig) -> None:
-    counts = rig.graph.compute_counts()
-    seconds = rig.graph.compute_seconds()
-    rows = sorted(counts, key=lambda name: -seconds[name])
+def print_profile(counts: dict, seconds: dict) -> None:
+    """Computes and time per node (summed over workers on a farm), slowest first."""
+    rows = sorted(counts, key=lambda name: -seconds.get(name, 0.0))
     width = max((len(n) for n in rows), default=4)
     print(f"{'node':<{width}}  {'computes':>8}  {'seconds':>9}  {'ms each':>8}")
     for name in rows:
@@ -278,10 +343,15 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")
-    run.add_argument("rig")
-    run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
-    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
-    run.add_argument("--profile", action="store_true", help="print time and compute count per node")
+    run.add_argument("rig", nargs="+", help="one or several rig files (a shot list)")
+    run.add_argument("--frames", help="A-B, inclusive (default: each rig's frames)")
+    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame); "
+                                   "{rig} becomes each rig file's name")
+    run.add_argument("--workers", type=int, metavar="N",
+                     help="evaluate frame chunks on a dask cluster of N worker processes on this machine")
+    run.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="evaluate frame chunks on a running dask cluster")
+    run.add_argument("--profile", action="store_true", help="print time and compute count per node (summed over "
+                                                            "workers)")
     run.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     run.set_defaults(handler=command_run)
 
@@ -358,7 +428,7 @@ def main(argv=None) -> int:
         return 1
     except (GraphError, RigError) as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
-        return 2
+        return getattr(error, "exit_status", 2)
     except ValueError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2

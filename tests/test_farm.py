@@ -1,23 +1,94 @@
-"""The pieces farm runs stand on: states handed between graphs, values that travel between
-processes, chunked writing, temporaries of other machines."""
+"""Farm runs (rigraph.farm) on a dask LocalCluster: every output bitwise the serial run's, bind
+work done once, a killed worker and a failing compute; and the pieces they stand on, tested
+without a cluster: states handed between graphs, chunked writing, temporaries of other machines."""
 from __future__ import annotations
 
 import os
 import pickle
+import signal
 import subprocess
 import sys
+import textwrap
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
+from distributed import WorkerPlugin
 
 import rigraph
-import tests.engine_nodes  # noqa: F401
-from rigraph import Graph, GraphError
+import tests.engine_nodes  # noqa: F401  (test node types, on the workers too: see _TestNodes)
+from rigraph import Deformer, Graph, GraphError, In, Node, Out, register_node
+from rigraph import farm
+from rigraph.cli import main
 from rigraph.formats import HOST_TAG, assembler_for, remove_stale_temporaries, staging_folder
+from rigraph.values import Mesh
 
 from .helpers import ROOT
 
 RIGS = ROOT / "rigs"
+
+
+@register_node("test_fail_from")
+class FailFrom(Deformer):
+    """Passes its mesh through until frame ``frame``, then fails (a compute error mid-run)."""
+
+    frame = In(float, default=1.0, doc="The first frame that fails.")
+
+    def deform(self, i):
+        if i.context.frame >= i.frame:
+            raise ValueError(f"no good from frame {i.frame:g} on")
+        return {"out": i.mesh}
+
+
+@register_node("test_height_bind")
+class HeightBind(Node):
+    """Bind-time work: the mesh's highest z plus one."""
+
+    mesh = In(Mesh, doc="The reference mesh.")
+    out = Out(float, doc="The height.")
+
+    def compute(self, i):
+        return {"out": float(i.mesh.points[:, 2].max()) + 1.0}
+
+
+@register_node("test_raise")
+class Raise(Deformer):
+    """Moves the mesh up by a bound height."""
+
+    height = In(float, default=0.0, doc="How far.")
+
+    def deform(self, i):
+        return {"out": i.mesh.with_points(i.mesh.points + [0.0, 0.0, i.height])}
+
+
+class _TestNodes(WorkerPlugin):
+    """Unpickling this plugin on a worker imports this module, which registers its node types."""
+
+    def setup(self, worker):
+        pass
+
+
+@pytest.fixture(scope="module")
+def client():
+    with farm.local_client(2) as client:
+        client.register_plugin(_TestNodes(), name="rigraph-test-nodes")
+        yield client
+
+
+def serial_run(tmp_path, rigs, frames, out):
+    """Write each rig serially with the command line; returns the folder."""
+    folder = tmp_path / "serial"
+    for rig in rigs:
+        assert main(["run", str(rig), "--frames", frames, "--out", str(folder / out.replace("{rig}", rig.stem))]) == 0
+    return folder
+
+
+def assert_same_files(expected: Path, got: Path):
+    names = sorted(p.name for p in expected.iterdir())
+    assert sorted(p.name for p in got.iterdir()) == names  # nothing more: no temporaries, no staging
+    for name in names:
+        assert (got / name).read_bytes() == (expected / name).read_bytes(), name
 
 
 # ----------------------------------------------------------------------------------------------
@@ -147,3 +218,115 @@ def test_stale_temporaries_are_removed_only_for_this_machine(tmp_path):
     removed = {p.name for p in remove_stale_temporaries(tmp_path)}
     assert removed == {names["dead_here"], names["older_rigraph"], dead_staging.name}
     assert {p.name for p in tmp_path.iterdir()} == {names["alive_here"], names["other_machine"], live_staging.name}
+
+
+# ----------------------------------------------------------------------------------------------
+# On a cluster
+
+
+@pytest.mark.parametrize("out", ["{rig}.####.obj", "{rig}.usda"])
+def test_farm_output_is_bitwise_the_serial_run_and_binds_once(client, tmp_path, out):
+    rigs = [RIGS / "layered.yaml", RIGS / "neck.yaml"]
+    expected = serial_run(tmp_path, rigs, "3-8", out)  # starts after the dynamics' start frame
+    done = []
+    result = farm.run(rigs, out=str(tmp_path / "farm" / out), client=client, frames=(3, 8), chunk_frames=2,
+                      progress=lambda count, total: done.append((count, total)))
+    assert_same_files(expected, tmp_path / "farm")
+    assert done[-1] == (12, 12) and len(done) > 1
+    for rig_run in result.rigs:
+        assert len(rig_run.chunks) == 3
+        rig = rigraph.load(rig_run.path, persistent=False)
+        static = [name for name in rig.graph.node_names if not rig.graph.is_varying(name)]
+        assert static and all(rig_run.counts.get(name, 0) <= 1 for name in static), rig_run.counts
+        assert sum(rig_run.reads.values()) > 0  # the chunks read the shipped bind
+        assert rig_run.bind_entries > 0 and rig_run.bind_bytes > 0
+
+
+def test_a_deformer_switched_on_after_the_first_frame_still_binds_once(client, tmp_path):
+    rig = tmp_path / "late.yaml"
+    rig.write_text(textwrap.dedent("""\
+        rigraph: 1
+        name: late
+        frames: [1, 6]
+        nodes:
+          grid: {type: test_grid, params: {size: 4}}
+          height: {type: test_height_bind, inputs: {mesh: grid.mesh}}
+        stacks:
+          body:
+            mesh: grid.mesh
+            deformers:
+              - up: {type: test_raise, inputs: {height: height.out}, params: {envelope: {keys: [[1, 0], [2, 0], [3, 1]]}}}
+        outputs: {mesh: body.out}
+        """))
+    result = farm.run([rig], out=str(tmp_path / "out" / "late.####.obj"), client=client, chunk_frames=1)
+    assert result.rigs[0].counts["height"] == 1  # in the bind task, not in the four chunks that need it
+    assert_same_files(serial_run(tmp_path, [rig], "1-6", "late.####.obj"), tmp_path / "out")
+
+
+def test_a_worker_killed_midway_loses_no_frame(client, tmp_path):
+    pids = client.run(os.getpid)
+    victim = sorted(pids.values())[0]
+    killed = threading.Event()
+
+    def kill_once(count, total):
+        if count >= 3 and not killed.is_set():
+            killed.set()
+            os.kill(victim, signal.SIGKILL)
+
+    rigs = [RIGS / "layered.yaml"]
+    farm.run(rigs, out=str(tmp_path / "farm" / "{rig}.####.obj"), client=client, frames=(1, 12), chunk_frames=1,
+             progress=kill_once)
+    assert killed.is_set()
+    client.wait_for_workers(2, timeout=120)
+    assert victim not in client.run(os.getpid).values()
+    assert_same_files(serial_run(tmp_path, rigs, "1-12", "{rig}.####.obj"), tmp_path / "farm")
+
+
+def test_a_compute_error_on_a_worker_stops_with_the_serial_message_and_writes_nothing(client, tmp_path, capsys):
+    rig = tmp_path / "fails.yaml"
+    rig.write_text(textwrap.dedent("""\
+        rigraph: 1
+        name: fails
+        frames: [1, 8]
+        nodes:
+          grid: {type: test_grid, params: {size: 3}}
+        stacks:
+          body:
+            mesh: grid.mesh
+            deformers:
+              - up: {type: test_lift, params: {amount: {keys: [[1, 0.0], [8, 1.0]]}}}
+              - boom: {type: test_fail_from, params: {frame: 5}}
+        outputs: {mesh: body.out}
+        """))
+    address = client.scheduler.address
+    for out in ("fails.####.obj", "fails.usda"):
+        assert main(["run", str(rig), "--out", str(tmp_path / "serial" / out)]) == 1
+        serial = capsys.readouterr().err
+        assert main(["run", str(rig), "--out", str(tmp_path / "farm" / out), "--scheduler", address]) == 1
+        assert capsys.readouterr().err == serial
+        assert serial.startswith("rigraph run: boom.out at frame 5: no good from frame 5 on\n")
+        assert f"the node is defined at {rig}:" in serial
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fails.yaml", "farm", "serial"]
+    assert list((tmp_path / "farm").iterdir()) == [] and list((tmp_path / "serial").iterdir()) == []
+
+
+def test_workers_from_the_command_line_several_rigs_and_a_summed_profile(tmp_path, capsys):
+    rigs = [RIGS / "layered.yaml", RIGS / "neck.yaml"]
+    expected = serial_run(tmp_path, rigs, "1-4", "{rig}.####.obj")
+    capsys.readouterr()
+    assert main(["run", *map(str, rigs), "--frames", "1-4", "--out", str(tmp_path / "farm" / "{rig}.####.obj"),
+                 "--workers", "2", "--profile"]) == 0
+    out = capsys.readouterr().out
+    assert "8 frames of 2 rigs" in out and "on 2 workers" in out
+    profile = {line.split()[0]: int(line.split()[1]) for line in out.splitlines() if line.startswith("jiggle/")}
+    assert profile["jiggle/bind"] == 1 and profile["jiggle/apply"] >= 4  # every frame, once at least
+    assert_same_files(expected, tmp_path / "farm")
+
+
+def test_bad_farm_arguments_are_usage_errors(tmp_path, capsys):
+    rigs = [str(RIGS / "layered.yaml"), str(RIGS / "neck.yaml")]
+    assert main(["run", *rigs, "--out", str(tmp_path / "x.####.obj")]) == 2
+    assert "put {rig} in it" in capsys.readouterr().err
+    assert main(["run", rigs[0], "--workers", "2", "--scheduler", "tcp://localhost:1"]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
