@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import open_writer
+from .formats import open_writer, write_frames
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -100,17 +100,7 @@ def _run_serially(path, out, args) -> None:
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
-        for index, frame in enumerate(frames):
-            outputs = rig.evaluate(frame)
-            if writer is not None:
-                writer.write(frame, outputs)
-            progress.update(index + 1)
-        if writer is not None:
-            writer.commit()
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
+        write_frames(rig, frames, writer, lambda done, frame: progress.update(done))
     finally:
         progress.close()
     _report(out, len(frames), time.perf_counter() - started)

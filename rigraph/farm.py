@@ -66,7 +66,7 @@ from distributed import WorkerPlugin
 
 from .cache import MISSING, open_disk_cache
 from .errors import ComputeError, RigError
-from .formats import assembler_for, open_writer, staging_folder
+from .formats import assembler_for, open_writer, staging_folder, write_frames
 from .node import Deformer
 
 #: Environment of LocalCluster workers: one thread for BLAS, OpenMP and numba in each process.
@@ -90,7 +90,9 @@ class FarmError(RigError):
 class RigRun:
     """What a farm run did for one rig. ``counts``/``seconds``/``reads`` are per graph node,
     summed over every task of the rig on every worker (computes, time in computes, outputs read
-    from the shipped bind or a persistent cache)."""
+    from the shipped bind or a persistent cache); ``task_seconds`` is the tasks' time in all,
+    ``bind_bytes`` what the bind weighs as it travels, ``assemble_seconds`` the client's
+    assembly of the output."""
 
     path: str
     out: str | None
@@ -104,6 +106,7 @@ class RigRun:
     bind_bytes: int = 0
     task_seconds: float = 0.0
     tasks: int = 0
+    assemble_seconds: float = 0.0
 
 
 @dataclass
@@ -225,7 +228,9 @@ def run(rigs, out: str | None = None, client=None, frames: tuple[int, int] | Non
         failed_at = first_error[0][0] if errors else len(jobs)
         for job, rig_run, (_, _, parts) in zip(jobs, runs, plan):
             if job.index < failed_at and job.out:
+                assembling = time.perf_counter()
                 assembler_for(job.out).assemble(Path(job.out), [Path(p) for p in parts], rig_run.chunks, job.fps)
+                rig_run.assemble_seconds = time.perf_counter() - assembling
         if first_error is not None:
             raise _client_error(first_error, jobs)
     except BaseException:
@@ -599,27 +604,24 @@ def _chunk_task(job: _Job, bind: _Bind, before: _StateStep | None, frames: list[
     if before is not None:
         rig.graph.import_states(before.states)
     worker = get_worker()
-    writer = open_writer(part, job.frames, rig.fps, rig) if part else None
-    looked = time.perf_counter()
+    looked = [time.perf_counter()]
+
+    def after(done, frame):
+        worker.log_event(job.topic, [job.index, frame])
+        if done < len(frames) and time.perf_counter() - looked[0] > ABORT_POLL_SECONDS:
+            looked[0] = time.perf_counter()
+            if _stopped(stop, job.index, frames[done]):
+                raise _Stop
+
     try:
-        for frame in frames:
-            if time.perf_counter() - looked > ABORT_POLL_SECONDS:
-                looked = time.perf_counter()
-                if _stopped(stop, job.index, frame):
-                    if writer is not None:
-                        writer.abort()
-                    return None
-            outputs = rig.evaluate(frame)
-            if writer is not None:
-                writer.write(frame, outputs)
-            worker.log_event(job.topic, [job.index, frame])
-        if writer is not None:
-            writer.commit()
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
+        write_frames(rig, frames, open_writer(part, job.frames, rig.fps, rig) if part else None, after)
+    except _Stop:
+        return None
     return _Stats.of(rig, started)
+
+
+class _Stop(Exception):
+    """A chunk stops: the run stopped before its next frame."""
 
 
 def _stopped(stop, index: int, frame: float) -> bool:

@@ -137,6 +137,25 @@ def write_outputs(path, frames: Sequence[float], fps: float, outputs: Mapping[st
             writer.write(frame, {name: values[index] for name, values in outputs.items()})
 
 
+def write_frames(rig, frames: Sequence[float], writer: OutputWriter | None, after=None) -> None:
+    """Evaluate ``rig`` at each of ``frames`` in order, hand each frame's outputs to ``writer``
+    (None: evaluate only) and call ``after(count, frame)``; commit at the end, or abort on any
+    exception (``after``'s included, which is how a caller stops early)."""
+    try:
+        for index, frame in enumerate(frames):
+            outputs = rig.evaluate(frame)
+            if writer is not None:
+                writer.write(frame, outputs)
+            if after is not None:
+                after(index + 1, frame)
+        if writer is not None:
+            writer.commit()
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+
+
 def writable_suffixes() -> list[str]:
     return sorted(_writers)
 

@@ -18,13 +18,14 @@ from distributed import WorkerPlugin
 
 import rigraph
 import tests.engine_nodes  # noqa: F401  (test node types, on the workers too: see _TestNodes)
-from rigraph import Deformer, Graph, GraphError, In, Node, Out, register_node
+from rigraph import Deformer, GraphError, In, Node, Out, register_node
 from rigraph import farm
 from rigraph.cli import main
 from rigraph.formats import HOST_TAG, assembler_for, remove_stale_temporaries, staging_folder
 from rigraph.values import Mesh
 
 from .helpers import ROOT
+from .test_engine import stateful_graph  # clock -> sum (stateful, from frame 3)
 
 RIGS = ROOT / "rigs"
 
@@ -95,22 +96,14 @@ def assert_same_files(expected: Path, got: Path):
 # States handed from one graph to another (no cluster)
 
 
-def counting_graph():
-    graph = Graph()
-    graph.add_node("clock", "test_clock")
-    graph.add_node("sum", "test_accumulate", {"start_frame": 3.0})
-    graph.connect("clock.out", "sum.x")
-    return graph
-
-
 def test_a_graph_continues_from_imported_states_as_if_it_had_simulated():
-    serial = counting_graph()
+    serial = stateful_graph()
     expected = [serial.pull("sum.out", frame) for frame in range(1, 31)]
-    source = counting_graph()
+    source = stateful_graph()
     exported = source.export_states(20)  # simulates 3..20 (nothing was evaluated)
     assert exported["sum"][1:] == (20.0, sum(range(3, 21)))
     assert source.compute_counts()["sum"] == 18
-    target = counting_graph()
+    target = stateful_graph()
     target.import_states(pickle.loads(pickle.dumps(exported)))
     assert [target.pull("sum.out", frame) for frame in range(21, 31)] == expected[20:]
     assert target.compute_counts()["sum"] == 10  # stepped from frame 20, not re-simulated from 3
@@ -120,8 +113,8 @@ def test_a_graph_continues_from_imported_states_as_if_it_had_simulated():
 
 
 def test_states_of_another_definition_are_refused_whole():
-    exported = counting_graph().export_states(10)
-    other = counting_graph()
+    exported = stateful_graph().export_states(10)
+    other = stateful_graph()
     other.add_node("offset", "test_add", {"b": 1.0})
     other.connect("clock.out", "offset.a")
     other.connect("offset.out", "sum.x")
@@ -129,9 +122,9 @@ def test_states_of_another_definition_are_refused_whole():
         other.import_states(exported)
     assert other.pull("sum.out", 11) == sum(range(4, 13))  # simulated itself, from the start
     with pytest.raises(GraphError, match="clock is not a stateful node"):
-        counting_graph().import_states({"clock": exported["sum"]})
+        stateful_graph().import_states({"clock": exported["sum"]})
     with pytest.raises(GraphError, match="no node named 'summ'"):
-        counting_graph().import_states({"summ": exported["sum"]})
+        stateful_graph().import_states({"summ": exported["sum"]})
 
 
 def test_dynamics_continue_bitwise_from_a_state_exported_by_another_rig():
@@ -242,22 +235,22 @@ def test_farm_output_is_bitwise_the_serial_run_and_binds_once(client, tmp_path, 
         assert rig_run.bind_entries > 0 and rig_run.bind_bytes > 0
 
 
+def grid_rig(path: Path, frames: int, deformers: str, nodes: str = "") -> Path:
+    """A rig file of a test grid deformed by the stack entries ``deformers`` (YAML lines)."""
+    def indent(text, by):
+        return textwrap.indent(textwrap.dedent(text), " " * by)
+
+    path.write_text(f"rigraph: 1\nname: {path.stem}\nframes: [1, {frames}]\nnodes:\n"
+                    f"  grid: {{type: test_grid, params: {{size: 4}}}}\n{indent(nodes, 2)}"
+                    f"stacks:\n  body:\n    mesh: grid.mesh\n    deformers:\n{indent(deformers, 6)}"
+                    f"outputs: {{mesh: body.out}}\n")
+    return path
+
+
 def test_a_deformer_switched_on_after_the_first_frame_still_binds_once(client, tmp_path):
-    rig = tmp_path / "late.yaml"
-    rig.write_text(textwrap.dedent("""\
-        rigraph: 1
-        name: late
-        frames: [1, 6]
-        nodes:
-          grid: {type: test_grid, params: {size: 4}}
-          height: {type: test_height_bind, inputs: {mesh: grid.mesh}}
-        stacks:
-          body:
-            mesh: grid.mesh
-            deformers:
-              - up: {type: test_raise, inputs: {height: height.out}, params: {envelope: {keys: [[1, 0], [2, 0], [3, 1]]}}}
-        outputs: {mesh: body.out}
-        """))
+    rig = grid_rig(tmp_path / "late.yaml", 6, nodes="height: {type: test_height_bind, inputs: {mesh: grid.mesh}}\n",
+                   deformers="- up: {type: test_raise, inputs: {height: height.out}, "
+                             "params: {envelope: {keys: [[1, 0], [2, 0], [3, 1]]}}}\n")
     result = farm.run([rig], out=str(tmp_path / "out" / "late.####.obj"), client=client, chunk_frames=1)
     assert result.rigs[0].counts["height"] == 1  # in the bind task, not in the four chunks that need it
     assert_same_files(serial_run(tmp_path, [rig], "1-6", "late.####.obj"), tmp_path / "out")
@@ -283,21 +276,10 @@ def test_a_worker_killed_midway_loses_no_frame(client, tmp_path):
 
 
 def test_a_compute_error_on_a_worker_stops_with_the_serial_message_and_writes_nothing(client, tmp_path, capsys):
-    rig = tmp_path / "fails.yaml"
-    rig.write_text(textwrap.dedent("""\
-        rigraph: 1
-        name: fails
-        frames: [1, 8]
-        nodes:
-          grid: {type: test_grid, params: {size: 3}}
-        stacks:
-          body:
-            mesh: grid.mesh
-            deformers:
-              - up: {type: test_lift, params: {amount: {keys: [[1, 0.0], [8, 1.0]]}}}
-              - boom: {type: test_fail_from, params: {frame: 5}}
-        outputs: {mesh: body.out}
-        """))
+    rig = grid_rig(tmp_path / "fails.yaml", 8, deformers="""\
+        - up: {type: test_lift, params: {amount: {keys: [[1, 0.0], [8, 1.0]]}}}
+        - boom: {type: test_fail_from, params: {frame: 5}}
+        """)
     address = client.scheduler.address
     for out in ("fails.####.obj", "fails.usda"):
         assert main(["run", str(rig), "--out", str(tmp_path / "serial" / out)]) == 1
