@@ -4,12 +4,16 @@ the farm at most 0.85x the serial wall time on this 2-core machine, aim 0.7x).
 
 Both are whole commands in fresh processes with the persistent cache off (``--no-cache``), so
 each pays its start-up and binds; the farm also starts its LocalCluster and workers. Runs
-alternate, ``RUNS`` of each; their outputs are compared byte for byte. Then, in this process, the
+alternate, ``RUNS`` of each; their outputs are compared byte for byte. Each also gives the CPU
+time of the command and every process it started (the workers): on a machine shared with
+other sessions (the kernel shares CPU between sessions, not processes), two workers get no more
+CPU than one process, and the CPU ratio says what the farm costs in work. Then, in this process, the
 figures the README's farm model uses: the scheduler's overhead per task (no-op tasks on a
 LocalCluster of 2 workers), and a farm run's own accounts (bind time and bytes shipped, task
 time against wall time), plus the serial cost of a frame (evaluate, write its OBJ).
 """
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -27,11 +31,15 @@ RUNS = 2
 
 
 def command(rig, out, *extra):
+    """(wall seconds, CPU seconds of the command and every process it started)."""
     env = dict(os.environ, RIGRAPH_CACHE="off")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     subprocess.run([sys.executable, "-m", "rigraph", "run", str(rig), "--frames", FRAMES, "--out", str(out),
                     "--no-cache", *extra], check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - started
+    wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
 
 
 def same_files(a: Path, b: Path) -> bool:
@@ -91,10 +99,13 @@ def main():
         rig.write_text(RIG)
         serial, workers = [], []
         for run in range(RUNS):
-            serial.append(command(rig, folder / f"serial{run}" / "f.####.obj"))
-            workers.append(command(rig, folder / f"farm{run}" / "f.####.obj", "--workers", "2"))
-            print(f"  run {run + 1}: serial {serial[-1]:.1f} s, --workers 2 {workers[-1]:.1f} s "
-                  f"({workers[-1] / serial[-1]:.2f}x)")
+            (wall, cpu), load = command(rig, folder / f"serial{run}" / "f.####.obj"), os.getloadavg()[0]
+            serial.append(wall)
+            (farm_wall, farm_cpu) = command(rig, folder / f"farm{run}" / "f.####.obj", "--workers", "2")
+            workers.append(farm_wall)
+            print(f"  run {run + 1}: serial {wall:.1f} s ({cpu:.1f} s of CPU), --workers 2 {farm_wall:.1f} s "
+                  f"({farm_cpu:.1f} s of CPU): {farm_wall / wall:.2f}x the wall time, {farm_cpu / cpu:.2f}x the CPU "
+                  f"(load average {load:.1f} / {os.getloadavg()[0]:.1f})")
         identical = all(same_files(folder / f"serial{run}", folder / f"farm{run}") for run in range(RUNS))
         ratios = [w / s for w, s in zip(workers, serial)]
         print(f"  --workers 2 / serial: {min(ratios):.2f}x to {max(ratios):.2f}x (goal <= 0.85x, aim 0.7x); "

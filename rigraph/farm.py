@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from distributed import WorkerPlugin
+from distributed import KilledWorker, WorkerPlugin
 
 from .cache import MISSING, open_disk_cache
 from .errors import ComputeError, RigError
@@ -223,7 +223,7 @@ def run(rigs, out: str | None = None, client=None, frames: tuple[int, int] | Non
             parts = [str(assembler.part(staging, Path(job.out), k)) if assembler else None
                      for k in range(len(rig_run.chunks))]
             plan.append(_submit(client, job, rig_run.chunks, parts, persistent))
-        errors = _gather(client, plan, runs, stop)
+        errors = _gather(plan, runs, stop)
         first_error = min(errors, key=lambda found: found[0]) if errors else None
         failed_at = first_error[0][0] if errors else len(jobs)
         for job, rig_run, (_, _, parts) in zip(jobs, runs, plan):
@@ -309,7 +309,7 @@ def _submit(client, job: "_Job", chunks, parts, persistent):
     return (bind_info, steps, chunk_futures), chunks, parts
 
 
-def _gather(client, plan, runs, stop) -> list:
+def _gather(plan, runs, stop) -> list:
     """Wait for every task; sum their statistics into ``runs``; return the errors as
     ``((rig index, frame), error)``, telling running chunks to stop past the earliest one."""
     from distributed import as_completed
@@ -347,7 +347,7 @@ def _client_error(found, jobs):
     if isinstance(error, ComputeError):
         error.rig = jobs[index].client_rig
         return error
-    if type(error).__name__ == "KilledWorker":
+    if isinstance(error, KilledWorker):
         return FarmError(f"{jobs[index].path}: workers kept dying while running its tasks ({error}); look at the "
                          f"workers' logs (out of memory?)")
     return error

@@ -305,6 +305,19 @@ def test_workers_from_the_command_line_several_rigs_and_a_summed_profile(tmp_pat
     assert_same_files(expected, tmp_path / "farm")
 
 
+def test_the_readme_farm_example_runs(client, tmp_path, monkeypatch):
+    import re
+
+    block = next(b for b in re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+                 if "rigraph.farm.run(" in b)
+    block = block.replace('"tcp://farm-head:8786"', repr(client.scheduler.address)).replace("(1, 48)", "(1, 3)")
+    monkeypatch.chdir(ROOT)
+    namespace = {}
+    exec(compile(block.replace('"out/{rig}.usdc"', repr(str(tmp_path / "{rig}.usdc"))), "README.md", "exec"), namespace)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["layered.usdc", "neck.usdc"]
+    assert [rig.counts["skin"] >= 3 and sum(rig.reads.values()) > 0 for rig in namespace["run"].rigs] == [True, True]
+
+
 def test_bad_farm_arguments_are_usage_errors(tmp_path, capsys):
     rigs = [str(RIGS / "layered.yaml"), str(RIGS / "neck.yaml")]
     assert main(["run", *rigs, "--out", str(tmp_path / "x.####.obj")]) == 2
