@@ -11,15 +11,16 @@ from typing import Literal
 
 import numpy as np
 
-from rigraph.node import Deformer, Node, unknown_name_message
+from rigraph.animation import interpolate
+from rigraph.node import Deformer, Inspection, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
 
-from .algo.keyframes import interpolate_keys, world_matrices
+from .algo.keyframes import hierarchy_levels, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
-from .io.gltf import load_gltf
+from .io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
 from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh
 from .values import Binding, Pose, Skeleton
@@ -37,41 +38,132 @@ def _usd(i):
     return i.memo("usd_document", lambda: load_usd_skel(i.path), "path", persist=False, shared=True)
 
 
-@register_node("gltf_mesh", version=1)
+def _looked_up(plug, found, lookup, *args):
+    """``lookup(*args)``, or a problem about ``plug`` added to ``found`` (None returned)."""
+    try:
+        return lookup(*args)
+    except ValueError as error:
+        found.problems.append((plug, str(error)))
+        return None
+
+
+def _seconds_warning(found, rig, seconds, offset, what):
+    """A warning when the rig's frames reach outside an animation's time range."""
+    frames = rig.get("frames")
+    if not frames or seconds is None or not seconds[1] > seconds[0]:
+        return
+    first, last = (frame / rig["fps"] + offset for frame in frames)
+    tolerance = 0.5 / rig["fps"]
+    if first < seconds[0] - tolerance or last > seconds[1] + tolerance:
+        found.warnings.append(("", f"the rig's frames {frames[0]}-{frames[1]} are {first:.3f}-{last:.3f} s, but {what} "
+                                   f"runs {seconds[0]:.3f}-{seconds[1]:.3f} s: it holds its first or last pose "
+                                   f"outside (frames {int(np.ceil((seconds[0] - offset) * rig['fps']))}-"
+                                   f"{int(np.floor((seconds[1] - offset) * rig['fps']))} cover it)"))
+
+
+@register_node("gltf_mesh", version=3)
 class GltfMesh(Node):
-    """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding."""
+    """A skinned mesh of a glTF 2.0 file (.glb or .gltf) at its bind pose, with its binding,
+    its texture coordinates and normals (primvars ``st`` and ``normals``) and morph targets."""
 
     path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     name = In(str | int, default="", doc="The mesh's name or index in the file; empty for the first skinned mesh.")
     skin = In(int, default=0, ge=0, animatable=False, doc="Which skinned instance of the mesh (in node order) when several skins use it.")
-    mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values).")
+    mesh = Out(Mesh, doc="The mesh at the skin's bind pose in world space (the POSITION values), with primvars st "
+                         "(TEXCOORD_0) and normals (NORMAL) where the file has them, and its up axis and units.")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights (up to 8 per vertex).")
-    skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
+    skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node, "
+                                 "with the bind pose (joints: the inverses of the skin's inverse bind matrices).")
+    targets = Out(np.ndarray, doc="#K by #V by 3 morph target displacements (bind space; #K = 0 without targets), "
+                                  "for morph_targets.")
 
     def compute(self, i):
         document = _gltf(i)
         index = document.find_mesh(i.name)
-        return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
-                "skeleton": document.skeleton()}
+        mesh, binding, skeleton = surface_mesh(document, index), document.binding(index, i.skin), document.skeleton()
+        bind = document.bind_matrices(document.instances_of(index)[i.skin].skin)
+        return {"mesh": mesh, "binding": binding, "targets": morph_targets(document, index),
+                "skeleton": Skeleton(skeleton.names, skeleton.parents, skeleton.rest_local, bind)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("name", found, document.find_mesh, i.name)
+        if index is None:
+            return found
+        mesh = _looked_up("path", found, document.mesh, index)
+        instances = document.instances_of(index)
+        if instances and not i.skin < len(instances):
+            allowed = "0" if len(instances) == 1 else f"0 to {len(instances) - 1}"
+            found.problems.append(("skin", f"mesh {document.mesh_names()[index]!r} has {len(instances)} skinned "
+                                           f"instance(s) in {document.path.name}: skin must be {allowed}, not {i.skin}"))
+        if mesh is not None:
+            found.facts["mesh"] = {"vertex_count": mesh.vertex_count}
+            found.facts["binding"] = {"vertex_count": mesh.vertex_count}
+        found.facts["skeleton"] = {"names": tuple(document.node_names)}
+        return found
 
 
-@register_node("gltf_animation", version=1)
+@register_node("gltf_animation", version=3)
 class GltfAnimation(Node):
-    """World matrices of all the nodes of a glTF file at the current time of one clip."""
+    """World matrices of all the nodes of a glTF file at the current time of one clip, and the
+    morph target weights of one of its meshes."""
 
     time_dependent = True
 
     path = In(FilePath, doc="The .glb or .gltf file (relative to the rig file).")
     clip = In(str | int, default=0, doc="The animation's name or index.")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (the clip is clamped to its keys).")
-    pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
+    name = In(str | int, default="", doc="The mesh whose morph weights to sample (as gltf_mesh.name).")
+    pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints), "
+                         "carrying the file's bind pose (a joint of several skins: the first skin's).")
+    weights = Out(np.ndarray, doc="#K morph target weights of the mesh (animated, else its defaults), for morph_targets.")
 
     def compute(self, i):
         document = _gltf(i)
-        return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+        clip = document.find_clip(i.clip)
+        time = i.context.time + i.offset
+        pose = document.pose(clip, time)
+        return {"pose": Pose(pose.names, pose.matrices, document.bind_matrices()),
+                "weights": morph_weights(document, clip, document.find_mesh(i.name), time)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("clip", found, document.find_clip, i.clip)
+        if index is None:
+            return found
+        clip = _looked_up("clip", found, document.clip, index)
+        seconds = (clip.start, clip.end) if clip is not None else None
+        found.facts["pose"] = {"names": tuple(document.node_names), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"clip {document.clip_names()[index]!r}")
+        return found
 
 
-@register_node("usd_mesh", version=1)
+@register_node("morph_targets", version=1)
+class MorphTargets(Deformer):
+    """Adds weighted morph targets (blend shapes) to the mesh: ``p + sum_k w_k d_k``, before
+    skinning, as glTF and UsdSkel apply them."""
+
+    targets = In(np.ndarray, doc="#K by #V by 3 displacements in the mesh's space (gltf_mesh.targets).")
+    weights = In(np.ndarray, doc="#K weights this frame (gltf_animation.weights).")
+
+    def deform(self, i):
+        targets, weights = np.asarray(i.targets), np.asarray(i.weights, dtype=np.float64).ravel()
+        if targets.ndim != 3 or targets.shape[1:] != (i.mesh.vertex_count, 3):
+            raise ValueError(f"{self.name}: targets have shape {targets.shape} but mesh {i.mesh.name!r} has "
+                             f"{i.mesh.vertex_count} vertices: connect the targets of the same mesh")
+        if len(weights) != len(targets):
+            raise ValueError(f"{self.name}: {len(weights)} weights for {len(targets)} targets: connect the weights "
+                             f"of the same mesh")
+        if not weights.any():
+            return {"out": i.mesh}
+        return {"out": i.mesh.with_points(frozen(i.mesh.points + np.tensordot(weights, targets, axes=1)))}
+
+
+@register_node("usd_mesh", version=2)
 class UsdMesh(Node):
     """A skinned mesh of a UsdSkel character at its bind pose, with its binding."""
 
@@ -79,17 +171,29 @@ class UsdMesh(Node):
     name = In(str | int, default="", doc="The mesh prim's name, path or index; empty for the first skinned mesh.")
     mesh = Out(Mesh, doc="The mesh at its bind pose in world space (geomBindTransform and the skeleton's transform applied).")
     binding = Out(Binding, doc="Joints, inverse bind matrices, joint indices and weights.")
-    skeleton = Out(Skeleton, doc="The bound Skeleton's joints (joint paths as names) at rest.")
+    skeleton = Out(Skeleton, doc="The bound Skeleton's joints (joint paths as names) at rest, with their bind pose "
+                                 "(skel:bindTransforms in world space).")
     method = Out(Method, doc="The mesh's skel:skinningMethod, connectable to skin.method.")
 
     def compute(self, i):
         document = _usd(i)
         mesh, binding, method = document.mesh_and_binding(i.name)
-        return {"mesh": mesh, "binding": binding, "method": method,
-                "skeleton": document.skeleton(document.skeleton_path(i.name))}
+        skel_path = document.skeleton_path(i.name)
+        skeleton = document.skeleton(skel_path)
+        skeleton = Skeleton(skeleton.names, skeleton.parents, skeleton.rest_local, document.bind_matrices(skel_path))
+        return {"mesh": mesh, "binding": binding, "method": method, "skeleton": skeleton}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is not None:
+            found.facts["skeleton"] = {"names": document.joint_names(skinned.skel_path)}
+        return found
 
 
-@register_node("usd_animation", version=1)
+@register_node("usd_animation", version=2)
 class UsdAnimation(Node):
     """World matrices of a UsdSkel skeleton's joints at the current time (its SkelAnimation)."""
 
@@ -98,11 +202,26 @@ class UsdAnimation(Node):
     path = In(FilePath, doc="The .usd/.usda/.usdc file (relative to the rig file).")
     name = In(str | int, default="", doc="The skinned mesh whose skeleton to pose (as usd_mesh.name).")
     offset = In(float, default=0.0, doc="Seconds added to the rig's time before sampling (clamped to the stage's range).")
-    pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
+    pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order, carrying their bind pose.")
 
     def compute(self, i):
         document = _usd(i)
-        return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
+        skel_path = document.skeleton_path(i.name)
+        pose = document.pose(skel_path, i.context.time + i.offset)
+        return {"pose": Pose(pose.names, pose.matrices, document.bind_matrices(skel_path))}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is None:
+            return found
+        start, end = document.time_range()
+        seconds = (start / document.fps, end / document.fps)
+        found.facts["pose"] = {"names": document.joint_names(skinned.skel_path), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"the animation of {document.path.name}")
+        return found
 
 
 @register_node("mesh_file", version=1)
@@ -163,7 +282,7 @@ def _check_vectors(values) -> str | None:
     return None
 
 
-@register_node("pose", version=1)
+@register_node("pose", version=2)
 class PoseNode(Node):
     """A hand-made pose of a skeleton: per-joint Euler rotations and translations, keyframed.
 
@@ -183,10 +302,11 @@ class PoseNode(Node):
               doc="Joint name -> {rotate: [[frame, [x, y, z]], ...], translate: [[frame, [x, y, z]], ...]}, "
                   "added to the static values.")
     interpolation = In(Literal["linear", "smooth", "step"], default="smooth",
-                       doc="Between keys: linear, smooth (C1 cubic, easing in and out at the ends) or step.")
+                       doc="Between keys: linear, smooth (monotone cubic, never overshooting the keys, easing in and "
+                           "out at the first and last key; the same as keyframed params) or step.")
     rotate_order = In(Literal["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"], default="xyz",
                       doc="Order the Euler axes apply in (xyz: about X first).")
-    pose = Out(Pose, doc="World matrices of every joint of the skeleton.")
+    pose = Out(Pose, doc="World matrices of every joint of the skeleton, carrying the skeleton's bind pose.")
 
     def compute(self, i):
         skeleton = i.skeleton
@@ -202,13 +322,29 @@ class PoseNode(Node):
             for channel, entries in channels.items():
                 frames = [float(e[0]) for e in entries]
                 values = [[float(v) for v in e[1]] for e in entries]
-                value = interpolate_keys(frames, values, i.context.frame, i.interpolation)
+                value = interpolate(frames, values, i.context.frame, i.interpolation)
                 (euler if channel == "rotate" else offset)[k] += value
         rotate = np.tile(np.eye(4), (count, 1, 1))
         rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))
         local = skeleton.rest_local @ rotate
         local[:, :3, 3] += offset
-        return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents))}
+        levels = hierarchy_levels(skeleton.parents)
+        bind = skeleton.bind_matrices
+        if bind is None:  # bound at rest
+            bind = frozen(world_matrices(skeleton.rest_local, skeleton.parents, levels))
+        return {"pose": Pose(skeleton.names, frozen(world_matrices(local, skeleton.parents, levels)), bind)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        names = (upstream.get("skeleton") or {}).get("names")
+        if names is None:
+            return None
+        found = Inspection(facts={"pose": {"names": tuple(names), "seconds": None}})
+        for plug in ("rotations", "translations", "keyframes"):
+            for joint in i.get(plug) or {}:
+                if joint not in names:
+                    found.problems.append((plug, unknown_name_message("the skeleton has no joint", joint, names)))
+        return found
 
     def _joint(self, lookup, joint):
         try:
@@ -250,6 +386,16 @@ class Skin(Deformer):
     parallel = In(bool, default=True,
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        mesh = (upstream.get("mesh") or {}).get("vertex_count")
+        bound = (upstream.get("binding") or {}).get("vertex_count")
+        found = Inspection(facts={"out": upstream["mesh"]} if "mesh" in upstream else {})
+        if mesh is not None and bound is not None and mesh != bound:
+            found.problems.append(("binding", f"the binding has weights for {bound} vertices but the mesh has {mesh}: "
+                                              f"connect the binding of the same mesh"))
+        return found
 
     def deform(self, i):
         mesh, binding = i.mesh, i.binding

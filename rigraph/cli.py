@@ -1,4 +1,4 @@
-"""The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
+"""The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
 
 Exit status: 0 on success, 1 when a compute fails (or a farm run does), 2 for a bad rig file or
 bad arguments.
@@ -13,10 +13,12 @@ import os
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import open_writer, write_frames
+from .formats import (assembler_for, check_output_path, frame_path, open_writer, write_frames, writer_for,
+                      writer_options)
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -37,6 +39,19 @@ def parse_frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
     if end < start:
         raise UsageError(f"--frames {text!r} is inverted: the first frame must not come after the last")
     return start, end
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"1200x500"`` -> (1200, 500); None -> None (the default size)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not match:
+        raise UsageError(f"--size {text!r}: write WxH in pixels (for example 1200x500)")
+    width, height = int(match.group(1)), int(match.group(2))
+    if not (16 <= width <= 16384 and 16 <= height <= 16384):
+        raise UsageError(f"--size {text!r}: width and height must be 16 to 16384 pixels")
+    return width, height
 
 
 class Progress:
@@ -62,19 +77,65 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _load(path, args=None):
+#: A run visits each frame once: per-frame values need not stay cached beyond a few frames.
+RUN_FRAME_CACHE_BYTES = 64 << 20
+
+
+def _load(path, args=None, frame_cache_bytes=None):
     from .rig import load
 
-    rig = load(path, persistent=not getattr(args, "no_cache", False))
+    rig = load(path, persistent=not getattr(args, "no_cache", False), frame_cache_bytes=frame_cache_bytes)
+    print_warnings(rig)
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
     return rig
 
 
+def print_warnings(rig) -> None:
+    for warning in rig.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+def writer_arguments(args, frame_count: int | None) -> dict:
+    """The writer options ``--bake-targets`` and ``--bake`` ask for, checked against the output
+    format and (once the rig is loaded) the number of frames; UsageError otherwise."""
+    options = {}
+    if args.bake_targets is not None:
+        try:
+            options["bake_targets"] = int(args.bake_targets)
+        except ValueError:
+            raise UsageError(f"--bake-targets {args.bake_targets!r}: give a whole number of morph targets") from None
+        if options["bake_targets"] < 1:
+            raise UsageError(f"--bake-targets {args.bake_targets}: give at least 1 morph target")
+        if frame_count is not None and options["bake_targets"] > frame_count:
+            raise UsageError(f"--bake-targets {args.bake_targets}: more targets than the {frame_count} frames the run "
+                             f"writes; give at most {frame_count}")
+    if args.bake is not None:
+        if args.bake != "skel":
+            raise UsageError(f"--bake {args.bake!r}: the one bake is 'skel' (a UsdSkel character)")
+        options["bake"] = args.bake
+    if options and not args.out:
+        raise UsageError("--bake-targets and --bake shape what --out writes: give --out x.glb (or x.usda with --bake skel)")
+    if options:
+        taken = writer_options(args.out)
+        for option, flag in (("bake_targets", "--bake-targets"), ("bake", "--bake")):
+            if option in options and option not in taken:
+                raise UsageError(f"{flag} does not apply to {Path(args.out).suffix or args.out} output: it shapes .glb/.gltf "
+                                 f"files (--bake-targets) and USD with --bake skel")
+    return options
+
+
 def command_run(args) -> int:
+    outs = _outputs(args)
+    for out in dict.fromkeys(filter(None, outs)):
+        try:  # an unknown format, and bad flags, are reported before any rig loads
+            writer_for(out)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+    writer_arguments(args, None)
     if args.workers is not None or args.scheduler is not None:
-        return _run_on_farm(args)
-    for path, out in zip(args.rig, _outputs(args)):
+        return _run_on_farm(args, outs)
+    for path, out in zip(args.rig, outs):
         _run_serially(path, out, args)
     return 0
 
@@ -93,10 +154,12 @@ def _outputs(args) -> list:
 
 
 def _run_serially(path, out, args) -> None:
-    rig = _load(path, args)
+    rig = _load(path, args, RUN_FRAME_CACHE_BYTES)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
-    writer = open_writer(out, frames, rig.fps, rig) if out else None
+    _check_output(out, start)
+    options = writer_arguments(args, len(frames))
+    writer = open_writer(out, frames, rig.fps, rig, **options) if out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
@@ -115,17 +178,33 @@ def _report(out, count: int, elapsed: float, where: str = "") -> None:
         print(f"evaluated {count} frames in {elapsed:.2f}s ({1000 * elapsed / count:.2f} ms a frame{where})")
 
 
-def _run_on_farm(args) -> int:
+def _check_output(out, first_frame) -> None:
+    if out:
+        try:
+            check_output_path(frame_path(out, first_frame))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+
+
+def _run_on_farm(args, outs) -> int:
     from . import farm
 
     if args.workers is not None and args.scheduler is not None:
         raise UsageError("give --workers N (a cluster on this machine) or --scheduler ADDRESS (a running one), "
                          "not both")
-    outs = _outputs(args)
+    if args.bake_targets is not None or args.bake is not None:
+        raise UsageError("--bake-targets and --bake fit the bake to every frame at once, which chunks of frames "
+                         "cannot do: run without --workers and --scheduler")
     ranges = []
-    for path in args.rig:  # every file checked (exit 2) before a cluster starts
+    for path, out in zip(args.rig, outs):  # every file checked (exit 2) before a cluster starts
         rig = _load(path, args)
         ranges.append(parse_frames(args.frames, rig.frame_range))
+        _check_output(out, ranges[-1][0])
+        if out:
+            try:
+                assembler_for(out)
+            except ValueError as error:
+                raise UsageError(str(error)) from None
     frames = ranges[0] if args.frames is not None else None
     if args.workers is not None:
         cluster = farm.local_client(args.workers)
@@ -169,6 +248,7 @@ def print_profile(counts: dict, seconds: dict) -> None:
 def command_render(args) -> int:
     from .viewer import render_rig
 
+    size = parse_size(args.size)  # a bad size is refused before the rig is loaded
     rig = _load(args.rig, args)
     if args.frame is not None and args.frames is not None:
         raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
@@ -182,8 +262,28 @@ def command_render(args) -> int:
         raise UsageError(f"--out {args.out}: an animation (--frames) is written as .gif")
     if suffix not in (".png", ".gif"):
         raise UsageError(f"--out {args.out}: render writes .png (one frame) or .gif (frames)")
-    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
+    try:
+        check_output_path(args.out)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights,
+               curves=not args.no_curves, ghost=args.ghost, size=size)
     print(f"wrote {args.out}")
+    return 0
+
+
+def command_view(args) -> int:
+    from .view import serve
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port}: give a port from 1 to 65535 (0: any free port)")
+    rig = _load(args.rig, args)
+    viewer = serve(rig, port=args.port, announce=lambda text: print(text, flush=True))
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
+        viewer.server.stop()
     return 0
 
 
@@ -250,12 +350,13 @@ def command_validate(args) -> int:
     status = 0
     for path in args.rigs:
         try:
-            load(path)
+            rig = load(path, persistent=False)
         except RigFileError as error:
             for problem in error.problems:
                 print(problem, file=sys.stderr)
             status = 2
         else:
+            print_warnings(rig)
             print(f"{path}: ok")
     return status
 
@@ -299,6 +400,12 @@ def command_schema(args) -> int:
 
 def command_nodes(args) -> int:
     types = node_types()
+    known = {**types, **composite_types()}
+    unknown = [name for name in args.names if name not in known]
+    if unknown:
+        from .node import unknown_name_message
+
+        raise UsageError("; ".join(unknown_name_message("unknown node type", name, known) for name in unknown))
     for name, cls in types.items():
         if args.names and name not in args.names:
             continue
@@ -335,8 +442,13 @@ def build_parser() -> argparse.ArgumentParser:
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")
     run.add_argument("rig", nargs="+", help="one or several rig files (a shot list)")
     run.add_argument("--frames", help="A-B, inclusive (default: each rig's frames)")
-    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame); "
-                                   "{rig} becomes each rig file's name")
+    run.add_argument("--out", help="file to write: x.glb / x.gltf (skin and morph targets), x.usda / x.usdc (one "
+                                   "animated file) or x.####.obj (one per frame); {rig} becomes each rig file's name")
+    run.add_argument("--bake-targets", metavar="K",
+                     help="morph targets that glTF (and USD with --bake skel) bake everything but linear blend "
+                          "skinning into (default 8; at most the number of frames)")
+    run.add_argument("--bake", metavar="skel", help="skel: write USD as a UsdSkel character (skeleton, animation, "
+                                                  "the bake as blend shapes) instead of point caches")
     run.add_argument("--workers", type=int, metavar="N",
                      help="evaluate frame chunks on a dask cluster of N worker processes on this machine")
     run.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="evaluate frame chunks on a running dask cluster")
@@ -353,7 +465,19 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--stack", help="the stack to draw (default: the first)")
     render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
     render.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    render.add_argument("--no-curves", action="store_true", help="leave the resculptors' curves out")
+    render.add_argument("--ghost", action="store_true",
+                        help="draw the kinematic silhouette behind the resculpted mesh, its outline dashed over it")
+    render.add_argument("--size", metavar="WxH", help="picture size in pixels (default 420 by 520 per panel, "
+                                                      "300 by 380 per panel for a .gif)")
     render.set_defaults(handler=command_render)
+
+    view = verbs.add_parser("view", help="serve an interactive viewer of the rig in the browser")
+    view.add_argument("rig")
+    view.add_argument("--port", type=int, default=8080,
+                      help="port on 127.0.0.1 (default 8080; the next free one when taken; 0: any free port)")
+    view.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    view.set_defaults(handler=command_view)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")
     graph.add_argument("rig")
@@ -396,11 +520,41 @@ def quiet_blas_threads() -> None:
     threadpool_limits(1, user_api="blas")
 
 
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--frames -5-3`` as ``--frames=-5-3``: argparse takes a value that starts with '-' for
+    an option."""
+    joined, index = [], 0
+    while index < len(argv):
+        item = argv[index]
+        if item == "--frames" and index + 1 < len(argv) and argv[index + 1].startswith("-"):
+            joined.append(f"--frames={argv[index + 1]}")
+            index += 2
+            continue
+        joined.append(item)
+        index += 1
+    return joined
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def describe_os_error(error: OSError) -> str:
+    """An operating-system error in one line: what, on which file."""
+    reason = error.strerror or str(error) or type(error).__name__
+    names = [name for name in (error.filename, getattr(error, "filename2", None)) if name]
+    hints = {28: " (the disk is full)", 13: " (check the folder's permissions)", 30: " (a read-only file system)"}
+    where = f"{names[0]!s}: " if names else ""
+    return f"{where}{reason}{hints.get(error.errno, '')}"
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_values(list(sys.argv[1:] if argv is None else argv)))
     quiet_blas_threads()
     load_plugins()
+    previous_warning = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         return args.handler(args)
     except RigFileError as error:
@@ -422,9 +576,30 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`rigraph nodes | head -1`): say nothing more, and do not let
+        # Python complain about flushing stdout at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    except OSError as error:
+        print(f"rigraph {args.verb}: {describe_os_error(error)}", file=sys.stderr)
+        return 1
+    except RecursionError:
+        print(f"rigraph {args.verb}: a value is nested too deeply to read", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as error:  # noqa: BLE001 - the last resort: one line, never a traceback
+        if os.environ.get("RIGRAPH_DEBUG"):
+            raise
+        text = (str(error).strip().splitlines() or [""])[0]
+        print(f"rigraph {args.verb}: unexpected {type(error).__name__}: {text} (set RIGRAPH_DEBUG=1 for the "
+              f"traceback, and please report it)", file=sys.stderr)
+        return 1
+    finally:
+        warnings.showwarning = previous_warning
 
 
 if __name__ == "__main__":

@@ -77,6 +77,8 @@ ABORT_POLL_SECONDS = 0.2
 #: share is spread over the others, and stateful rigs' chunks start early).
 CHUNKS_PER_WORKER = 4
 MAX_CHUNK_FRAMES = 64
+#: Per-frame values a task's rig keeps (each frame is evaluated once, as in ``rigraph run``).
+TASK_FRAME_CACHE_BYTES = 64 << 20
 
 
 class FarmError(RigError):
@@ -408,7 +410,8 @@ class _Job:
         when it is not the rig the client loaded."""
         from .rig import loads
 
-        rig = loads(self.text, base=self.base, filename=self.path, persistent=persistent)
+        rig = loads(self.text, base=self.base, filename=self.path, persistent=persistent,
+                    frame_cache_bytes=TASK_FRAME_CACHE_BYTES)
         hashes = tuple(rig.graph.output_hash(plug) for plug in rig.outputs.values())
         if hashes != self.hashes:
             raise FarmError(f"{self.path}: the rig a worker loaded differs from the client's (a file it reads "

@@ -179,11 +179,14 @@ class Graph:
     - ``cache_bytes``: the in-memory cache's budget (default: ``RIGRAPH_CACHE_MEMORY`` or 1 GiB).
     - ``persistent``: a :class:`~rigraph.cache.DiskCache` for bind-time results, True for the
       process's default one (``RIGRAPH_CACHE``), or False/None for none.
+    - ``frame_cache_bytes``: the most that per-frame values may hold (default a quarter of
+      ``cache_bytes``); small for a run that visits each frame once.
     """
 
-    def __init__(self, fps: float = 24.0, cache_bytes: int | None = None, persistent: DiskCache | bool | None = None):
+    def __init__(self, fps: float = 24.0, cache_bytes: int | None = None, persistent: DiskCache | bool | None = None,
+                 frame_cache_bytes: int | None = None):
         self.fps = float(fps)
-        self.cache = MemoryCache(cache_bytes)
+        self.cache = MemoryCache(cache_bytes, frame_cache_bytes)
         self.persistent = open_disk_cache() if persistent is True else (persistent or None)
         self._entries: dict[str, _Entry] = {}
         self._dag = nx.DiGraph()
@@ -520,6 +523,23 @@ class Graph:
         extra = [o for o in outputs if o not in entry.output_names]
         if extra:
             raise ComputeError(name, output, frame, TypeError(f"compute returned undeclared outputs {extra}"))
+
+    def inspection_inputs(self, name: str, frame: float) -> Inputs:
+        """The unconnected inputs of node ``name`` at ``frame`` (keyframed ones evaluated), with
+        ``memo`` bound to the engine, for :meth:`~rigraph.node.Node.inspect`."""
+        with self._lock.reading():
+            self._refresh()
+            entry = self._entry(name)
+            context = Context(float(frame), self.fps)
+            inputs = Inputs()
+            for plug, kind, payload in entry.recipe:
+                if kind == _CONSTANT:
+                    inputs[plug] = payload
+                elif kind == _ANIMATED and isinstance(payload, Animated):
+                    inputs[plug] = payload(context.frame)
+            inputs["context"] = context
+            inputs._engine = (self, entry, context)
+            return inputs
 
     # -- stateful nodes
 

@@ -15,8 +15,9 @@ glTF path and this one hand the ``skin`` node the same kind of data:
 So skinning gives ``W(t) ·`` (UsdSkel's skeleton-space skinned points), i.e. world space.
 
 Writing (:class:`UsdWriter`): one ``UsdGeomMesh`` per Mesh-valued rig output under ``/rig``,
-points time-sampled at every frame (time code = frame), per-vertex primvars as vertex
-primvars, and the stage's time codes per second, frames per second and start/end set.
+points, extent and normals time-sampled at every frame (time code = frame), texture
+coordinates and per-vertex primvars, curves as B-spline BasisCurves, the stage's units, up
+axis and time range set; or, with ``bake="skel"``, UsdSkel characters with blend shapes.
 """
 from __future__ import annotations
 
@@ -27,9 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from rigraph.formats import OutputWriter, atomic_path, remove_stale_temporaries, write_outputs
-from rigraph.values import Mesh, sample_curve
+from rigraph.values import Mesh
 
+from ..algo.normals import mesh_normals
+from ..algo.uniform_bspline import uniform_bspline_points
 from ..values import Binding, Curve, Pose, Skeleton
+from .character import BakeRecorder, bind_mesh
 from .gltf import file_key, normalize_weights
 
 
@@ -115,12 +119,36 @@ class UsdSkelFile:
         return tuple(str(j) for j in self._skeleton_query(skel_path).GetJointOrder())
 
     def skeleton(self, skel_path) -> Skeleton:
-        """The skeleton's joints (joint paths as names) at their rest transforms."""
+        """The skeleton's joints (joint paths as names) at their rest transforms (the bind pose
+        where ``skel:restTransforms`` is not authored)."""
         _, _, Usd, _, _, _ = _pxr()
         query = self._skeleton_query(skel_path)
         parents = np.asarray(query.GetTopology().GetParentIndices(), dtype=np.int64)
         local = _columns(query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), atRest=True))
-        return Skeleton(self.joint_names(skel_path), parents, local)
+        names = self.joint_names(skel_path)
+        where = f"{self.path}: skeleton {skel_path}"
+        if len(local) == 0 and len(names):  # no restTransforms (optional when animated): the bind pose
+            bind = _columns(query.GetJointWorldBindTransforms())
+            if len(bind) == len(names):
+                _check_matrices(bind, where, "bindTransforms", names, invertible=True)
+                local = bind.copy()
+                child = parents >= 0
+                local[child] = np.linalg.inv(bind[parents[child]]) @ bind[child]
+        if local.shape != (len(names), 4, 4):
+            raise UsdError(f"{where} has rest transforms for {len(local)} of its {len(names)} joints and no "
+                           f"bindTransforms to stand in for them; give skel:restTransforms one matrix per joint")
+        _check_matrices(local, where, "restTransforms", names)
+        return Skeleton(names, parents, local)
+
+    def bind_matrices(self, skel_path) -> np.ndarray:
+        """#J by 4 by 4 world matrices of the skeleton's joints at the bind pose, in its joint order:
+        ``W · bindTransform_j``, the inverses of the binding's inverse bind matrices."""
+        _, _, Usd, _, _, _ = _pxr()
+        bind = _columns(self._skeleton_query(skel_path).GetJointWorldBindTransforms())
+        if len(bind) != len(self.joint_names(skel_path)):
+            raise UsdError(f"{self.path}: skeleton {skel_path} has {len(bind)} bindTransforms for "
+                           f"{len(self.joint_names(skel_path))} joints")
+        return self._skel_world(skel_path, Usd.TimeCode.Default()) @ bind
 
     def mesh_and_binding(self, name):
         """(bind mesh in world space, Binding, skinning method token) of a skinned mesh."""
@@ -132,14 +160,15 @@ class UsdSkelFile:
         prim = self.stage.GetPrimAtPath(entry.prim_path)
         query = self.cache.GetSkinningQuery(prim)
         usd_mesh = UsdGeom.Mesh(prim)
-        points = np.asarray(usd_mesh.GetPointsAttr().Get(default), dtype=np.float64)
-        if points.ndim != 2 or not np.all(np.isfinite(points)):
-            raise UsdError(f"{self.path}: mesh {entry.prim_path} has no points, or non-finite ones")
+        points = _points(usd_mesh.GetPointsAttr().Get(default), f"{self.path}: mesh {entry.prim_path}")
         faces = _triangulate(np.asarray(usd_mesh.GetFaceVertexCountsAttr().Get(default), dtype=np.int64),
                              np.asarray(usd_mesh.GetFaceVertexIndicesAttr().Get(default), dtype=np.int64),
                              len(points), f"{self.path}: mesh {entry.prim_path}")
         geom_bind = _columns(query.GetGeomBindTransform(default))
+        _check_matrices(geom_bind[None], f"{self.path}: mesh {entry.prim_path}", "skel:geomBindTransform")
         world = self._skel_world(entry.skel_path, default)
+        _check_matrices(world[None], f"{self.path}: skeleton {entry.skel_path}", "local-to-world transform",
+                        invertible=True)
         to_world = world @ geom_bind
         points = points @ to_world[:3, :3].T + to_world[:3, 3]
 
@@ -149,6 +178,9 @@ class UsdSkelFile:
         indices = np.asarray(influences[0], dtype=np.int64)
         weights = np.asarray(influences[1], dtype=np.float64)
         count = query.GetNumInfluencesPerComponent()
+        if count < 1 or len(indices) != len(weights) or len(indices) % count:
+            raise UsdError(f"{self.path}: mesh {entry.prim_path} has {len(indices)} joint indices and {len(weights)} "
+                           f"weights with elementSize {count}; both need elementSize values per point")
         indices = indices.reshape(-1, count)
         weights = weights.reshape(-1, count)
         if query.IsRigidlyDeformed():  # constant interpolation: one set for every point
@@ -171,9 +203,15 @@ class UsdSkelFile:
             raise UsdError(f"{self.path}: mesh {entry.prim_path} vertex {vertex} uses joint "
                            f"{int(indices[bad][0])} of {len(mesh_joints)} (joint index out of range)")
         indices = np.where(weights != 0.0, indices, 0)
-        weights = normalize_weights(weights, f"{self.path}: mesh {entry.prim_path}")
+        weights = normalize_weights(weights, f"{self.path}: mesh {entry.prim_path}", error=UsdError)
 
         bind = _columns(self._skeleton_query(entry.skel_path).GetJointWorldBindTransforms())
+        where = f"{self.path}: skeleton {entry.skel_path}"
+        if len(bind) != len(skeleton_joints):  # UsdSkel gives none then: count what the file holds
+            authored = UsdSkel.Skeleton(self.stage.GetPrimAtPath(entry.skel_path)).GetBindTransformsAttr().Get()
+            raise UsdError(f"{where} has {len(authored or [])} bindTransforms for {len(skeleton_joints)} joints; "
+                           f"skel:bindTransforms needs one matrix per joint, in the order of skel:joints")
+        _check_matrices(bind, where, "bindTransforms", skeleton_joints, invertible=True)
         inverse_bind = np.linalg.inv(bind[joint_nodes]) @ np.linalg.inv(world)
         binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name)
         method = "dual_quaternion" if str(query.GetSkinningMethod()) == "dualQuaternion" else "linear"
@@ -199,7 +237,15 @@ class UsdSkelFile:
         time = Usd.TimeCode(code)
         query = self._skeleton_query(skel_path)
         skel = _columns(query.ComputeJointSkelTransforms(time))
-        return Pose(self.joint_names(skel_path), self._skel_world(skel_path, time) @ skel)
+        names = self.joint_names(skel_path)
+        where = f"{self.path}: skeleton {skel_path} at time code {code:g}"
+        if skel.shape != (len(names), 4, 4):
+            raise UsdError(f"{where}: its animation gives transforms for {len(skel)} of its {len(names)} joints; "
+                           f"the animation's joints, translations, rotations and scales must agree in count")
+        _check_matrices(skel, where, "joint transforms (animation samples)", names)
+        world = self._skel_world(skel_path, time)
+        _check_matrices(world[None], where, "local-to-world transform")
+        return Pose(names, world @ skel)
 
 
 def load_usd_skel(path) -> UsdSkelFile:
@@ -208,12 +254,48 @@ def load_usd_skel(path) -> UsdSkelFile:
     return UsdSkelFile(resolved)
 
 
+def _points(value, where: str) -> np.ndarray:
+    """#V by 3 float64 points of a ``points`` attribute's value; refused when absent or not finite."""
+    points = np.asarray(value if value is not None else [], dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or not len(points):
+        raise UsdError(f"{where} has no points (its points attribute is empty or unset)")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        k = int(np.flatnonzero(~finite)[0])
+        raise UsdError(f"{where}: point {k} is {points[k].tolist()}; points must be finite numbers "
+                       f"({int((~finite).sum())} such points)")
+    return points
+
+
+def _check_matrices(matrices, where: str, what: str, names=None, invertible: bool = False) -> None:
+    """Raise :class:`UsdError` when one of the #N by 4 by 4 ``matrices`` (``what``, of the joints
+    ``names`` when given) holds a non-finite number or, with ``invertible``, cannot be inverted."""
+    matrices = np.asarray(matrices, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(matrices).all(axis=(1, 2)))
+    problem = "holds non-finite numbers"
+    if not bad.size and invertible and len(matrices):
+        linear = matrices[:, :3, :3]
+        scale = np.maximum(np.abs(linear).max(axis=(1, 2)), np.finfo(float).tiny)
+        determinant = np.linalg.det(linear / scale[:, None, None])
+        bad = np.flatnonzero(~(np.abs(determinant) > 1e-12))
+        problem = f"is singular (determinant {determinant[bad[0]]:.3g} after scaling)" if bad.size else ""
+    if bad.size:
+        k = int(bad[0])
+        whose = f" of joint {names[k]!r}" if names is not None and k < len(names) else ""
+        raise UsdError(f"{where}: the {what}{whose} {problem}: {np.swapaxes(matrices[k], 0, 1).ravel().tolist()} "
+                       f"(row-major, as USD writes it); it must be an invertible transform of finite numbers")
+
+
 def _triangulate(counts, corners, point_count, where) -> np.ndarray:
     """Fan-triangulate polygons given by face vertex counts and indices."""
     if counts.size == 0:
         return np.zeros((0, 3), np.int64)
-    if counts.min() < 3 or counts.sum() != len(corners):
-        raise UsdError(f"{where}: faceVertexCounts do not match faceVertexIndices")
+    if counts.min() < 3:
+        face = int(np.flatnonzero(counts < 3)[0])
+        raise UsdError(f"{where}: face {face} has {int(counts[face])} vertices in faceVertexCounts; a face needs at least 3")
+    if counts.sum() != len(corners):
+        raise UsdError(f"{where}: faceVertexCounts add up to {int(counts.sum())} corners but faceVertexIndices "
+                       f"has {len(corners)}; they must agree")
     if corners.size and (corners.min() < 0 or corners.max() >= point_count):
         raise UsdError(f"{where}: face vertex index {int(corners.max())} but {point_count} points")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -227,22 +309,24 @@ def read_usd_mesh(path) -> Mesh:
     """The first UsdGeomMesh of a USD file, triangulated, in world space at its earliest time
     (the default value if any, else the first time sample)."""
     _, _, Usd, UsdGeom, _, _ = _pxr()
+    file_key(path, UsdError, "USD")
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as error:
         raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
+    if stage is None:
+        raise UsdError(f"{path}: not a readable USD file")
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             mesh = UsdGeom.Mesh(prim)
             default = Usd.TimeCode.EarliestTime()
-            points = np.asarray(mesh.GetPointsAttr().Get(default), dtype=np.float64)
             where = f"{path}: mesh {prim.GetPath()}"
-            if points.ndim != 2 or not np.all(np.isfinite(points)):
-                raise UsdError(f"{where}: no points, or non-finite ones")
+            points = _points(mesh.GetPointsAttr().Get(default), where)
             faces = _triangulate(np.asarray(mesh.GetFaceVertexCountsAttr().Get(default), dtype=np.int64),
                                  np.asarray(mesh.GetFaceVertexIndicesAttr().Get(default), dtype=np.int64),
                                  len(points), where)
             world = _columns(mesh.ComputeLocalToWorldTransform(default))
+            _check_matrices(world[None], where, "local-to-world transform")
             return Mesh(points @ world[:3, :3].T + world[:3, 3], faces, name=prim.GetName())
     raise UsdError(f"{path}: no Mesh prim")
 
@@ -256,84 +340,142 @@ def _prim_name(name: str) -> str:
     return cleaned if not cleaned[0].isdigit() else f"_{cleaned}"
 
 
-#: Samples per exported curve: curves are written as dense linear BasisCurves, since USD's
-#: cubic B-splines have no clamped knots.
-CURVE_SAMPLES = 64
+class _Names:
+    """Unique prim names among siblings, from any text."""
+
+    def __init__(self):
+        self.used = set()
+
+    def __call__(self, name: str) -> str:
+        cleaned = _prim_name(name)
+        while cleaned in self.used:
+            cleaned += "_"
+        self.used.add(cleaned)
+        return cleaned
+
+
+#: Width of written curves, in metres (divided by the stage's metres per unit).
+CURVE_WIDTH_METERS = 0.005
+
+#: Primvars that writers turn into USD's own attributes rather than plain primvars.
+_SURFACE_PRIMVARS = ("st", "normals")
+
+
+def _rows(matrices):
+    """Column-vector #N by 4 by 4 matrices as a Vt.Matrix4dArray (USD's row vectors)."""
+    from pxr import Vt
+
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(np.asarray(matrices, np.float64), -1, -2)))
+
+
+def _extent(points) -> np.ndarray:
+    return np.stack([points.min(0), points.max(0)]) if len(points) else np.zeros((2, 3), np.float32)
 
 
 class UsdWriter(OutputWriter):
-    """The Mesh-valued outputs as time-sampled UsdGeomMeshes ``/rig/<name>``, and Curve-valued
-    ones as time-sampled linear BasisCurves (sampled densely), in one file whose format follows
-    the suffix (.usda text, .usdc/.usd binary). Samples are added to an in-memory stage as frames
-    come; ``commit`` exports it to a temporary and renames it into place. Per-vertex primvars
-    that keep the same array on every frame (bind-time weights) are written once, as default
-    values."""
+    """The run as one USD file whose format follows the suffix (.usda text, .usdc/.usd binary).
 
-    def __init__(self, path, frames, fps, rig=None):
+    - The stage: time codes (= frames) per second, start and end; ``upAxis`` and
+      ``metersPerUnit`` from the first mesh output's source (its metadata; Y and 1.0 when the
+      source says nothing, as for the procedural characters, which are in metres).
+    - Each Mesh-valued output is a UsdGeomMesh ``/rig/<name>`` with points, extent and normals
+      (vertex interpolation, :mod:`nodes.algo.normals`) time-sampled at every frame,
+      ``primvars:st`` (texCoord2f, vertex) from the source's TEXCOORD_0, and its other per-vertex
+      primvars as vertex primvars (written once, as default values, while they keep the same
+      array on every frame, like bind-time weights).
+    - Each Curve-valued output is a BasisCurves ``/rig/<name>``: a cubic curve with
+      ``basis = bspline`` and the control points of the uniform B-spline that draws exactly the
+      same curve (:mod:`nodes.algo.uniform_bspline`), a polyline as a linear curve through its
+      points; constant widths of ``CURVE_WIDTH_METERS``; points and extent time-sampled.
+    - With ``bake="skel"`` (``--bake skel``) every Mesh output becomes a UsdSkel character
+      instead: ``/rig/<name>`` a SkelRoot holding the Skeleton (the skin's joints and their
+      ancestors; bind transforms from the inverse bind matrices, rest transforms from the first
+      frame), a SkelAnimation (joint transforms and blend shape weights at every frame) and the
+      bind mesh, bound with classicLinear skinning and ``bake_targets`` BlendShapes (offsets and
+      normal offsets): the bake :mod:`nodes.io.character` makes for glTF, so both files play
+      back alike. An output without a skin is refused (write it as a point cache).
+
+    Samples are added to an in-memory stage as frames come (a skel bake keeps what its fit
+    needs, see :mod:`nodes.algo.bake`); ``commit`` exports to a temporary and renames it into
+    place.
+    """
+
+    #: The keyword options this writer takes (the CLI's ``--bake`` and ``--bake-targets``).
+    options = ("bake", "bake_targets")
+
+    def __init__(self, path, frames, fps, rig=None, bake=None, bake_targets=None):
+        if bake not in (None, "skel"):
+            raise ValueError(f"unknown USD bake {bake!r}: the one bake is 'skel'")
+        if bake_targets is not None and bake is None:
+            raise ValueError("bake_targets (--bake-targets) shapes a UsdSkel bake: give bake='skel' (--bake skel) "
+                             "too, or write .glb")
         self.path = Path(path)
         self.frames = [float(f) for f in frames]
         self.fps = float(fps)
+        self.rig = rig
+        self.recorder = BakeRecorder(rig, frames, bake_targets) if bake == "skel" else None
         self.stage = None
         self.written: list[float] = []
         remove_stale_temporaries(self.path.parent)
 
-    def _open(self, outputs):
+    def _open(self, frame, outputs):
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
         meshes = [name for name, value in outputs.items() if isinstance(value, Mesh)]
         curves = [name for name, value in outputs.items() if isinstance(value, Curve)]
         if not meshes:
             raise ValueError("the rig has no mesh output to write as USD")
+        metadata = outputs[meshes[0]].metadata
         stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if metadata.get("up_axis") == "Z" else UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, float(metadata.get("meters_per_unit", 1.0)))
         stage.SetTimeCodesPerSecond(self.fps)
         stage.SetFramesPerSecond(self.fps)
         stage.SetStartTimeCode(self.frames[0])
         stage.SetEndTimeCode(self.frames[-1])
         root = UsdGeom.Xform.Define(stage, "/rig")
         stage.SetDefaultPrim(root.GetPrim())
-        used = set()
-
-        def prim_name(name):
-            cleaned = _prim_name(name)
-            while cleaned in used:
-                cleaned += "_"
-            used.add(cleaned)
-            return cleaned
-
-        self.meshes = {}
-        for name in meshes:
-            first = outputs[name]
-            mesh = UsdGeom.Mesh.Define(stage, f"/rig/{prim_name(name)}")
-            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
-            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
-            api = UsdGeom.PrimvarsAPI(mesh)
-            primvars = {key: _create_primvar(api, key, np.asarray(array), Sdf)
-                        for key, array in first.primvars.items() if len(np.asarray(array)) == len(first.points)}
-            # key -> the array seen on every frame so far (None once it changed: time samples)
-            self.meshes[name] = (mesh.CreatePointsAttr(), mesh.CreateExtentAttr(), primvars,
-                                 {key: first.primvars[key] for key in primvars})
+        self.prim_names = _Names()
+        self.stage = stage
+        self.meshes = {} if self.recorder is not None else {name: self._define_mesh(name, outputs[name], frame)
+                                                            for name in meshes}
+        width = CURVE_WIDTH_METERS / UsdGeom.GetStageMetersPerUnit(stage)
         self.curves = {}
         for name in curves:
-            basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{prim_name(name)}")
-            basis.CreateTypeAttr(UsdGeom.Tokens.linear)
-            basis.CreateCurveVertexCountsAttr(Vt.IntArray([CURVE_SAMPLES]))
-            basis.CreateWidthsAttr(Vt.FloatArray([0.005]))
-            self.curves[name] = basis.CreatePointsAttr()
-        self.stage = stage
+            curve = outputs[name]
+            basis = UsdGeom.BasisCurves.Define(stage, f"/rig/{self.prim_names(name)}")
+            basis.CreateTypeAttr(UsdGeom.Tokens.cubic if curve.degree == 3 else UsdGeom.Tokens.linear)
+            basis.CreateBasisAttr(UsdGeom.Tokens.bspline)
+            basis.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+            basis.CreateCurveVertexCountsAttr(Vt.IntArray([len(curve.points)]))
+            widths = Vt.FloatArray([width])
+            basis.CreateWidthsAttr(widths)
+            basis.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            self.curves[name] = (basis.CreatePointsAttr(), basis.CreateExtentAttr(), widths)
+
+    def _define_mesh(self, name, first, frame):
+        Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
+        mesh = UsdGeom.Mesh.Define(self.stage, f"/rig/{self.prim_names(name)}")
+        _define_surface(mesh, first)
+        api = UsdGeom.PrimvarsAPI(mesh)
+        primvars = {key: _create_primvar(api, key, np.asarray(array), Sdf) for key, array in first.primvars.items()
+                    if len(np.asarray(array)) == len(first.points) and key not in _SURFACE_PRIMVARS}
+        # key -> the array seen on every frame so far (None once it changed: time samples)
+        return (mesh.GetPointsAttr(), mesh.GetExtentAttr(), mesh.GetNormalsAttr(), primvars,
+                {key: first.primvars[key] for key in primvars},
+                mesh_normals(bind_mesh(self.rig, name, first, frame)))
 
     def write(self, frame, outputs):
-        from pxr import Usd, Vt
+        from pxr import Usd, UsdGeom, Vt
 
         if self.stage is None:
-            self._open(outputs)
+            self._open(frame, outputs)
         code = Usd.TimeCode(float(frame))
-        for name, (points_attr, extent_attr, primvars, constant) in self.meshes.items():
+        for name, (points_attr, extent_attr, normals_attr, primvars, constant, normals) in self.meshes.items():
             value = outputs[name]
             points = np.asarray(value.points, dtype=np.float32)
             points_attr.Set(Vt.Vec3fArray.FromNumpy(points), code)
-            if len(points):
-                extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), code)
+            extent_attr.Set(Vt.Vec3fArray.FromNumpy(_extent(points)), code)
+            normals_attr.Set(Vt.Vec3fArray.FromNumpy(normals(value.points).astype(np.float32)), code)
             for key, (primvar, convert) in primvars.items():
                 if key not in value.primvars:
                     continue
@@ -345,26 +487,139 @@ class UsdWriter(OutputWriter):
                         primvar.Set(convert(np.asarray(kept)), Usd.TimeCode(earlier))
                     constant[key] = None
                 primvar.Set(convert(np.asarray(value.primvars[key])), code)
-        for name, points_attr in self.curves.items():
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(sample_curve(outputs[name], CURVE_SAMPLES), dtype=np.float32)),
-                            code)
+        for name, (points_attr, extent_attr, widths) in self.curves.items():
+            curve = outputs[name]
+            control = uniform_bspline_points(curve) if curve.degree == 3 else curve.points
+            points = Vt.Vec3fArray.FromNumpy(np.asarray(control, dtype=np.float32))
+            points_attr.Set(points, code)
+            extent_attr.Set(UsdGeom.Curves.ComputeExtent(points, widths), code)
+        if self.recorder is not None:
+            self.recorder.record(frame, outputs)
+            unskinned = [kept.name for kept in self.recorder.outputs.values() if kept.binding is None]
+            if unskinned:
+                raise ValueError(f"a UsdSkel bake (--bake skel) needs skinned meshes, but output {unskinned[0]!r} has no "
+                                 f"skin node upstream: write it as a point cache (without --bake skel)")
         self.written.append(float(frame))
 
     def commit(self):
         if self.stage is None:
             raise ValueError("no frame was evaluated: nothing to write")
-        for points_attr, extent_attr, primvars, constant in self.meshes.values():
+        for points_attr, extent_attr, normals_attr, primvars, constant, normals in self.meshes.values():
             for key, kept in constant.items():
                 if kept is not None:
                     primvar, convert = primvars[key]
                     primvar.Set(convert(np.asarray(kept)))
+        if self.recorder is not None:
+            for baked in self.recorder.finish():
+                _define_character(self.stage, f"/rig/{self.prim_names(baked.name)}", baked)
         with atomic_path(self.path) as temporary:
-            if not self.stage.GetRootLayer().Export(str(temporary)):
-                raise ValueError(f"cannot write USD file {str(self.path)!r}")
+            try:
+                exported = self.stage.GetRootLayer().Export(str(temporary))
+            except Exception as error:  # pxr.Tf.ErrorException: many lines of C++ context
+                raise OSError(None, f"USD could not write it: {_usd_reason(error)}", str(self.path)) from None
+            if not exported:
+                raise OSError(None, "USD could not write it", str(self.path))
         self.stage = None
 
     def abort(self):
         self.stage = None
+        self.recorder = None
+
+
+def _define_surface(mesh, first: Mesh) -> None:
+    """Topology, vertex-interpolated normals and ``primvars:st`` of a UsdGeomMesh."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(first.faces), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(first.faces.astype(np.int32).ravel()))
+    mesh.CreatePointsAttr()
+    mesh.CreateExtentAttr()
+    mesh.CreateNormalsAttr()
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    st = first.primvars.get("st")
+    if st is not None and np.shape(st) == (first.vertex_count, 2):
+        primvar = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                         UsdGeom.Tokens.vertex)
+        primvar.Set(Vt.Vec2fArray.FromNumpy(np.asarray(st, dtype=np.float32)))
+
+
+def _joint_paths(names, parents) -> list[str]:
+    """UsdSkel joint paths (``root/child/...``) of #H joints, parents first."""
+    paths, siblings = [], {}
+    for name, parent in zip(names, parents):
+        prefix = paths[parent] + "/" if parent >= 0 else ""
+        unique = siblings.setdefault(prefix, _Names())
+        paths.append(prefix + unique(name))
+    return paths
+
+
+def _define_character(stage, path: str, baked) -> None:
+    """A SkelRoot at ``path`` with the Skeleton, SkelAnimation, bound mesh and blend shapes of
+    one :class:`~nodes.io.character.BakedMesh`."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+    from ..algo.keyframes import world_matrices
+
+    joints, binding, fit = baked.joints, baked.binding, baked.fit
+    UsdSkel.Root.Define(stage, path)
+    paths = _joint_paths(joints.names, joints.parents)
+    skeleton = UsdSkel.Skeleton.Define(stage, f"{path}/Skeleton")
+    skeleton.CreateJointsAttr(paths)
+    skeleton.CreateJointNamesAttr([p.rsplit("/", 1)[-1] for p in paths])
+    bind = world_matrices(baked.local[0], joints.parents)
+    bind[joints.skin_rows] = np.linalg.inv(binding.inverse_bind)
+    skeleton.CreateBindTransformsAttr(_rows(bind))
+    skeleton.CreateRestTransformsAttr(_rows(baked.local[0]))
+
+    shapes = [f"bake_{k}" for k in range(len(fit.targets))]
+    animation = UsdSkel.Animation.Define(stage, f"{path}/Animation")
+    animation.CreateJointsAttr(paths)
+    animation.CreateBlendShapesAttr(shapes)
+    translations, rotations, scales = (animation.CreateTranslationsAttr(), animation.CreateRotationsAttr(),
+                                       animation.CreateScalesAttr())
+    weights = animation.CreateBlendShapeWeightsAttr()
+    for index, frame in enumerate(baked.frames):
+        code = Usd.TimeCode(float(frame))
+        t, r, s = UsdSkel.DecomposeTransforms(_rows(baked.local[index]))
+        translations.Set(t, code)
+        rotations.Set(r, code)
+        scales.Set(s, code)
+        weights.Set(Vt.FloatArray.FromNumpy(fit.weights[index].astype(np.float32)), code)
+    UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+
+    source = baked.mesh
+    children = _Names()
+    children.used.update(("Skeleton", "Animation"))
+    mesh = UsdGeom.Mesh.Define(stage, f"{path}/{children(source.name or 'mesh')}")
+    _define_surface(mesh, source)
+    points = np.asarray(source.points, dtype=np.float32)
+    mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(points))
+    mesh.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(_extent(points)))
+    mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(baked.normals.astype(np.float32)))
+    api = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    api.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+    api.CreateJointsAttr([paths[r] for r in joints.skin_rows])
+    width = binding.indices.shape[1]
+    api.CreateJointIndicesPrimvar(False, width).Set(Vt.IntArray.FromNumpy(binding.indices.astype(np.int32).ravel()))
+    api.CreateJointWeightsPrimvar(False, width).Set(Vt.FloatArray.FromNumpy(binding.weights.astype(np.float32).ravel()))
+    api.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+    api.CreateSkinningMethodAttr(UsdSkel.Tokens.classicLinear)
+    api.CreateBlendShapesAttr(shapes)
+    targets = []
+    for k, shape in enumerate(shapes):
+        blend_shape = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(shape))
+        blend_shape.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(fit.targets[k].astype(np.float32)))
+        blend_shape.CreateNormalOffsetsAttr(Vt.Vec3fArray.FromNumpy(baked.normal_deltas[k].astype(np.float32)))
+        targets.append(blend_shape.GetPath())
+    api.CreateBlendShapeTargetsRel().SetTargets(targets)
+
+
+def _usd_reason(error) -> str:
+    """The human part of a usd-core error (its messages end "... : 'Unable to open ...'")."""
+    text = str(error).strip()
+    reason = text.rsplit(" : '", 1)[-1] if " : '" in text else (text.splitlines() or ["unknown error"])[-1]
+    return reason.rstrip("'").strip() or "unknown error"
 
 
 def write_usd(path, frames, fps, outputs) -> None:
