@@ -24,7 +24,7 @@ from rigraph.cli import main
 from rigraph.formats import HOST_TAG, assembler_for, remove_stale_temporaries, staging_folder
 from rigraph.values import Mesh
 
-from .helpers import ROOT
+from .helpers import ROOT, needs_models
 from .test_engine import stateful_graph  # clock -> sum (stateful, from frame 3)
 
 RIGS = ROOT / "rigs"
@@ -145,6 +145,8 @@ def test_a_mesh_pickles_with_its_primvars_and_stays_read_only():
     back = pickle.loads(pickle.dumps(mesh, protocol=5))
     assert np.array_equal(back.points, mesh.points) and np.array_equal(back.faces, mesh.faces)
     assert back.name == mesh.name and set(back.primvars) == set(mesh.primvars) == {"bulge_weight", "bulge_volume_weight"}
+    assert dict(back.metadata) == dict(mesh.metadata) and dict(mesh.with_metadata(up_axis="Z").metadata)["up_axis"] == "Z"
+    assert pickle.loads(pickle.dumps(mesh.with_metadata(up_axis="Z"))).metadata["up_axis"] == "Z"
     for array in (back.points, back.faces, *back.primvars.values()):
         assert not array.flags.writeable
     assert np.array_equal(back.primvars["bulge_weight"], mesh.primvars["bulge_weight"])
@@ -247,6 +249,17 @@ def grid_rig(path: Path, frames: int, deformers: str, nodes: str = "") -> Path:
     return path
 
 
+@needs_models()
+@pytest.mark.models
+def test_a_real_character_with_uvs_and_normals_farms_to_the_serial_files(client, tmp_path):
+    rigs = [RIGS / "cesium_man.yaml"]
+    for folder, out in (("obj", "{rig}.####.obj"), ("usd", "{rig}.usda")):  # vt/vn; st, normals, metadata
+        expected = serial_run(tmp_path / folder, rigs, "1-6", out)
+        farm.run(rigs, out=str(tmp_path / folder / "farm" / out), client=client, frames=(1, 6), chunk_frames=2)
+        assert_same_files(expected, tmp_path / folder / "farm")
+    assert "\nvt " in (tmp_path / "obj" / "farm" / "cesium_man.0004.obj").read_text()
+
+
 def test_a_deformer_switched_on_after_the_first_frame_still_binds_once(client, tmp_path):
     rig = grid_rig(tmp_path / "late.yaml", 6, nodes="height: {type: test_height_bind, inputs: {mesh: grid.mesh}}\n",
                    deformers="- up: {type: test_raise, inputs: {height: height.out}, "
@@ -324,4 +337,9 @@ def test_bad_farm_arguments_are_usage_errors(tmp_path, capsys):
     assert "put {rig} in it" in capsys.readouterr().err
     assert main(["run", rigs[0], "--workers", "2", "--scheduler", "tcp://localhost:1"]) == 2
     assert "not both" in capsys.readouterr().err
+    assert main(["run", rigs[0], "--out", str(tmp_path / "x.usda"), "--bake", "skel", "--workers", "2"]) == 2
+    assert "every frame at once" in capsys.readouterr().err
+    assert main(["run", rigs[0], "--out", str(tmp_path / "x.glb"), "--workers", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write" in err and "in chunks" in err and "run without --workers" in err
     assert not list(tmp_path.iterdir())
