@@ -66,11 +66,35 @@ def scheduler_overhead(client, count=2000):
     return throughput, statistics.median(trips)
 
 
+def _burn(count):
+    total = 0
+    for k in range(count):
+        total += k * k
+    return total
+
+
+def cpu_share(count=10_000_000):
+    """Throughput of two CPU-bound processes against one: 2 on two free cores, about 1 when the
+    kernel gives this session one core's worth (other sessions busy)."""
+    import multiprocessing
+
+    started = time.perf_counter()
+    _burn(count)
+    one = time.perf_counter() - started
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_burn, [1000, 1000])  # started
+        started = time.perf_counter()
+        pool.map(_burn, [count, count])
+        two = time.perf_counter() - started
+    return 2 * one / two
+
+
 def frame_costs(rig_path, folder):
-    """Serial, in this process: (bind and first frame, evaluate one frame, write one OBJ, OBJ bytes)."""
+    """Serial, in this process: (bind and first frame, evaluate one frame, write one OBJ, OBJ
+    bytes, write one frame to USD)."""
     import rigraph
     from rigraph.cli import quiet_blas_threads
-    from rigraph.formats import write_obj
+    from rigraph.formats import open_writer, write_obj
 
     quiet_blas_threads()
     rig = rigraph.load(rig_path, persistent=False)
@@ -85,7 +109,13 @@ def frame_costs(rig_path, folder):
         started = time.perf_counter()
         write_obj(folder / f"f{frame}.obj", mesh)
         write.append(time.perf_counter() - started)
-    return first, statistics.median(evaluate), statistics.median(write), (folder / "f2.obj").stat().st_size
+    outputs = [rig.evaluate(frame) for frame in range(2, 8)]
+    started = time.perf_counter()
+    with open_writer(folder / "f.usdc", list(range(2, 8)), rig.fps, rig) as writer:
+        for frame, values in zip(range(2, 8), outputs):
+            writer.write(frame, values)
+    usd = (time.perf_counter() - started) / len(outputs)
+    return first, statistics.median(evaluate), statistics.median(write), (folder / "f2.obj").stat().st_size, usd
 
 
 def main():
@@ -111,9 +141,10 @@ def main():
         print(f"  --workers 2 / serial: {min(ratios):.2f}x to {max(ratios):.2f}x (goal <= 0.85x, aim 0.7x); "
               f"outputs identical: {identical}")
 
-        first, evaluate, write, size = frame_costs(rig, folder)
+        first, evaluate, write, size, usd = frame_costs(rig, folder)
         print(f"  serial, in process: bind + first frame {first:.2f} s; a frame: evaluate {1e3 * evaluate:.0f} ms, "
-              f"write its OBJ {1e3 * write:.0f} ms ({size / 2**20:.1f} MiB)")
+              f"write its OBJ {1e3 * write:.0f} ms ({size / 2**20:.1f} MiB), or to USD {1e3 * usd:.0f} ms")
+        print(f"  two CPU-bound processes do {cpu_share():.2f}x the work of one in the same time here now")
 
         started = time.perf_counter()
         with farm.local_client(2) as client:
