@@ -26,9 +26,10 @@ again on another worker after a fault):
 2. **States.** For a rig with stateful nodes (``curve_dynamics``), a chain of small tasks
    simulates them chunk after chunk, pulling only the stateful nodes and what lies upstream of
    them (skinning, wrapped curves; not the resculpted meshes downstream), and exports their
-   states at the end of each chunk (:meth:`rigraph.Graph.export_states`); chunk ``k`` imports the
-   states at the frame before its first (:meth:`rigraph.Graph.import_states`) and continues from
-   there exactly as the serial run does. The chain runs at a higher priority than the chunks, so
+   states at the frame before each chunk (:meth:`rigraph.Graph.export_states`; the first link
+   simulates from the nodes' start frames, a pre-roll before the run's frames included, once);
+   chunk ``k`` imports them (:meth:`rigraph.Graph.import_states`) and continues from there
+   exactly as the serial run does. The chain runs at a higher priority than the chunks, so
    a chunk starts as soon as its states are known.
 3. **Chunks** of consecutive frames load the rig (its text travels with the task; the files it
    names must be readable by the workers at the same paths), check that its outputs' hashes are
@@ -296,17 +297,16 @@ def _submit(client, job: "_Job", chunks, parts, persistent):
     name = f"{Path(job.path).stem}-{job.token}-{job.index}"
     bind = client.submit(_bind_task, job, persistent, key=f"rigraph-bind-{name}", priority=20)
     bind_info = client.submit(_bind_summary, bind, key=f"rigraph-bind-info-{name}", priority=20)
-    steps = []
+    steps = []  # steps[k]: the states at the frame before chunk k (the first simulates any pre-roll)
     if job.stateful:
         previous = None
-        for k, chunk in enumerate(chunks[:-1]):
-            previous = client.submit(_state_task, job, bind, previous, chunk[-1], key=f"rigraph-state-{name}-{k}",
+        for k, chunk in enumerate(chunks):
+            previous = client.submit(_state_task, job, bind, previous, chunk[0] - 1, key=f"rigraph-state-{name}-{k}",
                                      priority=10)
             steps.append(previous)
     chunk_futures = []
     for k, chunk in enumerate(chunks):
-        states = steps[k - 1] if k > 0 and steps else None
-        chunk_futures.append(client.submit(_chunk_task, job, bind, states, chunk, parts[k],
+        chunk_futures.append(client.submit(_chunk_task, job, bind, steps[k] if steps else None, chunk, parts[k],
                                            key=f"rigraph-chunk-{name}-{k}", priority=0))
     return (bind_info, steps, chunk_futures), chunks, parts
 
@@ -320,7 +320,7 @@ def _gather(plan, runs, stop) -> list:
     for index, ((bind_info, steps, chunk_futures), chunks, _) in enumerate(plan):
         owner[bind_info.key] = (index, chunks[0][0])
         for k, future in enumerate(steps):
-            owner[future.key] = (index, chunks[k][0])
+            owner[future.key] = (index, chunks[k][0] - 1)
         for k, future in enumerate(chunk_futures):
             owner[future.key] = (index, chunks[k][0])
     futures = [future for futures, _, _ in plan for future in _flat(futures)]

@@ -619,8 +619,9 @@ class Graph:
         ``hash`` (hex) is the hash of the node's inputs, which covers everything upstream.
 
         A state that is not kept is simulated first (from the nearest kept state, or the start
-        frame); that pulls only the stateful nodes and what is upstream of them. States are the
-        nodes' own objects: never edit them.
+        frame); that pulls only the stateful nodes and what is upstream of them. Before a node's
+        start frame its state is None and nothing is computed. States are the nodes' own
+        objects: never edit them.
         """
         frame = float(frame)
         with self._lock.reading():
@@ -662,12 +663,18 @@ class Graph:
             if frame in states.checkpoints:
                 return states.checkpoints[frame]
             memo: dict = {}
+            after = Context(frame + 1.0, self.fps)
+            if "start_frame" in entry.cls.inputs:  # without computing the node's other inputs
+                start = float(self._input_value(entry, "start_frame", after, memo))
+            else:
+                start = self._start_frame(entry, self._inputs(entry, after, memo))
+            if frame < start:
+                return None  # before the start: nothing to hand on, nothing computed
             self._value(entry, entry.output_names[0], Context(frame, self.fps), memo)  # steps to frame
             if states.latest_frame == frame:
                 return states.latest
             # The output was cached but its state is not kept: re-simulate it.
-            inputs = self._inputs(entry, Context(frame + 1.0, self.fps), memo)
-            return self._state_before(entry, states, inputs, frame + 1.0)
+            return self._state_before(entry, states, self._inputs(entry, after, memo), frame + 1.0)
 
     # -- bind-time entries of nodes (Inputs.memo)
 

@@ -110,6 +110,9 @@ def test_a_graph_continues_from_imported_states_as_if_it_had_simulated():
     assert target.pull("sum.out", 7) == expected[6]  # before the imported state: from the start
     assert source.export_states(20) == exported  # kept: nothing computed again
     assert source.compute_counts()["sum"] == 18
+    early = stateful_graph()
+    assert early.export_states(2)["sum"][1:] == (2.0, None)  # before the start frame (3)
+    assert early.compute_counts() == {"clock": 0, "sum": 0}
 
 
 def test_states_of_another_definition_are_refused_whole():
