@@ -1,8 +1,9 @@
 """Farm runs: frames of one or several rigs evaluated in chunks on a dask.distributed cluster,
 every output bitwise what the serial run (``rigraph run`` without ``--workers``) writes.
 
-``rigraph run RIG... --workers N`` starts a ``LocalCluster`` of N worker processes (one thread
-each, BLAS and numba on one thread: the processes are the parallelism);
+``rigraph run RIG... --workers N`` starts a ``LocalCluster`` of N worker processes (one task at a
+time each, BLAS on one thread, numba's threads the cores shared out: the processes are the
+parallelism);
 ``--scheduler tcp://HOST:PORT`` uses a running cluster. From Python::
 
     from dask.distributed import Client
@@ -70,8 +71,9 @@ from .errors import ComputeError, RigError
 from .formats import assembler_for, open_writer, staging_folder, write_frames
 from .node import Deformer
 
-#: Environment of LocalCluster workers: one thread for BLAS, OpenMP and numba in each process.
-WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+#: Environment of LocalCluster workers: BLAS and OpenMP on one thread in each process (numba's
+#: threads are the machine's cores shared out between the workers: see :func:`local_client`).
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: A running chunk looks at most this often (seconds) whether the run was stopped.
 ABORT_POLL_SECONDS = 0.2
 #: Chunks per worker that the default chunk size aims at (several, so a lost or slow worker's
@@ -127,17 +129,20 @@ class FarmRun:
 
 @contextlib.contextmanager
 def local_client(workers: int):
-    """A ``Client`` of a new ``LocalCluster`` of ``workers`` processes with one thread each
-    (:data:`WORKER_ENV`), closed on leaving the block."""
+    """A ``Client`` of a new ``LocalCluster`` of ``workers`` processes running one task at a time
+    each, BLAS quiet (:data:`WORKER_ENV`) and numba's parallel kernels on the cores shared out
+    (``NUMBA_NUM_THREADS``: one each with as many workers as cores, as serially with one worker),
+    closed on leaving the block."""
     import logging
 
     from distributed import Client, LocalCluster
 
     if workers < 1:
         raise ValueError(f"--workers {workers}: give at least one worker")
+    env = dict(WORKER_ENV, NUMBA_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // workers)))
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # its HTTP routes: any free port
-                           silence_logs=logging.ERROR, env=dict(WORKER_ENV))
+                           silence_logs=logging.ERROR, env=env)
     try:
         with Client(cluster) as client:
             yield client
