@@ -100,6 +100,8 @@ class GltfMesh(Node):
             allowed = "0" if len(instances) == 1 else f"0 to {len(instances) - 1}"
             found.problems.append(("skin", f"mesh {document.mesh_names()[index]!r} has {len(instances)} skinned "
                                            f"instance(s) in {document.path.name}: skin must be {allowed}, not {i.skin}"))
+        elif instances and mesh is not None:  # read (and so check) the weights and bind matrices now
+            _looked_up("path", found, document.binding, index, i.skin)
         if mesh is not None:
             found.facts["mesh"] = {"vertex_count": mesh.vertex_count}
             found.facts["binding"] = {"vertex_count": mesh.vertex_count}
@@ -137,7 +139,7 @@ class GltfAnimation(Node):
         index = None if document is None else _looked_up("clip", found, document.find_clip, i.clip)
         if index is None:
             return found
-        clip = _looked_up("clip", found, document.clip, index)
+        clip = _looked_up("path", found, document.clip, index)
         seconds = (clip.start, clip.end) if clip is not None else None
         found.facts["pose"] = {"names": tuple(document.node_names), "seconds": seconds}
         _seconds_warning(found, rig, seconds, i.offset, f"clip {document.clip_names()[index]!r}")
@@ -190,7 +192,11 @@ class UsdMesh(Node):
         found = Inspection()
         document = _looked_up("path", found, _usd, i)
         skinned = None if document is None else _looked_up("name", found, document.find, i.name)
-        if skinned is not None:
+        if skinned is None:
+            return found
+        read = _looked_up("path", found, document.mesh_and_binding, i.name)  # reads and checks the data
+        if read is not None:
+            found.facts["mesh"] = found.facts["binding"] = {"vertex_count": read[0].vertex_count}
             found.facts["skeleton"] = {"names": document.joint_names(skinned.skel_path)}
         return found
 

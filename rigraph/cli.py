@@ -126,6 +126,7 @@ def writer_arguments(args, frame_count: int | None) -> dict:
 def command_run(args) -> int:
     if args.out:
         try:  # an unknown format, and bad flags, are reported before the rig loads
+            check_output_path(args.out)
             writer_for(args.out)
         except ValueError as error:
             raise UsageError(str(error)) from None
@@ -367,8 +368,15 @@ def _print_plugs(kind: str, plugs: dict, describe) -> None:
         print(f"  {kind:<5} {plug}: {describe(declaration)}\n        {declaration.doc}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors in one line (and the way to the help) instead of a usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rigraph", description="Evaluate character rigs written as node graphs.")
+    parser = _Parser(prog="rigraph", description="Evaluate character rigs written as node graphs.")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")

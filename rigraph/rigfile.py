@@ -350,7 +350,13 @@ class _Builder:
                                                                   "(the entry above, or the stack's mesh): remove it")
                     node.inputs.pop("mesh", None)
                     node.params.pop("mesh", None)
-                node.inputs["mesh"] = (previous or _FAILED, path + ("mesh",))
+                try:
+                    deformer = {"mesh", "out"} <= set(get_node_type(entry.type).inputs) | set(
+                        get_node_type(entry.type).outputs)
+                except KeyError:
+                    deformer = True  # an unknown type: reported when the node is made
+                if deformer:  # wiring a mesh into a non-deformer would only add a follow-on error
+                    node.inputs["mesh"] = (previous or _FAILED, path + ("mesh",))
                 added = self.add_nodes(graph, [node], built)
                 if entry_name not in added:
                     previous = None

@@ -112,3 +112,17 @@ class TestSlowSquare(Node):
 
         time.sleep(0.05)
         return {"out": i.x * i.x}
+
+
+@register_node("test_fail_at")
+class TestFailAt(Node):
+    """Passes x through, and fails at one frame (a bad value deep in a clip)."""
+
+    x = In(float, default=0.0, doc="The value.")
+    frame = In(float, default=3.0, doc="The frame that fails.")
+    out = Out(float, doc="x.")
+
+    def compute(self, i):
+        if i.context.frame == i.frame:
+            raise ValueError(f"frame {i.frame:g} is bad")
+        return {"out": i.x}

@@ -21,7 +21,13 @@ axis and time range set; or, with ``bake="skel"``, UsdSkel characters with blend
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import re
+import sys
+import tempfile
+import threading
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +45,39 @@ from .gltf import file_key, normalize_weights
 
 class UsdError(ValueError):
     """A USD file that cannot be read as asked; the message names the file and the problem."""
+
+
+_diagnostics_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def usd_diagnostics(path):
+    """usd-core prints its warnings straight to the process's stderr, several lines each with C++
+    source locations; inside this block they are caught and given as one-line Python warnings
+    naming the file (the reader's own checks then say what to fix)."""
+    with _diagnostics_lock:
+        try:
+            stderr = sys.__stderr__.fileno()
+        except (AttributeError, OSError, ValueError):
+            yield
+            return
+        sys.__stderr__.flush()
+        saved = os.dup(stderr)
+        with tempfile.TemporaryFile() as caught:
+            os.dup2(caught.fileno(), stderr)
+            try:
+                yield
+            finally:
+                os.dup2(saved, stderr)
+                os.close(saved)
+                caught.seek(0)
+                text = caught.read().decode("utf-8", "replace")
+    for line in text.splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        reason = line.split(" -- ")[-1] if " -- " in line else line
+        warnings.warn(f"{Path(path).name}: usd-core: {reason}", stacklevel=3)
 
 
 def _pxr():
@@ -108,7 +147,8 @@ class UsdSkelFile:
     def _skeleton_query(self, skel_path):
         _, _, _, _, UsdSkel, _ = _pxr()
         skeleton = UsdSkel.Skeleton(self.stage.GetPrimAtPath(skel_path))
-        return self.cache.GetSkelQuery(skeleton)
+        with usd_diagnostics(self.path):
+            return self.cache.GetSkelQuery(skeleton)
 
     def _skel_world(self, skel_path, time_code) -> np.ndarray:
         _, _, _, UsdGeom, _, _ = _pxr()
@@ -253,7 +293,8 @@ class UsdSkelFile:
 def load_usd_skel(path) -> UsdSkelFile:
     """The opened stage at ``path`` (nodes keep it in the engine's cache, per file content)."""
     _, resolved = file_key(path, UsdError, "USD")
-    return UsdSkelFile(resolved)
+    with usd_diagnostics(resolved):
+        return UsdSkelFile(resolved)
 
 
 def _points(value, where: str) -> np.ndarray:
