@@ -7,7 +7,8 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial.transform import Rotation
 
 from nodes.algo import surface_path as sp
-from nodes.algo.wrap import apply_wrap, apply_wrap_reference, bind_wrap, closest_points_on_triangles, shifted_gaussian
+from nodes.algo.closest import closest_points_on_triangles
+from nodes.algo.wrap import apply_wrap, apply_wrap_reference, bind_wrap
 
 
 def grid_faces(rows, cols, wrap_cols=False):
@@ -80,25 +81,6 @@ def _brute_closest(points, faces, queries):
     return best
 
 
-def test_point_triangle_projection_against_dense_sampling():
-    rng = np.random.default_rng(0)
-    a, b, c = rng.normal(size=(3, 200, 3))
-    queries = rng.normal(size=(200, 3)) * 2
-    foot, bary = closest_points_on_triangles(queries, a, b, c)
-    assert np.all(bary >= -1e-12) and np.allclose(bary.sum(axis=1), 1)
-    assert np.allclose(foot, bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c)
-    distance = np.linalg.norm(foot - queries, axis=1)
-    # Dense barycentric samples of each triangle are never nearer.
-    s = np.linspace(0, 1, 60)
-    l1, l2 = np.meshgrid(s, s)
-    keep = l1 + l2 <= 1
-    l1, l2 = l1[keep], l2[keep]
-    samples = (1 - l1 - l2)[None, :, None] * a[:, None] + l1[None, :, None] * b[:, None] + l2[None, :, None] * c[:, None]
-    dense = np.linalg.norm(samples - queries[:, None], axis=2).min(axis=1)
-    assert np.all(distance <= dense + 1e-12)
-    assert np.all(dense - distance < 0.05 * np.linalg.norm(b - a, axis=1).max())
-
-
 @pytest.mark.parametrize("kind", sorted(MESHES))
 @pytest.mark.parametrize("blend_radius", [0.0, 0.3])
 def test_wrap_is_exact_on_the_reference_and_rigid(kind, blend_radius):
@@ -145,13 +127,6 @@ def test_wrap_refuses_a_mesh_of_another_size():
     binding = bind_wrap(points, faces, _curve_points("sheet"))
     with pytest.raises(ValueError, match="vertices"):
         apply_wrap(binding, points[:-1])
-
-
-def test_shifted_gaussian():
-    x = np.linspace(0, 1.5, 301)
-    g = shifted_gaussian(x)
-    assert g[0] == 1 and np.all(g[x >= 1] == 0) and np.all(np.diff(g) <= 0)
-    assert shifted_gaussian(0.999) < 1e-3
 
 
 @pytest.mark.parametrize("kind", ["sheet", "sphere"])

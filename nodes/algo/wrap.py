@@ -2,7 +2,7 @@
 mesh of the same topology.
 
 Bind (once): every point ``q`` is projected exactly onto its closest triangle of the reference
-mesh (face, barycentric coordinates of the foot ``c``) and the offset ``q - c`` is stored in that
+mesh (``nodes/algo/closest.py``: face, barycentric coordinates of the foot ``c``) and the offset ``q - c`` is stored in that
 face's orthonormal frame (first edge, in-plane perpendicular, face normal), so points above or
 inside the surface follow it too. With ``blend_radius > 0`` every face of the reference mesh
 within that distance of the foot also binds the point (its own foot, frame and offset), and the
@@ -19,12 +19,9 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
-
 from rigraph.values import readonly
-
-#: At most this many (point, face) pairs are projected at once while binding.
-_CHUNK_PAIRS = 1 << 20
+from nodes.algo.closest import FaceLocator, closest_points_on_triangles, coordinate_problem
+from nodes.algo.falloff import shifted_gaussian
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,72 +60,6 @@ class WrapBinding:
                 f"{len(self.owner)} face bindings, blend radius {self.blend_radius:g})")
 
 
-def closest_points_on_triangles(points, a, b, c):
-    """Exact closest point of each query point to its triangle (Ericson, Real-Time Collision
-    Detection 5.1.5), vectorized.
-
-    - ``points``, ``a``, ``b``, ``c``: #N by 3 (query points and triangle corners).
-    - Returns ``foot`` (#N by 3) and ``barycentric`` (#N by 3, summing to 1, ``foot = l0 a + l1 b
-      + l2 c``). Degenerate triangles (zero area) fall back to their nearest edge or corner.
-    """
-    points, a, b, c = (np.asarray(x, dtype=np.float64) for x in (points, a, b, c))
-    ab, ac, ap = b - a, c - a, points - a
-    bp, cp = points - b, points - c
-    dot = lambda x, y: np.einsum("nd,nd->n", x, y)  # noqa: E731
-    d1, d2 = dot(ab, ap), dot(ac, ap)
-    d3, d4 = dot(ab, bp), dot(ac, bp)
-    d5, d6 = dot(ab, cp), dot(ac, cp)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-
-    def ratio(num, den):
-        return np.where(den != 0, num / np.where(den != 0, den, 1.0), 0.0)
-
-    bary = np.empty((len(points), 3))
-    total = va + vb + vc
-    v, w = ratio(vb, total), ratio(vc, total)
-    bary[:] = np.stack([1 - v - w, v, w], axis=1)
-    # Regions, lowest priority first, so the first matching test of Ericson's order wins.
-    edge_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-    w = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
-    bary[edge_bc] = np.stack([np.zeros_like(w), 1 - w, w], axis=1)[edge_bc]
-    edge_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    w = ratio(d2, d2 - d6)
-    bary[edge_ac] = np.stack([1 - w, np.zeros_like(w), w], axis=1)[edge_ac]
-    corner_c = (d6 >= 0) & (d5 <= d6)
-    bary[corner_c] = [0.0, 0.0, 1.0]
-    edge_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    v = ratio(d1, d1 - d3)
-    bary[edge_ab] = np.stack([1 - v, v, np.zeros_like(v)], axis=1)[edge_ab]
-    corner_b = (d3 >= 0) & (d4 <= d3)
-    bary[corner_b] = [0.0, 1.0, 0.0]
-    corner_a = (d1 <= 0) & (d2 <= 0)
-    bary[corner_a] = [1.0, 0.0, 0.0]
-    # Zero-area triangles: the interior formula is meaningless; take the best of the 3 edges.
-    flat = np.abs(total) <= 1e-14 * (np.einsum("nd,nd->n", ab, ab) * np.einsum("nd,nd->n", ac, ac) + 1e-300)
-    if np.any(flat):
-        bary[flat] = _closest_on_edges(points[flat], a[flat], b[flat], c[flat])
-    foot = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-    return foot, bary
-
-
-def _closest_on_edges(points, a, b, c):
-    best = None
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        p0, p1 = (a, b, c)[i], (a, b, c)[j]
-        e = p1 - p0
-        l2 = np.einsum("nd,nd->n", e, e)
-        t = np.clip(np.where(l2 > 0, np.einsum("nd,nd->n", points - p0, e) / np.where(l2 > 0, l2, 1), 0), 0, 1)
-        d = np.linalg.norm(p0 + t[:, None] * e - points, axis=1)
-        bary = np.zeros((len(points), 3))
-        bary[:, i], bary[:, j] = 1 - t, t
-        if best is None:
-            best, best_d = bary, d
-        else:
-            better = d < best_d
-            best[better], best_d = bary[better], np.minimum(d, best_d)
-    return best
-
-
 def face_frames(corners):
     """Orthonormal frames of triangles: #F by 3 by 3 with columns (unit first edge, in-plane
     perpendicular, unit normal). ``corners`` is #F by 3 by 3 (face, corner, xyz). Degenerate
@@ -149,39 +80,6 @@ def _normalized(v):
     return v / np.where(norm > 0, norm, 1.0)[:, None]
 
 
-def _project_pairs(mesh_points, faces, queries, owners, face_ids):
-    """Exact foot of ``queries[owners]`` on ``faces[face_ids]``: (foot, bary, distance)."""
-    corners = mesh_points[faces[face_ids]]
-    foot, bary = closest_points_on_triangles(queries[owners], corners[:, 0], corners[:, 1], corners[:, 2])
-    return foot, bary, np.linalg.norm(queries[owners] - foot, axis=1)
-
-
-def _faces_near(tree, radius_max, queries, radii, mesh_points, faces):
-    """All (query, face, foot, bary, distance) with the face's exact distance <= radii[query]."""
-    owners, face_ids = [], []
-    candidates = tree.query_ball_point(queries, radii + radius_max)
-    for index, found in enumerate(candidates):
-        owners.append(np.full(len(found), index, np.int64))
-        face_ids.append(np.asarray(found, np.int64))
-    owners, face_ids = np.concatenate(owners), np.concatenate(face_ids)
-    results = [], [], [], [], []
-    for start in range(0, len(owners), _CHUNK_PAIRS):
-        o, f = owners[start:start + _CHUNK_PAIRS], face_ids[start:start + _CHUNK_PAIRS]
-        foot, bary, distance = _project_pairs(mesh_points, faces, queries, o, f)
-        keep = distance <= radii[o]
-        for bucket, value in zip(results, (o, f, foot, bary, distance)):
-            bucket.append(value[keep])
-    return tuple(np.concatenate(r) for r in results)
-
-
-def shifted_gaussian(x, sigma=1.0 / 3.0):
-    """``G(x)`` of the design page: 1 at 0, smooth, exactly 0 at and beyond 1 (#N)."""
-    x = np.abs(np.asarray(x, dtype=np.float64))
-    floor = np.exp(-1.0 / (2 * sigma * sigma))
-    value = (np.exp(-x * x / (2 * sigma * sigma)) - floor) / (1 - floor)
-    return np.where(x < 1, value, 0.0)
-
-
 def bind_wrap(mesh_points, faces, curve_points, blend_radius: float = 0.0, degree: int = 3) -> WrapBinding:
     """Bind #P ``curve_points`` to the reference mesh (``mesh_points`` #V by 3, ``faces`` #F by 3),
     all in the same space (the bind pose).
@@ -191,55 +89,49 @@ def bind_wrap(mesh_points, faces, curve_points, blend_radius: float = 0.0, degre
       distance (distances are straight-line: faces across a gap narrower than the radius blend
       in too, so keep it below the mesh's thin features).
     - ``degree``: the curve's degree, carried along for the wrap node.
+
+    The closest face is exact (:class:`nodes.algo.closest.FaceLocator`; ties to the lowest face
+    index); flat faces have no frame and are never bound. Errors name the input at fault
+    (``reference:`` or ``curve:``).
     """
     mesh_points = np.asarray(mesh_points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     queries = np.asarray(curve_points, dtype=np.float64).reshape(-1, 3)
     if len(faces) == 0:
-        raise ValueError("cannot wrap a curve onto a mesh without faces")
-    if not np.all(np.isfinite(queries)):
-        raise ValueError("curve points to wrap must be finite")
+        raise ValueError("reference: the mesh has no faces to wrap the curve onto")
+    for plug, what, values in (("reference", "vertex", mesh_points), ("curve", "control point", queries)):
+        problem = coordinate_problem(values, what)
+        if problem:
+            raise ValueError(f"{plug}: {problem}")
     if not blend_radius >= 0:
         raise ValueError(f"blend_radius must be >= 0, got {blend_radius}")
-    corners = mesh_points[faces]
-    area2 = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    usable = np.flatnonzero(area2 > 1e-12 * max(area2.max(), 1e-300))  # zero-area faces have no frame
-    centroids = corners[usable].mean(axis=1)
-    radius = np.linalg.norm(corners[usable] - centroids[:, None], axis=2).max(axis=1)
-    radius_max = float(radius.max())
-    tree = cKDTree(centroids)
-    # Upper bound of the closest distance: the exact distance to the face of the nearest centroid.
-    _, nearest = tree.query(queries)
+    locator = FaceLocator(mesh_points, faces)
+    if locator.face_count == 0:
+        raise ValueError(f"reference: no face of the mesh has area (all {len(faces)} are flat or have their "
+                         f"corners at one point), so there is no face to bind the curve to; fix the mesh")
+    best = locator.closest(queries)
     owners = np.arange(len(queries))
-    _, _, bound = _project_pairs(mesh_points, faces, queries, owners, usable[nearest])
-    sub_faces = faces[usable]
-    o, f, foot, bary, distance = _faces_near(tree, radius_max, queries, bound * (1 + 1e-12) + 1e-300,
-                                             mesh_points, sub_faces)
-    # The closest face per point: smallest distance, ties to the lowest face index.
-    order = np.lexsort((f, distance, o))
-    first = order[np.searchsorted(o[order], owners)]
-    best_face, best_bary, best_foot, best_distance = f[first], bary[first], foot[first], distance[first]
     if blend_radius > 0:
         # Faces within blend_radius of each foot (rho), each binding the point by its own foot.
-        o2, f2, _, _, rho = _faces_near(tree, radius_max, best_foot, np.full(len(queries), float(blend_radius)),
-                                        mesh_points, sub_faces)
+        o2, f2, _, _, rho = locator.within(best.points, float(blend_radius))
         weight = shifted_gaussian(rho / blend_radius)
-        keep = (weight > 0) & (f2 != best_face[o2])
+        keep = (weight > 0) & (f2 != best.faces[o2])
         o2, f2, weight = o2[keep], f2[keep], weight[keep]
-        foot2, bary2, _ = _project_pairs(mesh_points, sub_faces, queries, o2, f2)
+        corners = mesh_points[faces[f2]]
+        foot2, bary2 = closest_points_on_triangles(queries[o2], corners[:, 0], corners[:, 1], corners[:, 2])
         rows_owner = np.concatenate([owners, o2])
-        rows_face = np.concatenate([best_face, f2])
-        rows_bary = np.concatenate([best_bary, bary2])
-        rows_foot = np.concatenate([best_foot, foot2])
+        rows_face = np.concatenate([best.faces, f2])
+        rows_bary = np.concatenate([best.barycentric, bary2])
+        rows_foot = np.concatenate([best.points, foot2])
         rows_weight = np.concatenate([np.ones(len(owners)), weight])
     else:
-        rows_owner, rows_face, rows_bary, rows_foot = owners, best_face, best_bary, best_foot
+        rows_owner, rows_face, rows_bary, rows_foot = owners, best.faces, best.barycentric, best.points
         rows_weight = np.ones(len(owners))
     order = np.argsort(rows_owner, kind="stable")
     rows_owner, rows_face, rows_bary, rows_foot, rows_weight = (
         x[order] for x in (rows_owner, rows_face, rows_bary, rows_foot, rows_weight))
     rows_weight = rows_weight / np.bincount(rows_owner, rows_weight, minlength=len(queries))[rows_owner]
-    face_vertices = sub_faces[rows_face]
+    face_vertices = faces[rows_face]
     frames = face_frames(mesh_points[face_vertices])
     offsets = np.einsum("bji,bj->bi", frames, queries[rows_owner] - rows_foot)
     return WrapBinding(
@@ -250,7 +142,7 @@ def bind_wrap(mesh_points, faces, curve_points, blend_radius: float = 0.0, degre
         owner=rows_owner,
         point_count=len(queries),
         vertex_count=len(mesh_points),
-        distance=best_distance,
+        distance=np.asarray(best.distance),
         degree=int(degree),
         blend_radius=float(blend_radius),
     )

@@ -1,0 +1,334 @@
+"""Closest points on a triangle mesh: the one point-triangle projection of the library, and an
+exact nearest-face search built on it.
+
+**Point to triangle** (Ericson, *Real-Time Collision Detection* 5.1.5): the closest point of a
+triangle ``abc`` to ``p`` lies in one of seven Voronoi regions (three corners, three edges, the
+interior), found from dot products. :func:`closest_points_on_triangles` is the vectorized
+statement; :func:`closest_on_triangle` is its compiled twin for kernels, checked against it by
+the tests. Both follow one **degenerate-face rule**: a triangle is *flat* when
+``|ab x ac|^2 <= FLAT_TOLERANCE * |ab|^2 |ac|^2`` (its angle at ``a`` is below about 1e-7
+radians, or an edge from ``a`` has zero length); a flat triangle is the union of its three edges,
+and the closest point is the nearest point of those edges (ties to the first of ``ab``, ``bc``,
+``ca``).
+
+**Nearest face** (:class:`FaceLocator`): exact, whatever the mesh. Faces are grouped by their
+radius (the largest distance from the centroid to a corner), one k-d tree of centroids per
+group, so one large face does not widen the search of the small ones. For a query point ``q``
+the exact distance to the face of each group's nearest centroid bounds the answer by ``b``; a
+face whose centroid is farther than ``b + radius`` cannot hold a nearer point, so every face
+whose centroid lies within ``b + r_group`` is projected exactly and the nearest one wins (ties to
+the lowest face index). Flat faces are left out: they have no frame, and their points lie on the
+edges of their neighbours anyway.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rigraph.values import readonly
+
+#: A triangle with ``|ab x ac|^2 <= FLAT_TOLERANCE |ab|^2 |ac|^2`` is flat (see the module doc).
+FLAT_TOLERANCE = 1e-14
+
+#: Faces whose radius is below this fraction of the largest share one group.
+_SMALLEST_GROUP = 2.0 ** -8
+
+
+def closest_points_on_triangles(points, a, b, c):
+    """Exact closest point of each query point to its triangle, vectorized.
+
+    - ``points``, ``a``, ``b``, ``c``: #N by 3 (query points and triangle corners, any one space).
+    - Returns ``foot`` (#N by 3) and ``barycentric`` (#N by 3, summing to 1,
+      ``foot = l0 a + l1 b + l2 c``). Flat triangles follow the module's degenerate-face rule.
+    """
+    points, a, b, c = (np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (points, a, b, c))
+    ab, ac, ap = b - a, c - a, points - a
+    bp, cp = points - b, points - c
+    dot = lambda x, y: np.einsum("nd,nd->n", x, y)  # noqa: E731
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+
+    def ratio(num, den):
+        return np.where(den != 0, num / np.where(den != 0, den, 1.0), 0.0)
+
+    bary = np.empty((len(points), 3))
+    total = va + vb + vc
+    v, w = ratio(vb, total), ratio(vc, total)
+    bary[:] = np.stack([1 - v - w, v, w], axis=1)
+    # Regions, lowest priority first, so the first matching test of Ericson's order wins.
+    edge_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    w = ratio(d4 - d3, (d4 - d3) + (d5 - d6))
+    bary[edge_bc] = np.stack([np.zeros_like(w), 1 - w, w], axis=1)[edge_bc]
+    edge_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    w = ratio(d2, d2 - d6)
+    bary[edge_ac] = np.stack([1 - w, np.zeros_like(w), w], axis=1)[edge_ac]
+    corner_c = (d6 >= 0) & (d5 <= d6)
+    bary[corner_c] = [0.0, 0.0, 1.0]
+    edge_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    v = ratio(d1, d1 - d3)
+    bary[edge_ab] = np.stack([1 - v, v, np.zeros_like(v)], axis=1)[edge_ab]
+    corner_b = (d3 >= 0) & (d4 <= d3)
+    bary[corner_b] = [0.0, 1.0, 0.0]
+    corner_a = (d1 <= 0) & (d2 <= 0)
+    bary[corner_a] = [1.0, 0.0, 0.0]
+    flat = total <= FLAT_TOLERANCE * (dot(ab, ab) * dot(ac, ac))
+    if np.any(flat):
+        bary[flat] = _closest_on_edges(points[flat], a[flat], b[flat], c[flat])
+    foot = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    return foot, bary
+
+
+def _closest_on_edges(points, a, b, c):
+    """Barycentrics of the nearest point of the edges ab, bc, ca (ties to the first)."""
+    corners = (a, b, c)
+    best, best_d = None, None
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        p0, e = corners[i], corners[j] - corners[i]
+        l2 = np.einsum("nd,nd->n", e, e)
+        t = np.clip(np.einsum("nd,nd->n", points - p0, e) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+        t = np.where(l2 > 0, t, 0.0)
+        d = np.linalg.norm(p0 + t[:, None] * e - points, axis=1)
+        bary = np.zeros((len(points), 3))
+        bary[:, i], bary[:, j] = 1 - t, t
+        if best is None:
+            best, best_d = bary, d
+        else:
+            better = d < best_d
+            best[better], best_d = bary[better], np.where(better, d, best_d)
+    return best
+
+
+def triangle_is_flat(a, b, c) -> np.ndarray:
+    """#N mask of the flat triangles (the module's degenerate-face rule); corners #N by 3."""
+    a, b, c = (np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in (a, b, c))
+    ab, ac = b - a, c - a
+    cross = np.cross(ab, ac)
+    return (np.einsum("nd,nd->n", cross, cross)
+            <= FLAT_TOLERANCE * np.einsum("nd,nd->n", ab, ab) * np.einsum("nd,nd->n", ac, ac))
+
+
+@numba.njit(cache=True)
+def closest_on_triangle(p, a, b, c):
+    """Compiled twin of :func:`closest_points_on_triangles` for one point and one triangle
+    (3-vectors): returns the barycentric weights ``(wa, wb, wc)`` of the closest point."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = ab @ ap
+    d2 = ac @ ap
+    bp = p - b
+    d3 = ab @ bp
+    d4 = ac @ bp
+    cp = p - c
+    d5 = ab @ cp
+    d6 = ac @ cp
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    if va + vb + vc <= FLAT_TOLERANCE * ((ab @ ab) * (ac @ ac)):
+        return _closest_on_edges_one(p, a, b, c)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3) if d1 - d3 != 0.0 else 0.0
+        return 1.0 - v, v, 0.0
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6) if d2 - d6 != 0.0 else 0.0
+        return 1.0 - w, 0.0, w
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        den = (d4 - d3) + (d5 - d6)
+        w = (d4 - d3) / den if den != 0.0 else 0.0
+        return 0.0, 1.0 - w, w
+    denom = va + vb + vc
+    v = vb / denom
+    w = vc / denom
+    return 1.0 - v - w, v, w
+
+
+@numba.njit(cache=True)
+def _segment_parameter(p, p0, p1):
+    e = p1 - p0
+    l2 = e @ e
+    if l2 <= 0.0:
+        return 0.0
+    t = ((p - p0) @ e) / l2
+    return min(max(t, 0.0), 1.0)
+
+
+@numba.njit(cache=True)
+def _closest_on_edges_one(p, a, b, c):
+    t = _segment_parameter(p, a, b)
+    q = a + t * (b - a)
+    best = np.sqrt(np.sum((q - p) ** 2))
+    wa, wb, wc = 1.0 - t, t, 0.0
+    t = _segment_parameter(p, b, c)
+    q = b + t * (c - b)
+    d = np.sqrt(np.sum((q - p) ** 2))
+    if d < best:
+        best = d
+        wa, wb, wc = 0.0, 1.0 - t, t
+    t = _segment_parameter(p, c, a)
+    q = c + t * (a - c)
+    d = np.sqrt(np.sum((q - p) ** 2))
+    if d < best:
+        wa, wb, wc = t, 0.0, 1.0 - t
+    return wa, wb, wc
+
+
+@dataclass(frozen=True, eq=False)
+class ClosestPoints:
+    """The nearest surface point of each of #Q queries.
+
+    - ``faces``: #Q face indices (into the mesh's faces); ``barycentric``: #Q by 3;
+      ``points``: #Q by 3 closest points; ``distance``: #Q distances from each query.
+    """
+
+    faces: np.ndarray
+    barycentric: np.ndarray
+    points: np.ndarray
+    distance: np.ndarray
+
+
+class FaceLocator:
+    """Exact nearest-face search over a triangle mesh (see the module doc).
+
+    - ``points``: #V by 3 positions; ``faces``: #F by 3 vertex indices; ``candidates``: indices
+      of the faces to search (default: every face); flat ones among them are left out.
+    """
+
+    def __init__(self, points, faces, candidates=None):
+        self.points = readonly(np.ascontiguousarray(points, dtype=np.float64))
+        self.faces = readonly(np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3))
+        ids = np.arange(len(self.faces)) if candidates is None else np.asarray(candidates, np.int64)
+        corners = self.points[self.faces[ids]]
+        ids = ids[~triangle_is_flat(corners[:, 0], corners[:, 1], corners[:, 2])]
+        self.searched = readonly(ids)
+        corners = self.points[self.faces[ids]]
+        centroids = corners.mean(axis=1)
+        radius = np.sqrt(np.max(np.sum((corners - centroids[:, None]) ** 2, axis=2), axis=1)) if len(ids) else np.zeros(0)
+        self._groups = []
+        if len(ids):
+            largest = float(radius.max())
+            level = np.floor(np.log2(np.maximum(radius, largest * _SMALLEST_GROUP) / max(largest, 1e-300)))
+            for value in np.unique(level):
+                members = np.flatnonzero(level == value)
+                tree = cKDTree(centroids[members], balanced_tree=False, compact_nodes=False)
+                self._groups.append((tree, ids[members], float(radius[members].max())))
+
+    @property
+    def face_count(self) -> int:
+        """How many faces are searched (those with area)."""
+        return len(self.searched)
+
+    def _candidates(self, queries, reach):
+        """CSR (#Q + 1 offsets, face indices) of every searched face whose centroid lies within
+        ``reach + group radius`` of each query (``reach``: #Q)."""
+        lists = []
+        for tree, members, radius in self._groups:
+            found = tree.query_ball_point(queries, reach + radius, return_sorted=False)
+            lengths = np.fromiter(map(len, found), np.int64, len(found))
+            flat = np.fromiter(itertools.chain.from_iterable(found), np.int64, int(lengths.sum()))
+            lists.append((lengths, members[flat]))
+        lengths = np.sum([lengths for lengths, _ in lists], axis=0)
+        indptr = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        order = np.argsort(np.concatenate([np.repeat(np.arange(len(queries)), n) for n, _ in lists]), kind="stable")
+        faces = np.concatenate([f for _, f in lists])[order]
+        return indptr, np.ascontiguousarray(faces)
+
+    def closest(self, queries, max_distance: float = np.inf) -> ClosestPoints:
+        """The exact nearest surface point of each #Q by 3 query (ties to the lowest face).
+        Queries with no surface point within ``max_distance`` get face -1 and distance ``inf``."""
+        queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+        if not self._groups:
+            raise ValueError("the mesh has no face with area to find closest points on")
+        first = []
+        for tree, members, _ in self._groups:
+            _, index = tree.query(queries)
+            first.append(members[np.asarray(index, np.int64).reshape(-1)])
+        first = np.stack(first, axis=1).reshape(-1)
+        indptr = np.arange(0, len(first) + 1, len(self._groups), dtype=np.int64)
+        _, _, _, bound = _nearest_of(queries, indptr, np.ascontiguousarray(first), self.points, self.faces)
+        reach = np.minimum(bound * (1.0 + 1e-9) + 1e-300, max_distance)
+        face, bary, foot, distance = _nearest_of(queries, *self._candidates(queries, reach), self.points, self.faces)
+        far = ~(distance <= max_distance)
+        if np.any(far):
+            face[far], distance[far] = -1, np.inf
+        return ClosestPoints(readonly(face), readonly(bary), readonly(foot), readonly(distance))
+
+    def within(self, queries, radii):
+        """Every (query, face) pair with the face's exact distance to the query <= its radius:
+        (#N query indices, #N faces, #N by 3 barycentrics, #N by 3 points, #N distances),
+        sorted by query then face."""
+        queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+        radii = np.broadcast_to(np.asarray(radii, dtype=np.float64), (len(queries),))
+        if not self._groups:
+            raise ValueError("the mesh has no face with area to find closest points on")
+        indptr, face = self._candidates(queries, radii)
+        owner = np.repeat(np.arange(len(queries)), np.diff(indptr))
+        order = np.lexsort((face, owner))
+        owner, face = owner[order], face[order]
+        corners = self.points[self.faces[face]]
+        foot, bary = closest_points_on_triangles(queries[owner], corners[:, 0], corners[:, 1], corners[:, 2])
+        distance = np.linalg.norm(foot - queries[owner], axis=1)
+        keep = distance <= radii[owner]
+        return owner[keep], face[keep], bary[keep], foot[keep], distance[keep]
+
+
+@numba.njit(cache=True, parallel=True)
+def _nearest_of(queries, indptr, candidates, points, faces):
+    """For each query ``s``, the nearest of its candidate faces ``candidates[indptr[s]:indptr[s +
+    1]]`` (ties to the lowest face index): (face, barycentric, point, distance)."""
+    count = queries.shape[0]
+    best_face = np.full(count, -1, np.int64)
+    best_bary = np.zeros((count, 3))
+    best_point = np.zeros((count, 3))
+    best_dist = np.full(count, np.inf)
+    for s in numba.prange(count):
+        p = queries[s]
+        for k in range(indptr[s], indptr[s + 1]):
+            f = candidates[k]
+            a = points[faces[f, 0]]
+            b = points[faces[f, 1]]
+            c = points[faces[f, 2]]
+            wa, wb, wc = closest_on_triangle(p, a, b, c)
+            q = wa * a + wb * b + wc * c
+            d = np.sqrt(np.sum((q - p) ** 2))
+            if d < best_dist[s] or (d == best_dist[s] and f < best_face[s]):
+                best_dist[s] = d
+                best_face[s] = f
+                best_point[s] = q
+                best_bary[s, 0] = wa
+                best_bary[s, 1] = wb
+                best_bary[s, 2] = wc
+    return best_face, best_bary, best_point, best_dist
+
+
+#: Coordinates are accepted up to this magnitude: products of four lengths (the flat-face test)
+#: then stay finite in double precision.
+MAX_COORDINATE = 1e60
+
+
+def coordinate_problem(points, what: str = "point") -> str | None:
+    """A message naming the first of #N by 3 ``points`` that is not finite or beyond
+    ``MAX_COORDINATE`` (``what`` names a point, e.g. "control point"), else None."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    bad = ~np.all(np.isfinite(points), axis=1)
+    if np.any(bad):
+        index = int(np.flatnonzero(bad)[0])
+        return f"{what} {index} is {points[index].tolist()}: coordinates must be finite numbers"
+    far = np.any(np.abs(points) > MAX_COORDINATE, axis=1)
+    if np.any(far):
+        index = int(np.flatnonzero(far)[0])
+        return (f"{what} {index} is at {points[index].tolist()}: coordinates beyond {MAX_COORDINATE:g} cannot be "
+                f"measured in double precision")
+    return None
