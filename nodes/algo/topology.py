@@ -18,10 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
-from scipy.spatial import cKDTree
 
 from rigraph.values import readonly
 
@@ -102,8 +100,8 @@ def weld_surface(points, faces, tolerance: float | None = None) -> SurfaceTopolo
     - ``tolerance``: the weld distance in mesh units (default :func:`weld_tolerance`); 0 welds
       only bit-for-bit equal positions.
     """
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be #V by 3, got shape {points.shape}")
     if not np.all(np.isfinite(points)):
@@ -114,57 +112,164 @@ def weld_surface(points, faces, tolerance: float | None = None) -> SurfaceTopolo
     tolerance = weld_tolerance(points) if tolerance is None else float(tolerance)
     weld = _weld_indices(points, tolerance)
     welded_count = int(weld.max()) + 1 if count else 0
-    representatives = np.unique(weld, return_index=True)[1].astype(np.int64)
-
+    representatives = np.zeros(welded_count, np.int64)
+    representatives[weld[::-1]] = np.arange(count - 1, -1, -1)  # the first vertex of each point
     welded_faces = weld[faces] if len(faces) else np.zeros((0, 3), np.int64)
     proper = ((welded_faces[:, 0] != welded_faces[:, 1]) & (welded_faces[:, 1] != welded_faces[:, 2])
               & (welded_faces[:, 0] != welded_faces[:, 2]))
-    kept = np.flatnonzero(proper)
-    corners = welded_faces[kept]
-
-    vf_rows = corners.ravel()
-    vf_faces = np.repeat(kept, 3)
-    order = np.argsort(vf_rows, kind="stable")  # vf_faces ascend already
-    vf_indptr = np.concatenate([[0], np.cumsum(np.bincount(vf_rows, minlength=welded_count))])
-
-    edges = np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]])
-    low, high = np.minimum(edges[:, 0], edges[:, 1]), np.maximum(edges[:, 0], edges[:, 1])
-    keys, uses = np.unique(low * max(welded_count, 1) + high, return_counts=True)
-    unique_edges = np.stack([keys // max(welded_count, 1), keys % max(welded_count, 1)], axis=1)
-    boundary = np.zeros(welded_count, bool)
-    boundary[unique_edges[uses == 1].ravel()] = True
-    both = np.concatenate([unique_edges, unique_edges[:, ::-1]])
-    both = both[np.argsort(both[:, 0] * max(welded_count, 1) + both[:, 1])]
-    nb_indptr = np.concatenate([[0], np.cumsum(np.bincount(both[:, 0], minlength=welded_count))])
-
+    vf_indptr, vf_faces, others = _vertex_faces(welded_faces, proper, welded_count)
+    nb_indptr, neighbors, boundary = _one_rings(vf_indptr, others, welded_count)
     return SurfaceTopology(
         weld=readonly(weld), representatives=readonly(representatives),
         points=readonly(points[representatives]), faces=readonly(welded_faces), proper=readonly(proper),
-        vertex_faces_indptr=readonly(vf_indptr.astype(np.int64)), vertex_faces=readonly(vf_faces[order]),
-        neighbors_indptr=readonly(nb_indptr.astype(np.int64)), neighbors=readonly(both[:, 1].copy()),
+        vertex_faces_indptr=readonly(vf_indptr), vertex_faces=readonly(vf_faces),
+        neighbors_indptr=readonly(nb_indptr), neighbors=readonly(neighbors),
         boundary=readonly(boundary), tolerance=tolerance,
     )
 
 
 def _weld_indices(points, tolerance) -> np.ndarray:
-    """#V welded index per vertex, numbered in order of first vertex."""
+    """#V welded index per vertex, numbered in order of first vertex.
+
+    Points are swept in order of their projection on a generic direction: two points within the
+    tolerance project within it of each other, and bit-for-bit copies project identically, so
+    only neighbours in that order are compared, and each copy only with the distinct positions
+    of its run (the work stays near-linear however many copies a point has)."""
     count = len(points)
     if count == 0:
         return np.zeros(0, np.int64)
-    if tolerance > 0:
-        pairs = cKDTree(points).query_pairs(tolerance, output_type="ndarray")
-    else:
-        _, first, inverse = np.unique(points, axis=0, return_index=True, return_inverse=True)
-        inverse = inverse.ravel()
-        pairs = np.stack([np.arange(count), first[inverse]], axis=1)
-        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    if len(pairs) == 0:
-        return np.arange(count, dtype=np.int64)
-    graph = scipy.sparse.coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])),
-                                    shape=(count, count))
-    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    # Renumber by first vertex, whatever order the component search labelled them in.
-    first_vertex = np.unique(labels, return_index=True)[1]
-    rank = np.empty_like(first_vertex)
-    rank[np.argsort(first_vertex, kind="stable")] = np.arange(len(first_vertex))
-    return rank[labels].astype(np.int64)
+    direction = np.array([0.5783502691896258, 0.5753502691896257, 0.5783502691896259])
+    projection = points @ (direction / np.linalg.norm(direction))
+    return _weld_kernel(points, np.argsort(projection, kind="stable"), projection, float(tolerance))
+
+
+@numba.njit(cache=True)
+def _find(parent, i):
+    root = i
+    while parent[root] != root:
+        root = parent[root]
+    while parent[i] != root:  # path compression
+        parent[i], i = root, parent[i]
+    return root
+
+
+@numba.njit(cache=True)
+def _union(parent, i, j):
+    ri = _find(parent, i)
+    rj = _find(parent, j)
+    if ri != rj:
+        parent[max(ri, rj)] = min(ri, rj)
+
+
+@numba.njit(cache=True)
+def _same(points, i, j):
+    return points[i, 0] == points[j, 0] and points[i, 1] == points[j, 1] and points[i, 2] == points[j, 2]
+
+
+@numba.njit(cache=True)
+def _weld_kernel(points, order, projection, tolerance):
+    count = points.shape[0]
+    parent = np.arange(count)
+    # 1. Bit-for-bit copies: within each run of equal projections, against the run's distinct
+    #    positions so far.
+    distinct = np.empty(count, np.int64)
+    distinct_count = 0
+    run_start = 0
+    for k in range(count):
+        i = order[k]
+        if k > 0 and projection[i] != projection[order[k - 1]]:
+            run_start = distinct_count
+        copy = False
+        for m in range(run_start, distinct_count):
+            if _same(points, i, distinct[m]):
+                _union(parent, i, distinct[m])
+                copy = True
+                break
+        if not copy:
+            distinct[distinct_count] = i
+            distinct_count += 1
+    # 2. Distinct positions within the tolerance: neighbours along the projection.
+    if tolerance > 0.0:
+        t2 = tolerance * tolerance
+        for a in range(distinct_count):
+            i = distinct[a]
+            for b in range(a + 1, distinct_count):
+                j = distinct[b]
+                if projection[j] - projection[i] > tolerance:
+                    break
+                d0 = points[i, 0] - points[j, 0]
+                d1 = points[i, 1] - points[j, 1]
+                d2 = points[i, 2] - points[j, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 <= t2:
+                    _union(parent, i, j)
+    # 3. Number the points in order of their first vertex.
+    label = np.full(count, -1, np.int64)
+    weld = np.empty(count, np.int64)
+    next_label = 0
+    for i in range(count):
+        r = _find(parent, i)
+        if label[r] < 0:
+            label[r] = next_label
+            next_label += 1
+        weld[i] = label[r]
+    return weld
+
+
+@numba.njit(cache=True)
+def _vertex_faces(faces, proper, count):
+    """CSR of the proper faces around each welded point (face indices ascending), and for each
+    entry the face's two other corners (so one-rings read memory in order)."""
+    indptr = np.zeros(count + 1, np.int64)
+    for f in range(faces.shape[0]):
+        if proper[f]:
+            for k in range(3):
+                indptr[faces[f, k] + 1] += 1
+    for v in range(count):
+        indptr[v + 1] += indptr[v]
+    fill = indptr[:-1].copy()
+    out = np.empty(indptr[count], np.int64)
+    others = np.empty((indptr[count], 2), np.int64)
+    for f in range(faces.shape[0]):
+        if proper[f]:
+            for k in range(3):
+                v = faces[f, k]
+                out[fill[v]] = f
+                others[fill[v], 0] = faces[f, (k + 1) % 3]
+                others[fill[v], 1] = faces[f, (k + 2) % 3]
+                fill[v] += 1
+    return indptr, out, others
+
+
+@numba.njit(cache=True)
+def _one_rings(vf_indptr, others, count):
+    """CSR of each welded point's one-ring (ascending) and the boundary mask (points on an edge
+    of only one proper face)."""
+    seen = np.full(count, -1, np.int64)
+    uses = np.zeros(count, np.int64)
+    indptr = np.zeros(count + 1, np.int64)
+    neighbors = np.empty(others.shape[0] * 2, np.int64)
+    boundary = np.zeros(count, np.bool_)
+    n = 0
+    for v in range(count):
+        start = n
+        for j in range(vf_indptr[v], vf_indptr[v + 1]):
+            for k in range(2):
+                w = others[j, k]
+                if seen[w] != v:
+                    seen[w] = v
+                    uses[w] = 0
+                    neighbors[n] = w
+                    n += 1
+                uses[w] += 1
+        for m in range(start, n):
+            if uses[neighbors[m]] == 1:
+                boundary[v] = True
+        for m in range(start + 1, n):  # insertion sort: one-rings are short
+            w = neighbors[m]
+            q = m - 1
+            while q >= start and neighbors[q] > w:
+                neighbors[q + 1] = neighbors[q]
+                q -= 1
+            neighbors[q + 1] = w
+        indptr[v + 1] = n
+    return indptr, neighbors[:n].copy(), boundary
