@@ -201,10 +201,11 @@ def curve_through_vertices(mesh: Mesh, vertices, degree: int = 3, along_surface:
     return curves.fit_cubic_through(positions, count=max(wanted, 4))
 
 
-@register_node("curve_on_mesh", version=1)
+@register_node("curve_on_mesh", version=2)
 class CurveOnMesh(Node):
     """A curve through picked vertices of a mesh, optionally along the shortest surface path
-    between them: pick a few vertices on a character to place a resculptor curve."""
+    between them: pick a few vertices on a character to place a resculptor curve. Surface paths
+    cross the seams where glTF splits vertices (vertices at one position are one point)."""
 
     mesh = In(Mesh, doc="The mesh to pick vertices on: wire the reference (bind) mesh, not a deforming one.")
     vertices = In(list[int], default=[], animatable=False,

@@ -2,10 +2,11 @@
 
 ``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
 when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
-alone (the geodesic solver: adjacency, normals, k-d tree) is kept in a small module-level cache
-keyed by the identity of the mesh's read-only ``points`` and ``faces`` arrays (held by weak
-references, so a cached solver never outlives its mesh or answers for another one that reused the
-address): changing ``falloff_distance`` re-binds without rebuilding it.
+alone (its welded topology, and the geodesic solver built on it: normals, nearest-face search)
+is kept in a small module-level cache keyed by the identity of the mesh's read-only ``points``
+and ``faces`` arrays (held by weak references, so a cached value never outlives its mesh or
+answers for another one that reused the address): changing ``falloff_distance`` or the metric
+re-binds without rebuilding them.
 """
 from __future__ import annotations
 
@@ -21,25 +22,34 @@ from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor
 from nodes._memo import IdentityMemo
 from nodes.algo.geodesic import GeodesicSolver
+from nodes.algo.topology import SurfaceTopology, weld_surface
 from nodes.values import Curve
 
 import numpy as np
 
-#: Reference meshes whose geodesic solver is kept (most recently used last).
-SOLVER_CACHE_SIZE = 8
+#: Entries kept (a topology and a solver per reference mesh; most recently used last).
+SOLVER_CACHE_SIZE = 16
 _solvers = IdentityMemo(SOLVER_CACHE_SIZE)
 
 
+def cached_topology(mesh: Mesh) -> SurfaceTopology:
+    """The welded :class:`SurfaceTopology` of ``mesh``, built once per (points, faces) array pair."""
+    return _solvers.get((mesh.points, mesh.faces), ("topology",), lambda: weld_surface(mesh.points, mesh.faces))
+
+
 def cached_solver(mesh: Mesh) -> GeodesicSolver:
-    """The :class:`GeodesicSolver` of ``mesh``, built once per (points, faces) array pair."""
-    return _solvers.get((mesh.points, mesh.faces), (), lambda: GeodesicSolver(mesh.points, mesh.faces))
+    """The :class:`GeodesicSolver` of ``mesh`` (on its cached topology), built once per (points,
+    faces) array pair."""
+    return _solvers.get((mesh.points, mesh.faces), ("solver",),
+                        lambda: GeodesicSolver(mesh.points, mesh.faces, cached_topology(mesh)))
 
 
-@register_node("resculptor_bind", version=1)
+@register_node("resculptor_bind", version=2)
 class ResculptorBind(Node):
     """Binds a resculptor curve to the reference mesh: per-vertex curve parameters, surface (or
     Euclidean) distance and accumulated curvature, the primary weights ``G(d/D) G(c/K)`` and the
-    donut-shaped volume weights."""
+    donut-shaped volume weights. Vertices at one position (the copies glTF writes along UV and
+    normal seams) are one surface point and get identical bind data."""
 
     reference = In(Mesh, doc="The reference (bind) mesh M0, in bind space.")
     curve = In(Curve, doc="The resculptor curve R0, in the reference mesh's space.")
@@ -63,11 +73,12 @@ class ResculptorBind(Node):
 
     def compute(self, i):
         mesh = i.reference
-        solver = cached_solver(mesh) if i.distance_metric == "geodesic" else None
+        where = f"{self.type_name} {self.name!r}"
         try:
-            binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance,
-                                      i.falloff_curvature, i.distance_metric, i.volume_distance,
-                                      i.volume_width, solver=solver, where=f"{self.type_name} {self.name!r}")
+            solver, topology = _rest_data(mesh, i.distance_metric, where)
+            binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance, i.falloff_curvature,
+                                      i.distance_metric, i.volume_distance, i.volume_width,
+                                      solver=solver, topology=topology, where=where)
         except ValueError as error:
             raise ValueError(f"{error} (reference mesh {mesh.name!r})") from None
         if binding.active_count == 0:
@@ -77,6 +88,18 @@ class ResculptorBind(Node):
                 f"curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
                 f"falloff.", stacklevel=2)
         return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
+
+
+def _rest_data(mesh: Mesh, metric: str, where: str):
+    """(solver, topology) of ``mesh`` from the cache: the solver in geodesic mode, the topology
+    alone in Euclidean mode; a ValueError naming the reference plug when the mesh cannot be
+    welded."""
+    try:
+        if metric == "geodesic":
+            return cached_solver(mesh), None
+        return None, cached_topology(mesh)
+    except ValueError as error:
+        raise ValueError(f"{where}: reference: {error}") from None
 
 
 def weight_primvar_stem(node_name: str) -> str:

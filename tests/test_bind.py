@@ -106,7 +106,7 @@ def test_bad_input_is_refused_with_the_value():
         bind_resculptor(points, faces, curve, -1.0, 1.0)
     with pytest.raises(ValueError, match="volume_width"):
         bind_resculptor(points, faces, curve, 1.0, 1.0, volume_width=1.5)
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match=r"curve: control point 1 is \[nan, 0.0, 0.0\]: coordinates must be finite"):
         bind_resculptor(points, faces, Curve([[0, 0, 0], [np.nan, 0, 0]], 1), 1.0, 1.0)
 
 

@@ -159,13 +159,20 @@ def test_fold_and_separate_shell_do_not_leak():
 
 def test_parents_come_first_and_lie_on_an_adjacent_face(sphere_solver):
     field = sphere_solver.solve(great_circle_arc(0, 1), max_distance=0.5)
-    rank = np.full(sphere_solver.vertex_count, -1)
+    rank = np.full(sphere_solver.welded_count, -1)
     rank[field.order] = np.arange(len(field.order))
-    inner = np.setdiff1d(field.order, field.seeds)
+    assert len(np.unique(field.order)) == len(field.order) == np.isfinite(field.distance).sum()
+    inner = field.order[field.parent_a[field.order] >= 0]
+    assert len(inner) > 0.9 * len(field.order)
     assert np.all(rank[field.parent_a[inner]] < rank[inner])
     assert np.all(rank[field.parent_b[inner]] < rank[inner])
-    assert np.all(field.distance[field.order][1:] >= field.distance[field.order][:-1] - 1e-12)
-    assert np.all(field.parent_a[field.seeds] == -1)
+    faces = {tuple(sorted(f)) for f in sphere_solver.faces.tolist()}
+    edges = {tuple(sorted(e)) for f in faces for e in ((f[0], f[1]), (f[1], f[2]), (f[0], f[2]))}
+    for v in inner[::7]:
+        a, b = int(field.parent_a[v]), int(field.parent_b[v])
+        assert (tuple(sorted((a, v))) in edges if a == b else tuple(sorted((a, b, int(v)))) in faces)
+    start = field.order[field.parent_a[field.order] < 0]
+    assert set(start.tolist()) <= set(field.seeds.tolist())
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,11 +1,16 @@
 """Resculptor bind: per-vertex curve parameters, distances, curvature and weights.
 
 Computed once from the reference mesh ``M0``, the reference curve ``R0`` and the bind
-parameters (``shared/design/RESCULPTOR.md``, Bind). What depends on the mesh alone (the
-:class:`~nodes.algo.geodesic.GeodesicSolver`: adjacency, normals, k-d tree) is built apart and
-passed in again, so a bind-parameter change re-binds without it. Everything else is restricted to
-the vertices within ``max(falloff_distance, volume_distance)`` of the curve, found by the
-geodesic marcher (which stops there) or by a k-d tree of curve samples (Euclidean).
+parameters (``shared/design/RESCULPTOR.md``, Bind). What depends on the mesh alone (its welded
+:class:`~nodes.algo.topology.SurfaceTopology`, and in geodesic mode the
+:class:`~nodes.algo.geodesic.GeodesicSolver`: normals, nearest-face search) is built apart and
+passed in again, so a bind-parameter change re-binds without it.
+
+Everything is computed on the *welded* points (the copies of a seam vertex are one point) and
+spread back to every copy, so the copies of one point get identical parameters, distances,
+curvature and weights, and move identically. Work is restricted to the points within
+``max(falloff_distance, volume_distance)`` of the curve, found by the geodesic marcher (which
+stops there) or by a k-d tree of curve samples (Euclidean).
 """
 from __future__ import annotations
 
@@ -18,9 +23,11 @@ from scipy.spatial import cKDTree
 
 from rigraph.values import readonly
 from nodes.algo import curve as curves
-from nodes.algo.curvature import accumulated_curvature
+from nodes.algo.closest import coordinate_problem
+from nodes.algo.curvature import CURVATURE_STEPS, accumulated_curvature
 from nodes.algo.falloff import donut, shifted_gaussian
 from nodes.algo.geodesic import GeodesicSolver
+from nodes.algo.topology import SurfaceTopology, weld_surface
 from nodes.values import Curve
 
 #: Footprint samples per mean edge length along the curve (geodesic mode).
@@ -93,21 +100,22 @@ def curve_samples(curve: Curve, spacing: float, table=None) -> np.ndarray:
 def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, falloff_curvature: float,
                     distance_metric: str = "geodesic", volume_distance: float = 1.0,
                     volume_width: float = 0.5, solver: GeodesicSolver | None = None,
+                    topology: SurfaceTopology | None = None,
                     where: str = "resculptor bind") -> ResculptorBinding:
     """Bind a resculptor curve to a reference mesh.
 
-    - ``points``: #V by 3 reference mesh positions; ``faces``: #F by 3 triangles (needed for
-      geodesic distance); ``curve``: ``R0``, in the same space.
+    - ``points``: #V by 3 reference mesh positions; ``faces``: #F by 3 triangles (walked in
+      geodesic mode); ``curve``: ``R0``, in the same space.
     - ``falloff_distance`` (``D``) and ``falloff_curvature`` (``K``, radians): the primary
-      weight is ``w = G(d / D) G(c / K)``; in Euclidean mode ``c = 0``.
+      weight is ``w = G(d / D) G(c / K)``; in Euclidean mode ``c = 0``. Curvature is summed in
+      steps of ``D / CURVATURE_STEPS`` (``nodes/algo/curvature.py``).
     - ``volume_distance`` (``Dv``) and ``volume_width`` (``sigma`` in (0, 1)): the secondary
       weight is ``h = donut(d / Dv, sigma)``.
-    - ``solver``: a :class:`GeodesicSolver` of the same mesh to reuse (built when None).
-    - ``where``: names the caller in error messages.
+    - ``solver``: a :class:`GeodesicSolver` of the same mesh to reuse (built when None);
+      ``topology``: the mesh's welded topology to reuse (the solver's, or welded when None).
+    - ``where``: names the caller in error messages, which name the input at fault
+      (``reference:`` or ``curve:``) and say how to fix it.
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"{where}: reference points must be #V by 3, got shape {points.shape}")
     for name, value in (("falloff_distance", falloff_distance), ("falloff_curvature", falloff_curvature),
                         ("volume_distance", volume_distance)):
         if not (np.isfinite(value) and value > 0):
@@ -116,53 +124,66 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
         raise ValueError(f"{where}: volume_width must be in (0, 1), got {volume_width}")
     if distance_metric not in ("geodesic", "euclidean"):
         raise ValueError(f"{where}: distance_metric must be 'geodesic' or 'euclidean', got {distance_metric!r}")
-    if not np.all(np.isfinite(curve.points)):
-        raise ValueError(f"{where}: the curve has NaN or infinite control points")
+    points, faces = _checked_reference(points, faces, where)
+    table = _checked_curve(curve, where)
     count = len(points)
     reach = max(falloff_distance, volume_distance)
-    table = curves.arclength_table(curve)
 
     if distance_metric == "geodesic":
         if solver is None:
-            solver = GeodesicSolver(points, faces)
+            solver = GeodesicSolver(points, faces, topology)
         elif solver.vertex_count != count:
             raise ValueError(f"{where}: the geodesic solver is for {solver.vertex_count} vertices, "
                              f"the mesh has {count}")
+        if solver.locator.face_count == 0:
+            raise ValueError(f"{where}: reference: no face of the mesh has area (all {len(faces)} are flat or "
+                             f"have corners at one point), so there is no surface to measure geodesic distance "
+                             f"over; fix the mesh, or use distance_metric: euclidean")
+        topology = solver.topology
+        welded = topology.points
         spacing = solver.mean_edge / SAMPLES_PER_EDGE if solver.mean_edge > 0 else table.length / 1024
         field = solver.solve(curve_samples(curve, spacing, table), reach, max_offset=reach)
         distance = np.array(field.distance)
-        curvature = np.array(accumulated_curvature(field, solver.vertex_normals))
+        curvature = np.array(accumulated_curvature(field, solver.vertex_normals,
+                                                   scale=falloff_distance / CURVATURE_STEPS))
         region = np.sort(field.order)
-        u_region, _ = curves.closest_parameters(curve, points[region])
-        if len(region) == 0:
-            u_region = np.zeros(0)
+        u_region, _ = curves.closest_parameters(curve, welded[region])
+        u_region = np.asarray(u_region, float)
     else:
+        if topology is None:
+            topology = weld_surface(points, faces)
+        elif topology.vertex_count != count:
+            raise ValueError(f"{where}: the topology is for {topology.vertex_count} vertices, the mesh has {count}")
+        welded = topology.points
         samples = curve_samples(curve, table.length / 2048, table)
         spacing = np.max(np.linalg.norm(np.diff(samples, axis=0), axis=1)) if len(samples) > 1 else 0.0
-        near, _ = cKDTree(samples).query(points, k=1, distance_upper_bound=reach + spacing)
+        near, _ = cKDTree(samples).query(welded, k=1, distance_upper_bound=reach + spacing)
         region = np.flatnonzero(np.isfinite(near))
-        u_region, d_region = curves.closest_parameters(curve, points[region])
+        u_region, d_region = curves.closest_parameters(curve, welded[region])
         u_region, d_region = np.asarray(u_region, float), np.asarray(d_region, float)
-        distance = np.full(count, np.inf)
+        distance = np.full(topology.welded_count, np.inf)
         distance[region] = d_region
-        curvature = np.zeros(count)
+        curvature = np.zeros(topology.welded_count)
 
+    # Weights per welded point, then spread to every vertex copy.
     d_region = distance[region]
     w_region = shifted_gaussian(d_region / falloff_distance) * shifted_gaussian(curvature[region] / falloff_curvature)
     h_region = donut(d_region / volume_distance, volume_width)
-    keep = (w_region > 0) | (h_region > 0)
-    active = region[keep]
-    active_u = u_region[keep]
+    welded_count = topology.welded_count
+    u_w = np.full(welded_count, np.nan)
+    u_w[region] = u_region
+    w_w = np.zeros(welded_count)
+    w_w[region] = w_region
+    h_w = np.zeros(welded_count)
+    h_w[region] = h_region
+    weld = topology.weld
+    u, distance, curvature = u_w[weld], distance[weld], curvature[weld]
+    weights, volume_weights = w_w[weld], h_w[weld]
+    active = np.flatnonzero((weights > 0) | (volume_weights > 0))
+    active_u = u[active]
     active_s = table.s_of_u(active_u) if len(active_u) else np.zeros(0)
-
-    u = np.full(count, np.nan)
-    u[region] = u_region
     s = np.full(count, np.nan)
     s[active] = active_s
-    weights = np.zeros(count)
-    weights[region] = w_region
-    volume_weights = np.zeros(count)
-    volume_weights[region] = h_region
 
     basis = curves.basis_matrix(curve, active_u).tocsr()
     basis_derivative = curves.basis_matrix(curve, active_u, order=1).tocsr()
@@ -177,14 +198,48 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
         u=readonly(u), s=readonly(s), distance=readonly(distance), curvature=readonly(curvature),
         weights=readonly(weights), volume_weights=readonly(volume_weights),
         active=readonly(active.astype(np.int64)), active_u=readonly(active_u),
-        active_s=readonly(active_s), active_weights=readonly(w_region[keep]),
-        active_volume_weights=readonly(h_region[keep]),
+        active_s=readonly(active_s), active_weights=readonly(weights[active]),
+        active_volume_weights=readonly(volume_weights[active]),
         basis=basis, basis_derivative=basis_derivative, bind_speed=readonly(bind_speed),
         curve=curve, table=table, length=float(table.length),
         falloff_distance=float(falloff_distance), falloff_curvature=float(falloff_curvature),
         distance_metric=distance_metric, volume_distance=float(volume_distance),
         volume_width=float(volume_width),
     )
+
+
+def _checked_reference(points, faces, where):
+    """The reference mesh as float and int arrays, or a ValueError naming what is wrong."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{where}: reference: points must be #V by 3, got shape {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"{where}: reference: the mesh has no vertices")
+    problem = coordinate_problem(points, "vertex")
+    if problem:
+        raise ValueError(f"{where}: reference: {problem}; rescale or fix the mesh")
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
+        bad = int(np.flatnonzero((faces < 0) | (faces >= len(points)))[0] // 3)
+        raise ValueError(f"{where}: reference: face {bad} has vertex indices {faces[bad].tolist()}, but the mesh "
+                         f"has {len(points)} vertices (0..{len(points) - 1})")
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    if extent == 0.0:
+        raise ValueError(f"{where}: reference: all {len(points)} vertices of the mesh are at one point "
+                         f"{points[0].tolist()}, so it has no surface to bind to; check the mesh (and its scale)")
+    return points, faces
+
+
+def _checked_curve(curve: Curve, where):
+    """The arclength table of a usable curve, or a ValueError naming what is wrong."""
+    problem = coordinate_problem(np.asarray(curve.points, dtype=np.float64), "control point")
+    if problem:
+        raise ValueError(f"{where}: curve: {problem}; move or rescale the curve")
+    table = curves.arclength_table(curve)
+    if not table.length > 0.0:
+        raise ValueError(f"{where}: curve: it has zero length (all {len(curve.points)} control points at "
+                         f"{np.asarray(curve.points)[0].tolist()}); give it at least two distinct points")
+    return table
 
 
 def basis_speed(basis_derivative, control_points) -> np.ndarray:

@@ -1,30 +1,59 @@
 """Geodesic distance over a triangle mesh from a curve's footprint (resculptor bind, step 2).
 
+Everything here walks the *welded* surface (``nodes/algo/topology.py``): a seam's copies of one
+point are one point, so distance crosses UV and normal seams as the surface does. Results are
+per welded point (#W); ``topology.spread`` gives every vertex copy its point's value.
+
 The method (see ``shared/design/RESCULPTOR.md``):
 
-1. **Footprint.** Every dense sample of the curve is projected to its closest point on the
-   surface (a point in a face). The footprint is that set of surface points (a sample farther
-   from the surface than ``max_offset`` leaves none: a curve far off the mesh reaches nothing).
-2. **Exact start.** Every vertex of a face that holds a footprint point gets its exact in-face
-   distance to the nearest footprint point of that face (a straight line inside a planar face
-   is a geodesic). These vertices are fixed.
-3. **March.** A fast-marching method over the triangles (Kimmel & Sethian 1998; the triangle
-   update unfolds the two known corners into the plane of the face and takes the distance to
-   the virtual source they imply, as in Novotni & Klein 2002; an update whose ray does not
-   cross the opposite edge falls back to the edge path) accepts vertices in increasing
-   distance, from the fixed ones outwards. It stops at ``max_distance``, so the work is
-   proportional to the region inside the falloff, not to the mesh (Euclidean distance is a
-   lower bound, so nothing inside the falloff is missed).
+1. **Footprint.** Every dense sample of the curve is projected to its exact closest point on the
+   surface (``nodes/algo/closest.py``: every face within reach is tested, so a curve lying on one
+   sheet binds that sheet even where a finer sheet passes close above it). A sample farther from
+   the surface than ``max_offset`` leaves none: a curve far off the mesh reaches nothing.
+2. **Start.** Every corner of a face that holds a footprint point starts with its in-face
+   distance to the nearest such point (a straight line inside a planar face), and remembers that
+   footprint point as its *source*.
+3. **March.** Points are settled in increasing distance from a heap, and each settled point
+   updates the corners of its faces. A triangle update unfolds the two known corners ``A``, ``B``
+   into the plane of the face and takes the distance to the point source they imply (Novotni and
+   Klein 2002), exact on a plane when ``A`` and ``B`` measure from one footprint point. Points
+   track their source, which is what makes a whole curve behave like that:
 
-Distance travels over faces only: a vertex close in space but far over the surface (the other
+   - when ``A`` and ``B`` have different (nearby) sources, both distances are re-expressed from
+     one of them with the chord difference ``d_B + |B - F_k| - |B - F_B|`` and the point update is
+     taken from each; after an update the new point's source slides along the footprint (in the
+     curve's order) to the footprint point nearest to it, its distance corrected the same way.
+     This is exact for any set of footprint points on a plane, and on a curved surface it is
+     used only where the path is nearly straight in space (the accumulated normal turning along
+     it is below ``STRAIGHT_TURN``, or its length is within ``1 / STRAIGHT_RATIO`` of the chord),
+     since a chord difference across a fold would cut through the air; elsewhere a plane-wave
+     update (Kimmel and Sethian 1998) joins different sources;
+   - an update whose ray misses the opposite edge falls back to the path along an edge, and
+     points are **re-opened** when a later update lowers them (a label-correcting march): on a
+     skinny or obtuse triangle the corner that the straight path crosses towards is often settled
+     *after* the point it leads to, so a settle-once marcher (fast marching proper) would freeze
+     the edge path there. Re-opened points are few (under 1% on the meshes measured) and the
+     march still stops at ``max_distance``, so the work is proportional to the region inside the
+     falloff, not to the mesh (Euclidean distance is a lower bound, so nothing inside is missed).
+
+   Measured against exact polyhedral geodesics (MMP, ``pygeodesic``) from the very footprint
+   points, on jittered sheets whose triangles reach an aspect ratio (longest edge over the
+   height onto it) of 10 to 13, flat and bumpy: mean relative error 0.05 to 0.7% (the settle-once
+   planar marcher of before: 2 to 12%), and no point whose exact distance is below 0.9 of the
+   falloff left beyond it (before: up to 17 of 640). On a 20k-vertex sphere: 0.08% from a point,
+   0.14% from an arc (before 0.4%); on the coarse sheet (edge 0.1) a straight line is exact to
+   rounding (before 0.9%). ``tests/test_geodesic_accuracy.py`` holds these figures.
+
+Distance travels over faces only: a point close in space but far over the surface (the other
 lip, the other side of a fold) gets its surface distance, and a shell with no footprint (a
-separate connected component) gets infinity. Each accepted vertex remembers the edge its value
+separate connected component) gets infinity. Each reached point remembers the edge its value
 came through (``parent_a``, ``parent_b`` and the crossing ``parent_t``), which is the path the
-accumulated curvature follows (``nodes/algo/curvature.py``).
+accumulated curvature follows (``nodes/algo/curvature.py``); ``order`` lists the reached points
+parents first.
 
-The marcher needs no factorization: what depends on the mesh only (vertex-to-face adjacency,
-vertex normals, a k-d tree of the vertices) is built once in :class:`GeodesicSolver` and reused
-by every solve, whatever the curve or the falloff distance.
+The marcher needs no factorization: what depends on the mesh only (the welded topology, vertex
+normals, the nearest-face search) is built once in :class:`GeodesicSolver` and reused by every
+solve, whatever the curve or the falloff distance.
 """
 from __future__ import annotations
 
@@ -33,42 +62,57 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from rigraph.values import readonly
+from nodes.algo.closest import FaceLocator
+from nodes.algo.curvature import vertex_normals
+from nodes.algo.topology import SurfaceTopology, weld_surface
 
-UNREACHED = -1
+#: Chord corrections between footprint points are used where the normal turned less than this
+#: (radians) along the path...
+STRAIGHT_TURN = 0.5
+#: ...or where the path is at most 1 / STRAIGHT_RATIO times its chord.
+STRAIGHT_RATIO = 0.9
+#: A point's source slides at most this many times the updating edge's length per update.
+SOURCE_REACH = 2.0
 
 
 @dataclass(frozen=True, eq=False)
 class Footprint:
-    """Closest surface points of #S curve samples.
+    """Closest surface points of #S curve samples (welded surface).
 
-    - ``faces``: #S face indices; ``points``: #S by 3 closest points (mesh space);
+    - ``faces``: #S face indices; ``corners``: #S by 3 welded corner indices of those faces;
+      ``barycentric``: #S by 3; ``points``: #S by 3 closest points (mesh space);
     - ``normals``: #S by 3 unit normals there (vertex normals interpolated barycentrically);
     - ``distance``: #S distances from each sample to its closest point.
     """
 
     faces: np.ndarray
+    corners: np.ndarray
+    barycentric: np.ndarray
     points: np.ndarray
     normals: np.ndarray
     distance: np.ndarray
 
+    def subset(self, keep) -> "Footprint":
+        return Footprint(*(readonly(np.asarray(a)[keep]) for a in (
+            self.faces, self.corners, self.barycentric, self.points, self.normals, self.distance)))
+
 
 @dataclass(frozen=True, eq=False)
 class GeodesicField:
-    """Result of a geodesic solve over a #V-vertex mesh.
+    """Result of a geodesic solve over the #W welded points of a mesh.
 
-    - ``distance``: #V surface distances from the footprint; ``inf`` beyond ``max_distance``
+    - ``distance``: #W surface distances from the footprint; ``inf`` beyond ``max_distance``
       and on shells the footprint does not touch.
-    - ``order``: indices of the reached vertices in increasing distance (the order in which the
-      marcher accepted them; a vertex's parents come before it).
-    - ``parent_a``, ``parent_b``: #V vertex indices of the edge the distance came through
-      (equal when it came along an edge from ``parent_a``; -1 for the fixed start vertices and
-      for unreached ones); ``parent_t``: #V position of the crossing on that edge, 0 at
-      ``parent_a`` and 1 at ``parent_b``.
-    - ``seeds``: indices of the fixed start vertices; ``seed_normals``: their footprint
-      point's normal (#seeds by 3), the start of their normal's turning.
+    - ``order``: indices of the reached points, parents first.
+    - ``parent_a``, ``parent_b``: #W point indices of the edge the distance came through
+      (equal when it came along an edge from ``parent_a``; -1 for the start points whose
+      in-face distance stood, and for unreached ones); ``parent_t``: #W position of the crossing
+      on that edge, 0 at ``parent_a`` and 1 at ``parent_b``.
+    - ``source``: #W the footprint point each reached point measures from (-1 unreached).
+    - ``seeds``: indices of the start points (corners of footprint faces); ``seed_source``: the
+      footprint point each started from; ``seed_normals``: that point's normal (#seeds by 3).
     - ``footprint``: the :class:`Footprint` the solve started from.
     """
 
@@ -77,7 +121,9 @@ class GeodesicField:
     parent_a: np.ndarray
     parent_b: np.ndarray
     parent_t: np.ndarray
+    source: np.ndarray
     seeds: np.ndarray
+    seed_source: np.ndarray
     seed_normals: np.ndarray
     footprint: Footprint
 
@@ -85,114 +131,99 @@ class GeodesicField:
 class GeodesicSolver:
     """What a geodesic solve on one mesh needs, computed once and reused.
 
-    ``points``: #V by 3 vertex positions; ``faces``: #F by 3 vertex indices. Holds the
-    vertex-to-face adjacency (CSR), angle-weighted vertex normals (#V by 3), the mean edge
-    length and a k-d tree of the vertices. :meth:`solve` runs for any source and distance.
+    ``points``: #V by 3 vertex positions; ``faces``: #F by 3 vertex indices; ``topology``: their
+    :class:`SurfaceTopology` when already computed (welded here otherwise). Holds the topology,
+    angle-weighted normals of the welded points (#W by 3), the mean edge length and the exact
+    nearest-face search. :meth:`solve` runs for any source and distance.
     """
 
-    def __init__(self, points, faces):
+    def __init__(self, points, faces, topology: SurfaceTopology | None = None):
         points = np.ascontiguousarray(points, dtype=np.float64)
         faces = np.ascontiguousarray(faces, dtype=np.int64)
         if points.ndim != 2 or points.shape[1] != 3:
             raise ValueError(f"geodesic solver: points must be #V by 3, got shape {points.shape}")
         if faces.ndim != 2 or faces.shape[1] != 3:
             raise ValueError(f"geodesic solver: faces must be #F by 3 triangles, got shape {faces.shape}")
-        if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
-            raise ValueError(f"geodesic solver: face indices must be in [0, {len(points)}), "
-                             f"got [{faces.min()}, {faces.max()}]")
-        if not np.all(np.isfinite(points)):
-            raise ValueError("geodesic solver: points contain NaN or infinite values")
-        self.points = readonly(points)
-        self.faces = readonly(faces)
-        count = len(points)
-        order = np.argsort(faces.ravel(), kind="stable")
-        self.vf_indices = readonly(order // 3)
-        self.vf_indptr = readonly(np.concatenate([[0], np.cumsum(np.bincount(faces.ravel(), minlength=count))]))
-        self.vertex_normals = readonly(vertex_normals(points, faces))
-        if len(faces):
-            edges = points[faces[:, [1, 2, 0]]] - points[faces]
-            self.mean_edge = float(np.mean(np.linalg.norm(edges, axis=2)))
+        if topology is None:
+            topology = weld_surface(points, faces)
+        elif topology.vertex_count != len(points) or len(topology.faces) != len(faces):
+            raise ValueError(f"geodesic solver: the topology is for {topology.vertex_count} vertices and "
+                             f"{len(topology.faces)} faces, the mesh has {len(points)} and {len(faces)}")
+        self.topology = topology
+        self.points = topology.points
+        self.faces = topology.faces
+        proper = np.flatnonzero(topology.proper)
+        self.vertex_normals = vertex_normals(self.points, self.faces[proper])
+        if len(proper):
+            corners = self.points[self.faces[proper]]
+            self.mean_edge = float(np.mean(np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)))
         else:
             self.mean_edge = 0.0
-        self.tree = cKDTree(points)
+        self.locator = FaceLocator(self.points, self.faces, proper)
 
     @property
     def vertex_count(self) -> int:
-        return len(self.points)
+        """#V, the mesh's vertex count (the field's arrays have #W = ``welded_count``)."""
+        return self.topology.vertex_count
 
-    def footprint(self, samples, neighbours: int = 8) -> Footprint:
-        """Closest surface points of #S by 3 ``samples`` (candidates: the faces around their
-        ``neighbours`` nearest vertices)."""
+    @property
+    def welded_count(self) -> int:
+        return self.topology.welded_count
+
+    def footprint(self, samples, max_offset: float = np.inf) -> Footprint:
+        """Exact closest surface points of #S by 3 ``samples``; samples farther than
+        ``max_offset`` from the surface are left out."""
         samples = np.ascontiguousarray(samples, dtype=np.float64).reshape(-1, 3)
-        if len(self.faces) == 0:
-            raise ValueError("geodesic solver: the mesh has no faces")
-        k = int(min(neighbours, self.vertex_count))
-        _, near = self.tree.query(samples, k=k)
-        near = np.ascontiguousarray(np.asarray(near, dtype=np.int64).reshape(len(samples), k))
-        face, closest, bary, dist = _closest_faces(samples, near, self.points, self.faces,
-                                                   self.vf_indptr, self.vf_indices)
-        normals = np.einsum("sk,skj->sj", bary, self.vertex_normals[self.faces[face]])
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-        return Footprint(readonly(face), readonly(closest), readonly(normals), readonly(dist))
+        if self.locator.face_count == 0:
+            raise ValueError("the mesh has no face with area (every face is flat, or its corners weld together)")
+        found = self.locator.closest(samples, max_distance=max_offset)
+        keep = found.faces >= 0
+        faces = found.faces[keep]
+        corners = self.faces[faces]
+        bary = found.barycentric[keep]
+        normals = np.einsum("sk,skj->sj", bary, self.vertex_normals[corners])
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+        return Footprint(readonly(faces), readonly(corners), readonly(bary), readonly(found.points[keep]),
+                         readonly(normals), readonly(found.distance[keep]))
 
     def solve(self, samples, max_distance: float = np.inf, max_offset: float = np.inf) -> GeodesicField:
-        """Surface distance from the footprint of #S by 3 curve ``samples``, up to
-        ``max_distance`` (vertices beyond get ``inf``). Samples farther than ``max_offset``
-        from the surface leave no footprint (a curve far off the mesh reaches nothing)."""
-        foot = self.footprint(samples)
-        if np.isfinite(max_offset):
-            near = foot.distance <= max_offset
-            foot = Footprint(*(readonly(a[near]) for a in (foot.faces, foot.points, foot.normals, foot.distance)))
+        """Surface distance from the footprint of #S by 3 curve ``samples`` (in the curve's
+        order), up to ``max_distance`` (points beyond get ``inf``). Samples farther than
+        ``max_offset`` from the surface leave no footprint (a curve far off the mesh reaches
+        nothing)."""
+        foot = self.footprint(samples, max_offset)
         if len(foot.points) > 1:  # merge coincident footprint points: one source, not several
-            keep = _distinct_along(foot.points, 1e-3 * self.mean_edge)
-            foot = Footprint(*(readonly(a[keep]) for a in (foot.faces, foot.points, foot.normals, foot.distance)))
-        seeds, seed_values, seed_from = _seed_distances(foot.points, foot.faces, self.points, self.faces)
-        dist, order, pa, pb, pt = _march(self.points, self.faces, self.vf_indptr, self.vf_indices,
-                                         seeds, seed_values, seed_from, foot.points, float(max_distance))
+            foot = foot.subset(_distinct_along(np.ascontiguousarray(foot.points), 1e-3 * self.mean_edge))
+        seeds, seed_values, seed_source = _seed_distances(foot, self.points)
+        topology = self.topology
+        dist, source, pa, pb, pt, order = _march(
+            self.points, self.faces, topology.vertex_faces_indptr, topology.vertex_faces, self.vertex_normals,
+            seeds, seed_values, seed_source, np.ascontiguousarray(foot.normals[seed_source]),
+            np.ascontiguousarray(foot.points), float(max_distance))
         return GeodesicField(readonly(dist), readonly(order), readonly(pa), readonly(pb), readonly(pt),
-                             readonly(seeds), readonly(foot.normals[seed_from]), foot)
+                             readonly(source), readonly(seeds), readonly(seed_source),
+                             readonly(foot.normals[seed_source]), foot)
 
 
 def geodesic_distance(points, faces, samples, max_distance: float = np.inf) -> np.ndarray:
     """#V surface distances over the mesh (``points`` #V by 3, ``faces`` #F by 3) from the
     footprint of #S by 3 curve ``samples``; ``inf`` beyond ``max_distance`` and on shells the
     footprint does not reach. Builds a :class:`GeodesicSolver`; keep one to solve again."""
-    return GeodesicSolver(points, faces).solve(samples, max_distance).distance
+    solver = GeodesicSolver(points, faces)
+    return readonly(solver.topology.spread(solver.solve(samples, max_distance).distance))
 
 
-def vertex_normals(points, faces) -> np.ndarray:
-    """#V by 3 unit vertex normals, face normals weighted by the corner angles (zero for a
-    vertex in no face)."""
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    normals = np.zeros_like(points)
-    if len(faces) == 0:
-        return normals
-    corners = points[faces]
-    face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-300)
-    for k in range(3):
-        e1 = corners[:, (k + 1) % 3] - corners[:, k]
-        e2 = corners[:, (k + 2) % 3] - corners[:, k]
-        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
-            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
-        angle = np.arccos(np.clip(cos, -1.0, 1.0))
-        np.add.at(normals, faces[:, k], face_normals * angle[:, None])
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
-
-
-def _seed_distances(foot_points, foot_faces, points, faces):
-    """The fixed start: every corner of a footprint face gets its exact in-face distance to the
-    nearest footprint point of the faces it belongs to. Returns (seed vertices, their
-    distances, the footprint sample each came from)."""
-    if len(foot_faces) == 0:
+def _seed_distances(foot: Footprint, points):
+    """The start: every corner of a footprint face gets its in-face distance to the nearest
+    footprint point of the faces it belongs to. Returns (start points, their distances, the
+    footprint point each came from)."""
+    if len(foot.faces) == 0:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
-    corners = faces[foot_faces]                                   # S x 3
-    d = np.linalg.norm(points[corners] - foot_points[:, None, :], axis=2)
-    vertex = corners.ravel()
-    value = d.ravel()
-    sample = np.repeat(np.arange(len(foot_faces)), 3)
+    corners = foot.corners
+    d = np.linalg.norm(points[corners] - foot.points[:, None, :], axis=2)
+    vertex, value = corners.ravel(), d.ravel()
+    sample = np.repeat(np.arange(len(foot.faces)), 3)
     order = np.lexsort((value, vertex))
     vertex, value, sample = vertex[order], value[order], sample[order]
     first = np.concatenate([[True], vertex[1:] != vertex[:-1]])
@@ -201,99 +232,41 @@ def _seed_distances(foot_points, foot_faces, points, faces):
 
 
 @numba.njit(cache=True)
-def _closest_on_triangle(p, a, b, c):
-    """Closest point of triangle abc to p (Ericson, Real-Time Collision Detection 5.1.5):
-    returns barycentric weights (wa, wb, wc)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        return 1.0, 0.0, 0.0
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    if d3 >= 0.0 and d4 <= d3:
-        return 0.0, 1.0, 0.0
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
-        return 1.0 - v, v, 0.0
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
-    if d6 >= 0.0 and d5 <= d6:
-        return 0.0, 0.0, 1.0
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        w = d2 / (d2 - d6)
-        return 1.0 - w, 0.0, w
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return 0.0, 1.0 - w, w
-    denom = va + vb + vc
-    if denom == 0.0:  # degenerate face: fall back to its first corner
-        return 1.0, 0.0, 0.0
-    v = vb / denom
-    w = vc / denom
-    return 1.0 - v - w, v, w
+def _norm(x):
+    return np.sqrt(x @ x)
 
 
-@numba.njit(cache=True, parallel=True)
-def _closest_faces(samples, near, points, faces, vf_indptr, vf_indices):
-    count = samples.shape[0]
-    best_face = np.zeros(count, np.int64)
-    best_point = np.zeros((count, 3))
-    best_bary = np.zeros((count, 3))
-    best_dist = np.full(count, np.inf)
-    for s in numba.prange(count):
-        p = samples[s]
-        for k in range(near.shape[1]):
-            v = near[s, k]
-            for j in range(vf_indptr[v], vf_indptr[v + 1]):
-                f = vf_indices[j]
-                a = points[faces[f, 0]]
-                b = points[faces[f, 1]]
-                c = points[faces[f, 2]]
-                wa, wb, wc = _closest_on_triangle(p, a, b, c)
-                q = wa * a + wb * b + wc * c
-                d = np.sqrt(np.sum((q - p) ** 2))
-                if d < best_dist[s]:
-                    best_dist[s] = d
-                    best_face[s] = f
-                    best_point[s] = q
-                    best_bary[s, 0] = wa
-                    best_bary[s, 1] = wb
-                    best_bary[s, 2] = wc
-    return best_face, best_point, best_bary, best_dist
+@numba.njit(cache=True)
+def _angle(n1, n2):
+    cx = n1[1] * n2[2] - n1[2] * n2[1]
+    cy = n1[2] * n2[0] - n1[0] * n2[2]
+    cz = n1[0] * n2[1] - n1[1] * n2[0]
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), n1 @ n2)
 
 
 @numba.njit(cache=True)
 def _edge_paths(pa, pb, pc, da, db):
     """The shorter of the paths to corner c along the edges from a and from b: (distance, where
-    on ab it leaves: 0 at a or 1 at b, |ac|)."""
-    ac = pc - pa
-    bc = pc - pb
-    lac = np.sqrt(ac @ ac)
-    lbc = np.sqrt(bc @ bc)
+    on ab it leaves: 0 at a or 1 at b)."""
+    lac = _norm(pc - pa)
+    lbc = _norm(pc - pb)
     if db + lbc < da + lac:
-        return db + lbc, 1.0, lac
-    return da + lac, 0.0, lac
+        return db + lbc, 1.0
+    return da + lac, 0.0
 
 
 @numba.njit(cache=True)
 def _triangle_update(pa, pb, pc, da, db):
     """Distance at corner c of a face whose corners a, b are known (da, db), and where on the
-    edge ab (0 at a, 1 at b) its path crosses. Unfolds the virtual source of a and b into the
+    edge ab (0 at a, 1 at b) its path crosses. Unfolds the point source of a and b into the
     face's plane; falls back to the cheaper edge path when the ray misses the edge."""
-    best, t, lac = _edge_paths(pa, pb, pc, da, db)
+    best, t = _edge_paths(pa, pb, pc, da, db)
     ac = pc - pa
     ab = pb - pa
-    c = np.sqrt(ab @ ab)
+    c = _norm(ab)
     if c <= 0.0:
         return best, t
+    lac = _norm(ac)
     cx = (ac @ ab) / c
     cy2 = lac * lac - cx * cx
     if cy2 <= 0.0:
@@ -315,10 +288,10 @@ def _triangle_update(pa, pb, pc, da, db):
 
 @numba.njit(cache=True)
 def _planar_update(pa, pb, pc, da, db):
-    """Like :func:`_triangle_update` for a wavefront that is locally a plane (a line source):
-    the linear function over the face with unit gradient through (a, da), (b, db) (Kimmel and
-    Sethian 1998), used where a and b got their distance from different footprint points."""
-    best, t, _ = _edge_paths(pa, pb, pc, da, db)
+    """Like :func:`_triangle_update` for a wavefront that is locally a plane: the linear
+    function over the face with unit gradient through (a, da), (b, db) (Kimmel and Sethian
+    1998), used where a and b measure from footprint points too far apart to share one."""
+    best, t = _edge_paths(pa, pb, pc, da, db)
     u = pa - pc
     w = pb - pc
     g00 = u @ u
@@ -363,89 +336,182 @@ def _distinct_along(points, tolerance):
 
 
 @numba.njit(cache=True)
-def _nearest_along(p, foot_points, start):
-    """The footprint sample nearest to p, searched from ``start`` along the samples' order
-    (the curve's order), by steps to the nearer neighbour while the distance decreases."""
+def _nearest_along(p, foot_points, start, reach):
+    """The footprint point nearest to p, searched from ``start`` along the footprint's order
+    (the curve's), by steps to the nearer neighbour while the distance decreases and the step
+    stays within ``reach`` of ``start``."""
     s = start
     best = np.sum((foot_points[s] - p) ** 2)
     last = foot_points.shape[0] - 1
+    reach2 = reach * reach
     while True:
         moved = False
-        if s > 0:
-            d = np.sum((foot_points[s - 1] - p) ** 2)
-            if d < best:
-                best = d
-                s -= 1
-                moved = True
-        if not moved and s < last:
-            d = np.sum((foot_points[s + 1] - p) ** 2)
-            if d < best:
-                best = d
-                s += 1
-                moved = True
+        for n in (s - 1, s + 1):
+            if 0 <= n <= last:
+                d = np.sum((foot_points[n] - p) ** 2)
+                if d < best and np.sum((foot_points[n] - foot_points[start]) ** 2) <= reach2:
+                    best = d
+                    s = n
+                    moved = True
+                    break
         if not moved:
             return s
 
 
 @numba.njit(cache=True)
-def _march(points, faces, vf_indptr, vf_indices, seeds, seed_values, seed_source, foot_points, max_distance):
+def _straight(p, d, turn, foot_point):
+    """Whether the path of length ``d`` to ``p`` is nearly straight in space (see the module)."""
+    return turn <= STRAIGHT_TURN or _norm(p - foot_point) >= STRAIGHT_RATIO * d
+
+
+@numba.njit(cache=True)
+def _march(points, faces, vf_indptr, vf_faces, normals, seeds, seed_values, seed_source, seed_normals,
+           foot_points, max_distance):
     count = points.shape[0]
     dist = np.full(count, np.inf)
-    accepted = np.zeros(count, np.bool_)
-    fixed = np.zeros(count, np.bool_)
+    turn = np.full(count, np.inf)
+    source = np.full(count, -1, np.int64)
     parent_a = np.full(count, -1, np.int64)
     parent_b = np.full(count, -1, np.int64)
     parent_t = np.zeros(count)
-    source = np.full(count, -1, np.int64)
-    order = np.empty(count, np.int64)
-    accepted_count = 0
+    settled = np.zeros(count, np.bool_)
     heap = [(0.0, np.int64(0)) for _ in range(0)]
     for k in range(seeds.shape[0]):
         v = seeds[k]
         dist[v] = seed_values[k]
-        fixed[v] = True
         source[v] = seed_source[k]
+        turn[v] = _angle(seed_normals[k], normals[v])
         heapq.heappush(heap, (seed_values[k], v))
     while len(heap) > 0:
         d, v = heapq.heappop(heap)
-        if accepted[v] or d > dist[v]:
-            continue
+        if d > dist[v]:
+            continue  # a stale entry: v was lowered since
         if d > max_distance:
             break
-        accepted[v] = True
-        if not fixed[v]:
-            source[v] = _nearest_along(points[v], foot_points, source[v])
-        order[accepted_count] = v
-        accepted_count += 1
+        settled[v] = True
+        pv = points[v]
+        sv = source[v]
         for j in range(vf_indptr[v], vf_indptr[v + 1]):
-            f = vf_indices[j]
+            f = vf_faces[j]
             for k in range(3):
                 c = faces[f, k]
-                if c == v or accepted[c] or fixed[c]:
+                if c == v:
                     continue
                 b = faces[f, 0] + faces[f, 1] + faces[f, 2] - v - c
-                if accepted[b] and b != v and b != c:
-                    if source[v] == source[b]:
-                        nd, t = _triangle_update(points[v], points[b], points[c], dist[v], dist[b])
+                pc = points[c]
+                # The edge path from v, then the triangle updates through the edge vb.
+                nd = dist[v] + _norm(pc - pv)
+                t = 0.0
+                s = sv
+                pb = v
+                if settled[b]:
+                    pbb = points[b]
+                    sb = source[b]
+                    if sb == sv:
+                        x, tt = _triangle_update(pv, pbb, pc, dist[v], dist[b])
+                        if x < nd:
+                            nd, t, pb = x, tt, b
+                    elif (_straight(pv, dist[v], turn[v], foot_points[sv])
+                          and _straight(pbb, dist[b], turn[b], foot_points[sb])
+                          and _norm(foot_points[sv] - foot_points[sb])
+                          <= SOURCE_REACH * (_norm(pc - pv) + _norm(pc - pbb))):
+                        for kk in (sv, sb):
+                            da = dist[v] + _norm(pv - foot_points[kk]) - _norm(pv - foot_points[sv])
+                            db = dist[b] + _norm(pbb - foot_points[kk]) - _norm(pbb - foot_points[sb])
+                            x, tt = _triangle_update(pv, pbb, pc, da, db)
+                            if x < nd:
+                                nd, t, pb, s = x, tt, b, kk
                     else:
-                        nd, t = _planar_update(points[v], points[b], points[c], dist[v], dist[b])
-                    pb = b
-                else:
-                    e = points[c] - points[v]
-                    nd = dist[v] + np.sqrt(e @ e)
-                    t = 0.0
-                    pb = v
-                if nd < dist[c]:
+                        x, tt = _planar_update(pv, pbb, pc, dist[v], dist[b])
+                        if x < nd:
+                            nd, t, pb = x, tt, b
+                            s = sv if tt < 0.5 else sb
+                nx = (1.0 - t) * normals[v] + t * normals[pb]
+                length = _norm(nx)
+                tc = (1.0 - t) * turn[v] + t * turn[pb] + (_angle(nx / length, normals[c]) if length > 0.0 else 0.0)
+                if _straight(pc, nd, tc, foot_points[s]):
+                    slid = _nearest_along(pc, foot_points, s, SOURCE_REACH * _norm(pc - pv))
+                    nd += _norm(pc - foot_points[slid]) - _norm(pc - foot_points[s])
+                    s = slid
+                if nd < dist[c] * (1.0 - 1e-12):
                     dist[c] = nd
+                    turn[c] = tc
+                    source[c] = s
                     parent_a[c] = v
                     parent_b[c] = pb
                     parent_t[c] = t
-                    source[c] = source[v] if t < 0.5 else source[pb]
                     heapq.heappush(heap, (nd, c))
+    reached = 0
     for v in range(count):
-        if not accepted[v]:
+        if settled[v] and dist[v] <= max_distance:
+            reached += 1
+        else:
             dist[v] = np.inf
+            source[v] = -1
             parent_a[v] = -1
             parent_b[v] = -1
             parent_t[v] = 0.0
-    return dist, order[:accepted_count].copy(), parent_a, parent_b, parent_t
+    return dist, source, parent_a, parent_b, parent_t, _parents_first(dist, parent_a, parent_b, reached)
+
+
+@numba.njit(cache=True)
+def _parents_first(dist, parent_a, parent_b, reached):
+    """The reached points (finite ``dist``) in an order where parents come first (Kahn's
+    algorithm, ties in increasing distance); points left on a parent cycle, which rounding can
+    make, follow in increasing distance."""
+    count = dist.shape[0]
+    points = np.empty(reached, np.int64)
+    n = 0
+    for v in range(count):
+        if np.isfinite(dist[v]):
+            points[n] = v
+            n += 1
+    points = points[np.argsort(dist[points], kind="mergesort")]
+    waiting = np.zeros(count, np.int64)
+    child_count = np.zeros(count + 1, np.int64)
+    for v in points:
+        a = parent_a[v]
+        b = parent_b[v]
+        if a >= 0 and a != v:
+            waiting[v] += 1
+            child_count[a + 1] += 1
+        if b >= 0 and b != v and b != a:
+            waiting[v] += 1
+            child_count[b + 1] += 1
+    for v in range(count):
+        child_count[v + 1] += child_count[v]
+    fill = child_count[:-1].copy()
+    children = np.empty(child_count[count], np.int64)
+    for v in points:
+        a = parent_a[v]
+        b = parent_b[v]
+        if a >= 0 and a != v:
+            children[fill[a]] = v
+            fill[a] += 1
+        if b >= 0 and b != v and b != a:
+            children[fill[b]] = v
+            fill[b] += 1
+    order = np.empty(reached, np.int64)
+    done = np.zeros(count, np.bool_)
+    head = 0
+    tail = 0
+    for v in points:
+        if waiting[v] == 0:
+            order[tail] = v
+            tail += 1
+            done[v] = True
+    while head < tail:
+        v = order[head]
+        head += 1
+        for j in range(child_count[v], child_count[v + 1]):
+            c = children[j]
+            waiting[c] -= 1
+            if waiting[c] == 0 and not done[c]:
+                order[tail] = c
+                tail += 1
+                done[c] = True
+    for v in points:
+        if not done[v]:
+            order[tail] = v
+            tail += 1
+    return order

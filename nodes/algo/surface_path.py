@@ -1,9 +1,11 @@
 """Shortest paths over a mesh's edges, for placing curves on a surface.
 
 The path between two vertices is the shortest chain of mesh edges (Dijkstra on the edge graph
-weighted by edge length, ``scipy.sparse.csgraph``): it lies on the surface and stays within
-its shell, though it zig-zags along the triangulation (up to ~8% longer than the true geodesic
-on a regular mesh); :func:`nodes.algo.curve.fit_cubic_through` smooths it into a curve.
+weighted by edge length, ``scipy.sparse.csgraph``) over the *welded* surface
+(``nodes/algo/topology.py``): a path crosses UV and normal seams, where exporters split the
+vertices, as the surface does. It lies on the surface and stays within its shell, though it
+zig-zags along the triangulation (up to ~8% longer than the true geodesic on a regular mesh);
+:func:`nodes.algo.curve.fit_cubic_through` smooths it into a curve.
 """
 from __future__ import annotations
 
@@ -11,48 +13,55 @@ import numpy as np
 import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 
+from nodes.algo.topology import SurfaceTopology, weld_surface
 
-def edge_graph(points, faces) -> scipy.sparse.csr_matrix:
-    """#V by #V symmetric sparse matrix of edge lengths (``points`` #V by 3, ``faces`` #F by 3)."""
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+
+def edge_graph(points, faces, topology: SurfaceTopology | None = None) -> scipy.sparse.csr_matrix:
+    """#W by #W symmetric sparse matrix of the welded surface's edge lengths (``points`` #V by 3,
+    ``faces`` #F by 3; ``topology`` their welded topology, computed when None)."""
+    topology = weld_surface(points, faces) if topology is None else topology
+    rows = np.repeat(np.arange(topology.welded_count), np.diff(topology.neighbors_indptr))
+    length = np.linalg.norm(topology.points[rows] - topology.points[topology.neighbors], axis=1)
     # A zero-length edge must still connect: csgraph treats explicit zeros as missing edges.
     length = np.maximum(length, np.finfo(float).tiny)
-    n = len(points)
-    graph = scipy.sparse.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(n, n))
-    return (graph + graph.T).tocsr()
+    n = topology.welded_count
+    return scipy.sparse.csr_matrix((length, topology.neighbors.copy(), topology.neighbors_indptr.copy()), shape=(n, n))
 
 
-def shortest_path(graph, start: int, end: int) -> np.ndarray:
-    """Vertex indices of the shortest edge path from ``start`` to ``end`` (both included).
-
-    Raises ``ValueError`` when they are on separate shells."""
+def shortest_path(graph, start: int, end: int) -> np.ndarray | None:
+    """Indices of the shortest path over ``graph`` from ``start`` to ``end`` (both included), or
+    None when they are on separate shells."""
     distances, predecessors = dijkstra(graph, directed=False, indices=int(start), return_predecessors=True)
     if not np.isfinite(distances[end]):
-        raise ValueError(f"vertex {end} cannot be reached from vertex {start} over the surface "
-                         f"(they are on separate shells); pick vertices on one connected piece")
+        return None
     path = [int(end)]
     while path[-1] != start:
         path.append(int(predecessors[path[-1]]))
     return np.array(path[::-1], dtype=np.int64)
 
 
-def surface_path(points, faces, vertices, graph=None) -> np.ndarray:
+def surface_path(points, faces, vertices, graph=None, topology: SurfaceTopology | None = None) -> np.ndarray:
     """Vertex indices of the shortest edge paths joining consecutive ``vertices`` (each junction
-    listed once). ``graph`` may pass a precomputed :func:`edge_graph`."""
+    listed once, as the vertex picked there; between them, the first vertex of each welded
+    point). ``graph`` and ``topology`` may pass a precomputed :func:`edge_graph` and welded
+    topology of the same mesh.
+
+    Raises ``ValueError`` when two consecutive vertices are on separate shells."""
     vertices = [int(v) for v in vertices]
     if len(vertices) < 2:
         raise ValueError(f"a surface path needs at least 2 vertices, got {len(vertices)}")
-    graph = edge_graph(points, faces) if graph is None else graph
+    topology = weld_surface(points, faces) if topology is None else topology
+    graph = edge_graph(points, faces, topology) if graph is None else graph
     legs = [np.array(vertices[:1], dtype=np.int64)]
     for start, end in zip(vertices, vertices[1:]):
-        if start == end:
+        leg = shortest_path(graph, topology.weld[start], topology.weld[end])
+        if leg is None:
+            raise ValueError(f"vertex {end} cannot be reached from vertex {start} over the surface (they are "
+                             f"on separate shells); pick vertices on one connected piece")
+        if len(leg) < 2:
             continue
-        legs.append(shortest_path(graph, start, end)[1:])
+        inner = topology.representatives[leg[1:-1]]
+        legs.append(np.concatenate([inner, [end]]).astype(np.int64))
     return np.concatenate(legs)
 
 
