@@ -1,4 +1,6 @@
 """Resculptor bind: weights, their falloffs, gaps, creases, and the re-bind split."""
+import re
+
 import numpy as np
 import pytest
 
@@ -166,3 +168,101 @@ def test_curve_far_off_the_surface_reaches_nothing_in_either_metric():
     for metric in ("geodesic", "euclidean"):
         b = bind_resculptor(points, faces, line_curve([0, 0, 5], [0.4, 0.4, 5]), 0.5, 1.0, metric, volume_distance=0.5)
         assert b.active_count == 0 and np.all(b.weights == 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input, as a rig meets it: a clear error naming the node and the plug, never numpy's
+
+
+def _obj(points, faces):
+    return "".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in points) + "".join(
+        f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+
+
+def _sheet_obj(transform=lambda p: p, faces=None):
+    points, grid_faces = grid(12, 12, 0.1)
+    return _obj(transform(points), grid_faces if faces is None else faces(grid_faces))
+
+
+SHEET_CURVE = [[0.2, 0.5, 0.0], [0.4, 0.5, 0.0], [0.6, 0.5, 0.0], [0.8, 0.5, 0.0]]
+
+BAD_INPUT = {
+    "every vertex at one point": (_sheet_obj(lambda p: np.zeros_like(p) + 0.3), SHEET_CURVE,
+                                  r"reference: all 144 vertices of the mesh are at one point \[0\.3, 0\.3, 0\.3\]",
+                                  r"reference: no face of the mesh has area"),
+    "a curve near 1e200": (_sheet_obj(), [[1e200 * (k + 1), 0.0, 0.0] for k in range(4)],
+                           r"curve: control point 0 is at \[1e\+200, 0\.0, 0\.0\]: coordinates beyond 1e\+60",
+                           r"curve: control point 0 is at \[1e\+200"),
+    "a mesh near 1e200": (_sheet_obj(lambda p: p * 1e200), SHEET_CURVE,
+                          r"reference: vertex 1 is at \[0\.0, 1e\+199, 0\.0\]", r"reference: vertex 1 is at"),
+    "only degenerate faces": (_sheet_obj(faces=lambda f: f[:, [0, 0, 1]]), SHEET_CURVE,
+                              r"reference: no face of the mesh has area \(all 242 are flat",
+                              r"reference: no face of the mesh has area \(all 242 are flat"),
+}
+
+
+def _bad_input_graph(tmp_path, obj_text, curve_points, metric):
+    from rigraph.graph import Graph
+
+    path = tmp_path / "body.obj"
+    path.write_text(obj_text)
+    graph = Graph()
+    graph.add_node("body", "mesh_file", {"path": str(path)})
+    graph.add_node("line", "curve", {"points": curve_points})
+    graph.add_node("bulge", "resculptor_bind", {"falloff_distance": 0.3, "distance_metric": metric})
+    graph.add_node("wrapped", "curve_wrap_bind")
+    for node in ("bulge", "wrapped"):
+        graph.connect("body.mesh", f"{node}.reference")
+        graph.connect("line.out", f"{node}.curve")
+    return graph
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUT))
+def test_bad_input_gives_an_error_naming_the_node_and_the_plug(tmp_path, case):
+    from rigraph.errors import ComputeError
+
+    obj_text, curve_points, bind_message, wrap_message = BAD_INPUT[case]
+    numpy_words = ("zero-size array", "out of bounds", "reduction", "axis", "broadcast", "convert float NaN")
+    for metric in ("geodesic", "euclidean"):
+        graph = _bad_input_graph(tmp_path, obj_text, curve_points, metric)
+        if metric == "euclidean" and case == "only degenerate faces":
+            assert graph.pull("bulge.binding").active_count > 0  # straight distances need no faces
+            continue
+        with pytest.raises(ComputeError) as error:
+            graph.pull("bulge.binding")
+        message = str(error.value)
+        assert message.startswith("bulge.binding: ValueError: resculptor_bind 'bulge': ")
+        assert re.search(bind_message, message), message
+        assert not any(word in message for word in numpy_words), message
+    graph = _bad_input_graph(tmp_path, obj_text, curve_points, "geodesic")
+    with pytest.raises(ComputeError) as error:
+        graph.pull("wrapped.binding")
+    message = str(error.value)
+    assert message.startswith("wrapped.binding: ValueError: ") and re.search(wrap_message, message), message
+    assert not any(word in message for word in numpy_words), message
+
+
+def test_some_degenerate_faces_are_walked_around():
+    """Flat faces and faces whose corners weld together, among good ones, change nothing."""
+    points, faces = grid(21, 21, 0.05)
+    repeated = faces[::7].copy()
+    repeated[:, 2] = repeated[:, 0]  # a corner repeated
+    start = np.arange(0, 441 - 42, 5)
+    flat = np.c_[start, start + 21, start + 42]  # three corners on one grid line
+    faces = np.r_[faces, repeated, flat]
+    curve = line_curve([0.5, 0.1, 0.0], [0.5, 0.9, 0.0])
+    b = bind_resculptor(points, faces, curve, falloff_distance=0.3, falloff_curvature=1.0)
+    assert np.all(np.isfinite(b.weights)) and b.active_count > 50
+    sheet = points[:441]
+    exact = np.hypot(sheet[:, 0] - 0.5, np.maximum(0.0, np.abs(sheet[:, 1] - 0.5) - 0.4))
+    reached = np.isfinite(b.distance[:441])
+    assert reached.sum() > 300 and np.abs(b.distance[:441][reached] - exact[reached]).max() < 0.01
+
+
+def test_a_point_curve_is_refused():
+    """A curve whose control points coincide has no length to parameterize (and its footprint
+    no extent): refused before anything is measured."""
+    points, faces = grid(5, 5, 0.1)
+    for metric in ("geodesic", "euclidean"):
+        with pytest.raises(ValueError, match=r"x: curve: it has zero length \(all 4 control points at \[0\.2, 0\.2, 0\.0\]\)"):
+            bind_resculptor(points, faces, Curve([[0.2, 0.2, 0.0]] * 4, 3), 0.3, 1.0, metric, where="x")

@@ -96,13 +96,13 @@ def mean_relative_error(found, exact, floor):
     return np.mean(np.abs(found[mask] - exact[mask]) / exact[mask]), mask.sum()
 
 
-def test_sphere_point_source_within_2_percent(sphere_solver):
+def test_sphere_point_source_within_a_tenth_of_a_percent(sphere_solver):
     source = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
     field = sphere_solver.solve(np.array([source, source]), max_distance=2.0)
     exact = np.arccos(np.clip(sphere_solver.points @ source, -1, 1))
     error, count = mean_relative_error(field.distance, exact, 1e-9)
     assert count > 0.3 * sphere_solver.vertex_count
-    assert error < 0.02
+    assert error < 0.0015
     # and the plain edge graph would not do (the design page's reason for unfolding)
     import scipy.sparse.csgraph as csgraph
     import scipy.sparse as sp
@@ -115,12 +115,12 @@ def test_sphere_point_source_within_2_percent(sphere_solver):
     assert mean_relative_error(dijkstra, exact, 0.2)[0] > 2 * mean_relative_error(field.distance, exact, 0.2)[0]
 
 
-def test_sphere_arc_source_within_2_percent(sphere_solver):
+def test_sphere_arc_source_within_a_third_of_a_percent(sphere_solver):
     field = sphere_solver.solve(great_circle_arc(-np.pi / 2, np.pi / 2), max_distance=1.0)
     exact = distance_to_equator_arc(sphere_solver.points, -np.pi / 2, np.pi / 2)
     error, count = mean_relative_error(field.distance, exact, 1e-9)
     assert count > 1000
-    assert error < 0.02
+    assert error < 0.003  # 0.4% before sources were tracked along the arc
     assert np.all(np.isinf(field.distance[exact > 1.0 + 0.05]))  # stops at max_distance
 
 
@@ -134,7 +134,7 @@ def test_coarse_sheet_line_source(jitter):
     exact = np.linalg.norm(points[:, :2] - (a + t[:, None] * (b - a))[:, :2], axis=1)
     error, count = mean_relative_error(distance, exact, 0.05)
     assert count > 500
-    assert error < 0.02
+    assert error < 0.001  # 0.9% with plane waves between footprint sources
 
 
 def test_fold_and_separate_shell_do_not_leak():

@@ -235,11 +235,11 @@ def _checked_curve(curve: Curve, where):
     problem = coordinate_problem(np.asarray(curve.points, dtype=np.float64), "control point")
     if problem:
         raise ValueError(f"{where}: curve: {problem}; move or rescale the curve")
-    table = curves.arclength_table(curve)
-    if not table.length > 0.0:
-        raise ValueError(f"{where}: curve: it has zero length (all {len(curve.points)} control points at "
-                         f"{np.asarray(curve.points)[0].tolist()}); give it at least two distinct points")
-    return table
+    control = np.asarray(curve.points, dtype=np.float64)
+    if not np.any(control.max(axis=0) > control.min(axis=0)):
+        raise ValueError(f"{where}: curve: it has zero length (all {len(control)} control points at "
+                         f"{control[0].tolist()}); give it at least two distinct points")
+    return curves.arclength_table(curve)
 
 
 def basis_speed(basis_derivative, control_points) -> np.ndarray:

@@ -37,12 +37,13 @@ The method (see ``shared/design/RESCULPTOR.md``):
      falloff, not to the mesh (Euclidean distance is a lower bound, so nothing inside is missed).
 
    Measured against exact polyhedral geodesics (MMP, ``pygeodesic``) from the very footprint
-   points, on jittered sheets whose triangles reach an aspect ratio (longest edge over the
-   height onto it) of 10 to 13, flat and bumpy: mean relative error 0.05 to 0.7% (the settle-once
-   planar marcher of before: 2 to 12%), and no point whose exact distance is below 0.9 of the
-   falloff left beyond it (before: up to 17 of 640). On a 20k-vertex sphere: 0.08% from a point,
-   0.14% from an arc (before 0.4%); on the coarse sheet (edge 0.1) a straight line is exact to
-   rounding (before 0.9%). ``tests/test_geodesic_accuracy.py`` holds these figures.
+   points, inside the falloff, on jittered sheets whose triangles reach an aspect ratio (longest
+   edge over the height onto it) of 4 to 10, flat and bumpy: mean relative error 0.02 to 0.7%
+   (the settle-once marcher with plane waves between sources, before: 1.3 to 12.6%), and no
+   point whose exact distance is below 0.9 of the falloff pushed beyond it (before: up to 19
+   of 640). On a 20k-vertex sphere: 0.08% from a point, 0.14% from an arc (before 0.4%); on the
+   coarse sheet (edge 0.1) 0.05% from a straight line (before 0.9%).
+   ``tests/test_geodesic_accuracy.py`` holds these figures.
 
 Distance travels over faces only: a point close in space but far over the surface (the other
 lip, the other side of a fold) gets its surface distance, and a shell with no footprint (a

@@ -89,7 +89,11 @@ def weld_tolerance(points) -> float:
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return 0.0
-    return WELD_TOLERANCE * float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    extent = points.max(axis=0) - points.min(axis=0)
+    largest = float(np.max(extent))
+    if largest == 0.0 or not np.isfinite(largest):
+        return 0.0
+    return WELD_TOLERANCE * largest * float(np.linalg.norm(extent / largest))  # no overflow near 1e200
 
 
 def weld_surface(points, faces, tolerance: float | None = None) -> SurfaceTopology:
