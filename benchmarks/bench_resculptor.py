@@ -2,8 +2,9 @@
 
 Run: ``.venv/bin/python benchmarks/bench_resculptor.py [vertex_count]``
 
-- bind (geodesic distance, curvature, weights) cold, and re-bind after a falloff_distance change
-  with the mesh-only solver reused (targets: <= 1.5 s each);
+- bind (weld, geodesic distance, curvature, weights) cold, and re-bind after a falloff_distance
+  change with the mesh-only solver reused (targets: <= 1.5 s each; issue 9: no slower than
+  0.34 s cold and 71 ms re-bind, measured before the weld and exact footprints);
 - geodesic accuracy and time against scipy.sparse.csgraph's edge-graph Dijkstra, on an exact
   great-circle arc source (mean relative error against the exact distance);
 - apply per frame (target <= 1 ms) against the plain numpy reference, both modes.
@@ -28,6 +29,7 @@ from scipy.spatial import ConvexHull  # noqa: E402
 from nodes.algo.apply import apply_resculptor, apply_resculptor_reference
 from nodes.algo.bind import bind_resculptor
 from nodes.algo.geodesic import GeodesicSolver
+from nodes.algo.topology import weld_surface
 from nodes.values import Curve
 
 
@@ -63,12 +65,13 @@ def main(count=100_000):
     small_p, small_f = sphere(2000)
     bind_resculptor(small_p, small_f, curve, 0.3, **params)
 
+    t_weld, _ = best_of(lambda: weld_surface(points, faces), 3)
     t_solver, solver = best_of(lambda: GeodesicSolver(points, faces), 3)
     t_cold, binding = best_of(lambda: bind_resculptor(points, faces, curve, 0.5, **params), 3)
     t_rebind, rebound = best_of(lambda: bind_resculptor(points, faces, curve, 0.35, solver=solver, **params), 3)
     print(f"bind, cold (solver included):        {t_cold * 1e3:8.1f} ms  ({binding.active_count} active vertices)"
           f"  target <= 1500 ms")
-    print(f"  of which the mesh-only solver:     {t_solver * 1e3:8.1f} ms")
+    print(f"  of which the mesh-only solver:     {t_solver * 1e3:8.1f} ms (its weld alone: {t_weld * 1e3:.1f} ms)")
     print(f"re-bind, falloff_distance 0.5->0.35: {t_rebind * 1e3:8.1f} ms  ({rebound.active_count} active)"
           f"  target <= 1500 ms")
 
@@ -85,11 +88,11 @@ def main(count=100_000):
     e = np.r_[faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]
     w = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
     graph = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(points),) * 2).tocsr()
-    foot = solver.footprint(arc)
-    seeds = np.unique(faces[foot.faces].ravel())
+    foot = solver.footprint(arc)  # (the sphere has no seams: welded indices are vertex indices)
+    seeds = np.unique(foot.corners.ravel())
     seed_d = np.full(len(points), np.inf)
-    np.minimum.at(seed_d, faces[foot.faces].ravel(),
-                  np.linalg.norm(points[faces[foot.faces]] - foot.points[:, None], axis=2).ravel())
+    np.minimum.at(seed_d, foot.corners.ravel(),
+                  np.linalg.norm(points[foot.corners] - foot.points[:, None], axis=2).ravel())
     # csgraph: a virtual source joined to the footprint vertices by their exact distances
     n = len(points)
     extra = sp.coo_matrix((seed_d[seeds], (np.full(len(seeds), n), seeds)), shape=(n + 1, n + 1))

@@ -19,7 +19,7 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh, readonly
 
 from nodes.algo.apply import apply_resculptor
-from nodes.algo.bind import ResculptorBinding, bind_resculptor
+from nodes.algo.bind import ResculptorBinding, bind_resculptor, checked_reference
 from nodes._memo import IdentityMemo
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.algo.topology import SurfaceTopology, weld_surface
@@ -75,6 +75,7 @@ class ResculptorBind(Node):
         mesh = i.reference
         where = f"{self.type_name} {self.name!r}"
         try:
+            checked_reference(mesh.points, mesh.faces, where)  # before the rest data is built on it
             solver, topology = _rest_data(mesh, i.distance_metric, where)
             binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance, i.falloff_curvature,
                                       i.distance_metric, i.volume_distance, i.volume_width,

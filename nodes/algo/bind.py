@@ -124,8 +124,8 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
         raise ValueError(f"{where}: volume_width must be in (0, 1), got {volume_width}")
     if distance_metric not in ("geodesic", "euclidean"):
         raise ValueError(f"{where}: distance_metric must be 'geodesic' or 'euclidean', got {distance_metric!r}")
-    points, faces = _checked_reference(points, faces, where)
-    table = _checked_curve(curve, where)
+    points, faces = checked_reference(points, faces, where)
+    table = checked_curve(curve, where)
     count = len(points)
     reach = max(falloff_distance, volume_distance)
 
@@ -208,7 +208,7 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
     )
 
 
-def _checked_reference(points, faces, where):
+def checked_reference(points, faces, where):
     """The reference mesh as float and int arrays, or a ValueError naming what is wrong."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -230,7 +230,7 @@ def _checked_reference(points, faces, where):
     return points, faces
 
 
-def _checked_curve(curve: Curve, where):
+def checked_curve(curve: Curve, where):
     """The arclength table of a usable curve, or a ValueError naming what is wrong."""
     problem = coordinate_problem(np.asarray(curve.points, dtype=np.float64), "control point")
     if problem:

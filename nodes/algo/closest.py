@@ -116,22 +116,23 @@ def triangle_is_flat(a, b, c) -> np.ndarray:
 @numba.njit(cache=True)
 def closest_on_triangle(p, a, b, c):
     """Compiled twin of :func:`closest_points_on_triangles` for one point and one triangle
-    (3-vectors): returns the barycentric weights ``(wa, wb, wc)`` of the closest point."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
+    (3-vectors): returns the barycentric weights ``(wa, wb, wc)`` of the closest point. Scalar
+    arithmetic only, so that kernels calling it allocate nothing."""
+    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
+    cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    if va + vb + vc <= FLAT_TOLERANCE * ((ab @ ab) * (ac @ ac)):
+    if va + vb + vc <= FLAT_TOLERANCE * ((abx * abx + aby * aby + abz * abz) * (acx * acx + acy * acy + acz * acz)):
         return _closest_on_edges_one(p, a, b, c)
     if d1 <= 0.0 and d2 <= 0.0:
         return 1.0, 0.0, 0.0
@@ -155,31 +156,27 @@ def closest_on_triangle(p, a, b, c):
     return 1.0 - v - w, v, w
 
 
-@numba.njit(cache=True)
-def _segment_parameter(p, p0, p1):
-    e = p1 - p0
-    l2 = e @ e
-    if l2 <= 0.0:
-        return 0.0
-    t = ((p - p0) @ e) / l2
-    return min(max(t, 0.0), 1.0)
+@numba.njit(cache=True, inline="always")
+def _on_segment(p, p0, p1):
+    """(parameter in [0, 1] of the closest point of segment p0 p1 to p, its distance)."""
+    ex, ey, ez = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    l2 = ex * ex + ey * ey + ez * ez
+    t = 0.0
+    if l2 > 0.0:
+        t = min(max(((p[0] - p0[0]) * ex + (p[1] - p0[1]) * ey + (p[2] - p0[2]) * ez) / l2, 0.0), 1.0)
+    dx, dy, dz = p0[0] + t * ex - p[0], p0[1] + t * ey - p[1], p0[2] + t * ez - p[2]
+    return t, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @numba.njit(cache=True)
 def _closest_on_edges_one(p, a, b, c):
-    t = _segment_parameter(p, a, b)
-    q = a + t * (b - a)
-    best = np.sqrt(np.sum((q - p) ** 2))
+    t, best = _on_segment(p, a, b)
     wa, wb, wc = 1.0 - t, t, 0.0
-    t = _segment_parameter(p, b, c)
-    q = b + t * (c - b)
-    d = np.sqrt(np.sum((q - p) ** 2))
+    t, d = _on_segment(p, b, c)
     if d < best:
         best = d
         wa, wb, wc = 0.0, 1.0 - t, t
-    t = _segment_parameter(p, c, a)
-    q = c + t * (a - c)
-    d = np.sqrt(np.sum((q - p) ** 2))
+    t, d = _on_segment(p, c, a)
     if d < best:
         wa, wb, wc = t, 0.0, 1.0 - t
     return wa, wb, wc
@@ -210,12 +207,9 @@ class FaceLocator:
         self.points = readonly(np.ascontiguousarray(points, dtype=np.float64))
         self.faces = readonly(np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3))
         ids = np.arange(len(self.faces)) if candidates is None else np.asarray(candidates, np.int64)
-        corners = self.points[self.faces[ids]]
-        ids = ids[~triangle_is_flat(corners[:, 0], corners[:, 1], corners[:, 2])]
+        flat, centroids, radius = _face_geometry(self.points, self.faces, np.ascontiguousarray(ids))
+        ids, centroids, radius = ids[~flat], centroids[~flat], radius[~flat]
         self.searched = readonly(ids)
-        corners = self.points[self.faces[ids]]
-        centroids = corners.mean(axis=1)
-        radius = np.sqrt(np.max(np.sum((corners - centroids[:, None]) ** 2, axis=2), axis=1)) if len(ids) else np.zeros(0)
         self._groups = []
         if len(ids):
             largest = float(radius.max())
@@ -284,16 +278,44 @@ class FaceLocator:
         return owner[keep], face[keep], bary[keep], foot[keep], distance[keep]
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
+def _face_geometry(points, faces, ids):
+    """For the faces ``ids``: flat mask (the module's rule), centroids (#N by 3) and radius (the
+    largest distance from the centroid to a corner)."""
+    count = ids.shape[0]
+    flat = np.zeros(count, np.bool_)
+    centroids = np.empty((count, 3))
+    radius = np.empty(count)
+    for n in range(count):
+        f = ids[n]
+        a, b, c = points[faces[f, 0]], points[faces[f, 1]], points[faces[f, 2]]
+        ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        wx, wy, wz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+        cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        flat[n] = (cx * cx + cy * cy + cz * cz
+                   <= FLAT_TOLERANCE * (ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
+        largest = 0.0
+        for d in range(3):
+            centroids[n, d] = (a[d] + b[d] + c[d]) / 3.0
+        for corner in (a, b, c):
+            r2 = ((corner[0] - centroids[n, 0]) ** 2 + (corner[1] - centroids[n, 1]) ** 2
+                  + (corner[2] - centroids[n, 2]) ** 2)
+            largest = max(largest, r2)
+        radius[n] = np.sqrt(largest)
+    return flat, centroids, radius
+
+
+@numba.njit(cache=True)
 def _nearest_of(queries, indptr, candidates, points, faces):
     """For each query ``s``, the nearest of its candidate faces ``candidates[indptr[s]:indptr[s +
-    1]]`` (ties to the lowest face index): (face, barycentric, point, distance)."""
+    1]]`` (ties to the lowest face index): (face, barycentric, point, distance). Serial: a few
+    thousand queries of ~20 candidates take a millisecond, less than waking a thread pool."""
     count = queries.shape[0]
     best_face = np.full(count, -1, np.int64)
     best_bary = np.zeros((count, 3))
     best_point = np.zeros((count, 3))
     best_dist = np.full(count, np.inf)
-    for s in numba.prange(count):
+    for s in range(count):
         p = queries[s]
         for k in range(indptr[s], indptr[s + 1]):
             f = candidates[k]
@@ -301,12 +323,16 @@ def _nearest_of(queries, indptr, candidates, points, faces):
             b = points[faces[f, 1]]
             c = points[faces[f, 2]]
             wa, wb, wc = closest_on_triangle(p, a, b, c)
-            q = wa * a + wb * b + wc * c
-            d = np.sqrt(np.sum((q - p) ** 2))
+            qx = wa * a[0] + wb * b[0] + wc * c[0]
+            qy = wa * a[1] + wb * b[1] + wc * c[1]
+            qz = wa * a[2] + wb * b[2] + wc * c[2]
+            d = np.sqrt((qx - p[0]) ** 2 + (qy - p[1]) ** 2 + (qz - p[2]) ** 2)
             if d < best_dist[s] or (d == best_dist[s] and f < best_face[s]):
                 best_dist[s] = d
                 best_face[s] = f
-                best_point[s] = q
+                best_point[s, 0] = qx
+                best_point[s, 1] = qy
+                best_point[s, 2] = qz
                 best_bary[s, 0] = wa
                 best_bary[s, 1] = wb
                 best_bary[s, 2] = wc

@@ -75,31 +75,33 @@ def vertex_normals_reference(points, faces) -> np.ndarray:
 def _vertex_normals(points, faces):
     normals = np.zeros_like(points)
     for f in range(faces.shape[0]):
-        a = points[faces[f, 0]]
-        u = points[faces[f, 1]] - a
-        w = points[faces[f, 2]] - a
-        n = np.array([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]])
-        length = np.sqrt(n @ n)
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = points[i1, 0] - points[i0, 0], points[i1, 1] - points[i0, 1], points[i1, 2] - points[i0, 2]
+        wx, wy, wz = points[i2, 0] - points[i0, 0], points[i2, 1] - points[i0, 1], points[i2, 2] - points[i0, 2]
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
         if length <= 0.0:
             continue
-        n = n / length
+        nx, ny, nz = nx / length, ny / length, nz / length
         for k in range(3):
-            p = points[faces[f, k]]
-            e1 = points[faces[f, (k + 1) % 3]] - p
-            e2 = points[faces[f, (k + 2) % 3]] - p
-            denominator = np.sqrt(e1 @ e1) * np.sqrt(e2 @ e2)
+            v = faces[f, k]
+            p = faces[f, (k + 1) % 3]
+            q = faces[f, (k + 2) % 3]
+            e1x, e1y, e1z = points[p, 0] - points[v, 0], points[p, 1] - points[v, 1], points[p, 2] - points[v, 2]
+            e2x, e2y, e2z = points[q, 0] - points[v, 0], points[q, 1] - points[v, 1], points[q, 2] - points[v, 2]
+            denominator = np.sqrt((e1x * e1x + e1y * e1y + e1z * e1z) * (e2x * e2x + e2y * e2y + e2z * e2z))
             if denominator <= 0.0:
                 continue
-            cos = min(max((e1 @ e2) / denominator, -1.0), 1.0)
-            angle = np.arccos(cos)
-            v = faces[f, k]
-            normals[v, 0] += angle * n[0]
-            normals[v, 1] += angle * n[1]
-            normals[v, 2] += angle * n[2]
+            angle = np.arccos(min(max((e1x * e2x + e1y * e2y + e1z * e2z) / denominator, -1.0), 1.0))
+            normals[v, 0] += angle * nx
+            normals[v, 1] += angle * ny
+            normals[v, 2] += angle * nz
     for v in range(normals.shape[0]):
-        length = np.sqrt(normals[v] @ normals[v])
+        length = np.sqrt(normals[v, 0] ** 2 + normals[v, 1] ** 2 + normals[v, 2] ** 2)
         if length > 0.0:
-            normals[v] /= length
+            normals[v, 0] /= length
+            normals[v, 1] /= length
+            normals[v, 2] /= length
     return normals
 
 

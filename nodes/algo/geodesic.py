@@ -155,11 +155,7 @@ class GeodesicSolver:
         self.faces = topology.faces
         proper = np.flatnonzero(topology.proper)
         self.vertex_normals = vertex_normals(self.points, self.faces[proper])
-        if len(proper):
-            corners = self.points[self.faces[proper]]
-            self.mean_edge = float(np.mean(np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)))
-        else:
-            self.mean_edge = 0.0
+        self.mean_edge = _mean_edge(self.points, self.faces, proper)
         self.locator = FaceLocator(self.points, self.faces, proper)
 
     @property
@@ -215,6 +211,16 @@ def geodesic_distance(points, faces, samples, max_distance: float = np.inf) -> n
     return readonly(solver.topology.spread(solver.solve(samples, max_distance).distance))
 
 
+@numba.njit(cache=True)
+def _mean_edge(points, faces, ids):
+    """The mean length of the edges of faces ``ids`` (each face's three; 0 without faces)."""
+    total = 0.0
+    for f in ids:
+        for k in range(3):
+            total += _dist(points[faces[f, k]], points[faces[f, (k + 1) % 3]])
+    return total / (3 * len(ids)) if len(ids) else 0.0
+
+
 def _seed_distances(foot: Footprint, points):
     """The start: every corner of a footprint face gets its in-face distance to the nearest
     footprint point of the faces it belongs to. Returns (start points, their distances, the
@@ -232,28 +238,43 @@ def _seed_distances(foot: Footprint, points):
             np.ascontiguousarray(sample[first]))
 
 
-@numba.njit(cache=True)
-def _norm(x):
-    return np.sqrt(x @ x)
+# The kernels below work on rows of the point arrays with scalar arithmetic only: an array
+# expression would allocate on every update.
 
 
-@numba.njit(cache=True)
-def _angle(n1, n2):
-    cx = n1[1] * n2[2] - n1[2] * n2[1]
-    cy = n1[2] * n2[0] - n1[0] * n2[2]
-    cz = n1[0] * n2[1] - n1[1] * n2[0]
-    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), n1 @ n2)
+@numba.njit(cache=True, inline="always")
+def _dist(p, q):
+    """|p - q| for two 3-vectors."""
+    x = p[0] - q[0]
+    y = p[1] - q[1]
+    z = p[2] - q[2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+@numba.njit(cache=True, inline="always")
+def _dot_diff(p, q, r, s):
+    """(p - q) . (r - s) for 3-vectors."""
+    return (p[0] - q[0]) * (r[0] - s[0]) + (p[1] - q[1]) * (r[1] - s[1]) + (p[2] - q[2]) * (r[2] - s[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _angle3(ax, ay, az, n):
+    """Angle between the vector (ax, ay, az) and the 3-vector n (either need not be unit)."""
+    cx = ay * n[2] - az * n[1]
+    cy = az * n[0] - ax * n[2]
+    cz = ax * n[1] - ay * n[0]
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * n[0] + ay * n[1] + az * n[2])
 
 
 @numba.njit(cache=True)
 def _edge_paths(pa, pb, pc, da, db):
     """The shorter of the paths to corner c along the edges from a and from b: (distance, where
     on ab it leaves: 0 at a or 1 at b)."""
-    lac = _norm(pc - pa)
-    lbc = _norm(pc - pb)
-    if db + lbc < da + lac:
-        return db + lbc, 1.0
-    return da + lac, 0.0
+    via_a = da + _dist(pc, pa)
+    via_b = db + _dist(pc, pb)
+    if via_b < via_a:
+        return via_b, 1.0
+    return via_a, 0.0
 
 
 @numba.njit(cache=True)
@@ -262,14 +283,12 @@ def _triangle_update(pa, pb, pc, da, db):
     edge ab (0 at a, 1 at b) its path crosses. Unfolds the point source of a and b into the
     face's plane; falls back to the cheaper edge path when the ray misses the edge."""
     best, t = _edge_paths(pa, pb, pc, da, db)
-    ac = pc - pa
-    ab = pb - pa
-    c = _norm(ab)
+    c = _dist(pb, pa)
     if c <= 0.0:
         return best, t
-    lac = _norm(ac)
-    cx = (ac @ ab) / c
-    cy2 = lac * lac - cx * cx
+    lac2 = _dot_diff(pc, pa, pc, pa)
+    cx = _dot_diff(pc, pa, pb, pa) / c
+    cy2 = lac2 - cx * cx
     if cy2 <= 0.0:
         return best, t
     cy = np.sqrt(cy2)
@@ -293,11 +312,9 @@ def _planar_update(pa, pb, pc, da, db):
     function over the face with unit gradient through (a, da), (b, db) (Kimmel and Sethian
     1998), used where a and b measure from footprint points too far apart to share one."""
     best, t = _edge_paths(pa, pb, pc, da, db)
-    u = pa - pc
-    w = pb - pc
-    g00 = u @ u
-    g01 = u @ w
-    g11 = w @ w
+    g00 = _dot_diff(pa, pc, pa, pc)
+    g01 = _dot_diff(pa, pc, pb, pc)
+    g11 = _dot_diff(pb, pc, pb, pc)
     det = g00 * g11 - g01 * g01
     if det <= 1e-300:
         return best, t
@@ -330,7 +347,7 @@ def _distinct_along(points, tolerance):
     keep[0] = True
     last = 0
     for k in range(1, points.shape[0]):
-        if np.sum((points[k] - points[last]) ** 2) > tolerance * tolerance:
+        if _dist(points[k], points[last]) > tolerance:
             keep[k] = True
             last = k
     return keep
@@ -342,15 +359,14 @@ def _nearest_along(p, foot_points, start, reach):
     (the curve's), by steps to the nearer neighbour while the distance decreases and the step
     stays within ``reach`` of ``start``."""
     s = start
-    best = np.sum((foot_points[s] - p) ** 2)
+    best = _dist(foot_points[s], p)
     last = foot_points.shape[0] - 1
-    reach2 = reach * reach
     while True:
         moved = False
         for n in (s - 1, s + 1):
             if 0 <= n <= last:
-                d = np.sum((foot_points[n] - p) ** 2)
-                if d < best and np.sum((foot_points[n] - foot_points[start]) ** 2) <= reach2:
+                d = _dist(foot_points[n], p)
+                if d < best and _dist(foot_points[n], foot_points[start]) <= reach:
                     best = d
                     s = n
                     moved = True
@@ -359,10 +375,19 @@ def _nearest_along(p, foot_points, start, reach):
             return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _straight(p, d, turn, foot_point):
     """Whether the path of length ``d`` to ``p`` is nearly straight in space (see the module)."""
-    return turn <= STRAIGHT_TURN or _norm(p - foot_point) >= STRAIGHT_RATIO * d
+    return turn <= STRAIGHT_TURN or _dist(p, foot_point) >= STRAIGHT_RATIO * d
+
+
+@numba.njit(cache=True, inline="always")
+def _turn_through(turn, normals, a, b, c, t):
+    """The normal's turning up to ``c`` along a path crossing the edge ab at ``t``."""
+    na = normals[a]
+    nb = normals[b]
+    return (1.0 - t) * turn[a] + t * turn[b] + _angle3(
+        (1.0 - t) * na[0] + t * nb[0], (1.0 - t) * na[1] + t * nb[1], (1.0 - t) * na[2] + t * nb[2], normals[c])
 
 
 @numba.njit(cache=True)
@@ -381,7 +406,8 @@ def _march(points, faces, vf_indptr, vf_faces, normals, seeds, seed_values, seed
         v = seeds[k]
         dist[v] = seed_values[k]
         source[v] = seed_source[k]
-        turn[v] = _angle(seed_normals[k], normals[v])
+        sn = seed_normals[k]
+        turn[v] = _angle3(sn[0], sn[1], sn[2], normals[v])
         heapq.heappush(heap, (seed_values[k], v))
     while len(heap) > 0:
         d, v = heapq.heappop(heap)
@@ -401,7 +427,7 @@ def _march(points, faces, vf_indptr, vf_faces, normals, seeds, seed_values, seed
                 b = faces[f, 0] + faces[f, 1] + faces[f, 2] - v - c
                 pc = points[c]
                 # The edge path from v, then the triangle updates through the edge vb.
-                nd = dist[v] + _norm(pc - pv)
+                nd = dist[v] + _dist(pc, pv)
                 t = 0.0
                 s = sv
                 pb = v
@@ -414,11 +440,11 @@ def _march(points, faces, vf_indptr, vf_faces, normals, seeds, seed_values, seed
                             nd, t, pb = x, tt, b
                     elif (_straight(pv, dist[v], turn[v], foot_points[sv])
                           and _straight(pbb, dist[b], turn[b], foot_points[sb])
-                          and _norm(foot_points[sv] - foot_points[sb])
-                          <= SOURCE_REACH * (_norm(pc - pv) + _norm(pc - pbb))):
+                          and _dist(foot_points[sv], foot_points[sb])
+                          <= SOURCE_REACH * (_dist(pc, pv) + _dist(pc, pbb))):
                         for kk in (sv, sb):
-                            da = dist[v] + _norm(pv - foot_points[kk]) - _norm(pv - foot_points[sv])
-                            db = dist[b] + _norm(pbb - foot_points[kk]) - _norm(pbb - foot_points[sb])
+                            da = dist[v] + _dist(pv, foot_points[kk]) - _dist(pv, foot_points[sv])
+                            db = dist[b] + _dist(pbb, foot_points[kk]) - _dist(pbb, foot_points[sb])
                             x, tt = _triangle_update(pv, pbb, pc, da, db)
                             if x < nd:
                                 nd, t, pb, s = x, tt, b, kk
@@ -427,14 +453,21 @@ def _march(points, faces, vf_indptr, vf_faces, normals, seeds, seed_values, seed
                         if x < nd:
                             nd, t, pb = x, tt, b
                             s = sv if tt < 0.5 else sb
-                nx = (1.0 - t) * normals[v] + t * normals[pb]
-                length = _norm(nx)
-                tc = (1.0 - t) * turn[v] + t * turn[pb] + (_angle(nx / length, normals[c]) if length > 0.0 else 0.0)
-                if _straight(pc, nd, tc, foot_points[s]):
-                    slid = _nearest_along(pc, foot_points, s, SOURCE_REACH * _norm(pc - pv))
-                    nd += _norm(pc - foot_points[slid]) - _norm(pc - foot_points[s])
-                    s = slid
+                # The turning along the new path (needed where the chord test alone does not
+                # tell the path straight, and for the point's record).
+                tc = -1.0
+                straight = _dist(pc, foot_points[s]) >= STRAIGHT_RATIO * nd
+                if not straight:
+                    tc = _turn_through(turn, normals, v, pb, c, t)
+                    straight = tc <= STRAIGHT_TURN
+                if straight:
+                    slid = _nearest_along(pc, foot_points, s, SOURCE_REACH * _dist(pc, pv))
+                    if slid != s:
+                        nd += _dist(pc, foot_points[slid]) - _dist(pc, foot_points[s])
+                        s = slid
                 if nd < dist[c] * (1.0 - 1e-12):
+                    if tc < 0.0:
+                        tc = _turn_through(turn, normals, v, pb, c, t)
                     dist[c] = nd
                     turn[c] = tc
                     source[c] = s
