@@ -1,34 +1,63 @@
 """Kinematic nodes: characters from glTF, USD and OBJ files, poses, and skinning.
 
-Loading is bind-time work: the mesh nodes are not time-dependent, and files are parsed once per
-(resolved path, modification time) in module-level caches (:mod:`nodes.io.gltf`,
-:mod:`nodes.io.usd`), so the animation nodes only sample their clip each frame.
-Importing this module also registers the USD writer (``--out x.usda``/``.usdc``/``.usd``).
+Loading is bind-time work: the mesh nodes are not time-dependent, and a file is parsed once per
+content (an entry of the engine's cache keyed by the file's bytes, see :func:`_gltf` and
+:func:`_usd`), so the animation nodes only sample their clip each frame.
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Literal
 
-import weakref
-
 import numpy as np
 
-from rigraph.node import Deformer, Node, unknown_name_message
+from rigraph.node import Deformer, Inspection, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh
+from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import interpolate_keys, world_matrices
 from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
 from .algo.transforms import euler_to_quat, quat_to_matrix
-from .io import usd as _usd  # noqa: F401  (registers the USD writer)
 from .io.gltf import load_gltf
 from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh
 from .values import Binding, Pose, Skeleton
 
 Method = Literal["linear", "dual_quaternion"]
+
+
+def _gltf(i):
+    """The parsed glTF file of a node's ``path`` input, once per file content."""
+    return i.memo("gltf_document", lambda: load_gltf(i.path), "path", persist=False, shared=True)
+
+
+def _usd(i):
+    """The opened UsdSkel stage of a node's ``path`` input, once per file content."""
+    return i.memo("usd_document", lambda: load_usd_skel(i.path), "path", persist=False, shared=True)
+
+
+def _looked_up(plug, found, lookup, *args):
+    """``lookup(*args)``, or a problem about ``plug`` added to ``found`` (None returned)."""
+    try:
+        return lookup(*args)
+    except ValueError as error:
+        found.problems.append((plug, str(error)))
+        return None
+
+
+def _seconds_warning(found, rig, seconds, offset, what):
+    """A warning when the rig's frames reach outside an animation's time range."""
+    frames = rig.get("frames")
+    if not frames or seconds is None or not seconds[1] > seconds[0]:
+        return
+    first, last = (frame / rig["fps"] + offset for frame in frames)
+    tolerance = 0.5 / rig["fps"]
+    if first < seconds[0] - tolerance or last > seconds[1] + tolerance:
+        found.warnings.append(("", f"the rig's frames {frames[0]}-{frames[1]} are {first:.3f}-{last:.3f} s, but {what} "
+                                   f"runs {seconds[0]:.3f}-{seconds[1]:.3f} s: it holds its first or last pose "
+                                   f"outside (frames {int(np.ceil((seconds[0] - offset) * rig['fps']))}-"
+                                   f"{int(np.floor((seconds[1] - offset) * rig['fps']))} cover it)"))
 
 
 @register_node("gltf_mesh", version=1)
@@ -43,10 +72,29 @@ class GltfMesh(Node):
     skeleton = Out(Skeleton, doc="Every node of the file (parents first) at its rest transform, for the pose node.")
 
     def compute(self, i):
-        document = load_gltf(i.path)
+        document = _gltf(i)
         index = document.find_mesh(i.name)
         return {"mesh": document.mesh(index), "binding": document.binding(index, i.skin),
                 "skeleton": document.skeleton()}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("name", found, document.find_mesh, i.name)
+        if index is None:
+            return found
+        mesh = _looked_up("path", found, document.mesh, index)
+        instances = document.instances_of(index)
+        if instances and not i.skin < len(instances):
+            allowed = "0" if len(instances) == 1 else f"0 to {len(instances) - 1}"
+            found.problems.append(("skin", f"mesh {document.mesh_names()[index]!r} has {len(instances)} skinned "
+                                           f"instance(s) in {document.path.name}: skin must be {allowed}, not {i.skin}"))
+        if mesh is not None:
+            found.facts["mesh"] = {"vertex_count": mesh.vertex_count}
+            found.facts["binding"] = {"vertex_count": mesh.vertex_count}
+        found.facts["skeleton"] = {"names": tuple(document.node_names)}
+        return found
 
 
 @register_node("gltf_animation", version=1)
@@ -61,8 +109,21 @@ class GltfAnimation(Node):
     pose = Out(Pose, doc="World matrices of every node of the file, parents first (the binding says which are joints).")
 
     def compute(self, i):
-        document = load_gltf(i.path)
+        document = _gltf(i)
         return {"pose": document.pose(document.find_clip(i.clip), i.context.time + i.offset)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _gltf, i)
+        index = None if document is None else _looked_up("clip", found, document.find_clip, i.clip)
+        if index is None:
+            return found
+        clip = _looked_up("clip", found, document.clip, index)
+        seconds = (clip.start, clip.end) if clip is not None else None
+        found.facts["pose"] = {"names": tuple(document.node_names), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"clip {document.clip_names()[index]!r}")
+        return found
 
 
 @register_node("usd_mesh", version=1)
@@ -77,10 +138,19 @@ class UsdMesh(Node):
     method = Out(Method, doc="The mesh's skel:skinningMethod, connectable to skin.method.")
 
     def compute(self, i):
-        document = load_usd_skel(i.path)
+        document = _usd(i)
         mesh, binding, method = document.mesh_and_binding(i.name)
         return {"mesh": mesh, "binding": binding, "method": method,
                 "skeleton": document.skeleton(document.skeleton_path(i.name))}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is not None:
+            found.facts["skeleton"] = {"names": document.joint_names(skinned.skel_path)}
+        return found
 
 
 @register_node("usd_animation", version=1)
@@ -95,8 +165,21 @@ class UsdAnimation(Node):
     pose = Out(Pose, doc="World matrices of the skeleton's joints, in its joint order.")
 
     def compute(self, i):
-        document = load_usd_skel(i.path)
+        document = _usd(i)
         return {"pose": document.pose(document.skeleton_path(i.name), i.context.time + i.offset)}
+
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        found = Inspection()
+        document = _looked_up("path", found, _usd, i)
+        skinned = None if document is None else _looked_up("name", found, document.find, i.name)
+        if skinned is None:
+            return found
+        start, end = document.time_range()
+        seconds = (start / document.fps, end / document.fps)
+        found.facts["pose"] = {"names": document.joint_names(skinned.skel_path), "seconds": seconds}
+        _seconds_warning(found, rig, seconds, i.offset, f"the animation of {document.path.name}")
+        return found
 
 
 @register_node("mesh_file", version=1)
@@ -111,7 +194,7 @@ class MeshFile(Node):
         if suffix == ".obj":
             return {"mesh": read_obj(i.path)}
         if suffix in (".glb", ".gltf"):
-            document = load_gltf(i.path)
+            document = _gltf(i)
             index = document.find_mesh(None)
             mesh = document.mesh(index)
             nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == index]
@@ -204,6 +287,18 @@ class PoseNode(Node):
         local[:, :3, 3] += offset
         return {"pose": Pose(skeleton.names, world_matrices(local, skeleton.parents))}
 
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        names = (upstream.get("skeleton") or {}).get("names")
+        if names is None:
+            return None
+        found = Inspection(facts={"pose": {"names": tuple(names), "seconds": None}})
+        for plug in ("rotations", "translations", "keyframes"):
+            for joint in i.get(plug) or {}:
+                if joint not in names:
+                    found.problems.append((plug, unknown_name_message("the skeleton has no joint", joint, names)))
+        return found
+
     def _joint(self, lookup, joint):
         try:
             return lookup[joint]
@@ -221,19 +316,6 @@ class PoseNode(Node):
         if message:
             problems.append(("keyframes", message))
         return problems
-
-
-#: Bind-time work of the skin node: each Binding's influences in compact types (uint8/uint16
-#: indices), computed once per Binding value (a pure function of an immutable
-#: value, so a memo rather than node state) and dropped with it.
-_compact_influences: "weakref.WeakKeyDictionary[Binding, tuple]" = weakref.WeakKeyDictionary()
-
-
-def _compact(binding: Binding) -> tuple:
-    compact = _compact_influences.get(binding)
-    if compact is None:
-        compact = _compact_influences[binding] = compact_influences(binding.indices, binding.weights)
-    return compact
 
 
 #: From this many vertices the skin node uses numba's threads when ``parallel`` is on.
@@ -258,6 +340,16 @@ class Skin(Deformer):
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
 
+    @classmethod
+    def inspect(cls, i, upstream, rig):
+        mesh = (upstream.get("mesh") or {}).get("vertex_count")
+        bound = (upstream.get("binding") or {}).get("vertex_count")
+        found = Inspection(facts={"out": upstream["mesh"]} if "mesh" in upstream else {})
+        if mesh is not None and bound is not None and mesh != bound:
+            found.problems.append(("binding", f"the binding has weights for {bound} vertices but the mesh has {mesh}: "
+                                              f"connect the binding of the same mesh"))
+        return found
+
     def deform(self, i):
         mesh, binding = i.mesh, i.binding
         if len(binding.weights) != mesh.vertex_count:
@@ -269,7 +361,10 @@ class Skin(Deformer):
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
             skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
-            points = skin(mesh.points, matrices, *_compact(binding), parallel=parallel)
+            # The binding's influences in compact types (uint8/uint16 indices): bind-time work.
+            compact = i.memo("compact_influences", lambda: compact_influences(binding.indices, binding.weights),
+                             "binding")
+            points = skin(mesh.points, matrices, *compact, parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
-        return {"out": mesh.with_points(points)}
+        return {"out": mesh.with_points(frozen(points))}

@@ -3,10 +3,9 @@
 ``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
 when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
 alone (its welded topology, and the geodesic solver built on it: normals, nearest-face search)
-is kept in a small module-level cache keyed by the identity of the mesh's read-only ``points``
-and ``faces`` arrays (held by weak references, so a cached value never outlives its mesh or
-answers for another one that reused the address): changing ``falloff_distance`` or the metric
-re-binds without rebuilding them.
+are entries of the engine's cache keyed by the reference mesh's hash (``i.memo``): changing
+``falloff_distance`` or the metric re-binds without rebuilding them, and every bind of the same
+mesh content shares them.
 """
 from __future__ import annotations
 
@@ -16,33 +15,15 @@ from typing import Literal
 from rigraph.node import Deformer, Node
 from rigraph.plugs import In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh, readonly
+from rigraph.values import Mesh, frozen
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor, checked_reference
-from nodes._memo import IdentityMemo
 from nodes.algo.geodesic import GeodesicSolver
-from nodes.algo.topology import SurfaceTopology, weld_surface
+from nodes.algo.topology import weld_surface
 from nodes.values import Curve
 
 import numpy as np
-
-#: Entries kept (a topology and a solver per reference mesh; most recently used last).
-SOLVER_CACHE_SIZE = 16
-_solvers = IdentityMemo(SOLVER_CACHE_SIZE)
-
-
-def cached_topology(mesh: Mesh) -> SurfaceTopology:
-    """The welded :class:`SurfaceTopology` of ``mesh``, built once per (points, faces) array pair."""
-    return _solvers.get((mesh.points, mesh.faces), ("topology",), lambda: weld_surface(mesh.points, mesh.faces))
-
-
-def cached_solver(mesh: Mesh) -> GeodesicSolver:
-    """The :class:`GeodesicSolver` of ``mesh`` (on its cached topology), built once per (points,
-    faces) array pair."""
-    return _solvers.get((mesh.points, mesh.faces), ("solver",),
-                        lambda: GeodesicSolver(mesh.points, mesh.faces, cached_topology(mesh)))
-
 
 @register_node("resculptor_bind", version=2)
 class ResculptorBind(Node):
@@ -76,7 +57,7 @@ class ResculptorBind(Node):
         where = f"{self.type_name} {self.name!r}"
         try:
             checked_reference(mesh.points, mesh.faces, where)  # before the rest data is built on it
-            solver, topology = _rest_data(mesh, i.distance_metric, where)
+            solver, topology = _rest_data(i, mesh, where)
             binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance, i.falloff_curvature,
                                       i.distance_metric, i.volume_distance, i.volume_width,
                                       solver=solver, topology=topology, where=where)
@@ -91,14 +72,15 @@ class ResculptorBind(Node):
         return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
 
 
-def _rest_data(mesh: Mesh, metric: str, where: str):
-    """(solver, topology) of ``mesh`` from the cache: the solver in geodesic mode, the topology
-    alone in Euclidean mode; a ValueError naming the reference plug when the mesh cannot be
-    welded."""
+def _rest_data(i, mesh: Mesh, where: str):
+    """(solver, topology) of the reference mesh from the engine's cache: the welded topology,
+    and in geodesic mode the solver built on it; a ValueError naming the reference plug when the
+    mesh cannot be welded."""
     try:
-        if metric == "geodesic":
-            return cached_solver(mesh), None
-        return None, cached_topology(mesh)
+        topology = i.memo("surface_topology", lambda: weld_surface(mesh.points, mesh.faces), "reference")
+        if i.distance_metric != "geodesic":
+            return None, topology
+        return i.memo("geodesic_solver", lambda: GeodesicSolver(mesh.points, mesh.faces, topology), "reference"), None
     except ValueError as error:
         raise ValueError(f"{where}: reference: {error}") from None
 
@@ -114,6 +96,8 @@ class ResculptorApply(Deformer):
     by the binding, with optional skin sliding (arclength mode) and volume compensation. Adds the
     weights as primvars ``<entry>_weight`` and ``<entry>_volume_weight`` (``bulge_weight`` for the
     apply node ``bulge/apply`` of a resculptor entry ``bulge``), so stacked resculptors keep theirs."""
+
+    uses_name = True  # the weight primvars are named after the entry
 
     applies_envelope = True
 
@@ -144,4 +128,4 @@ class ResculptorApply(Deformer):
         primvars[f"{stem}_volume_weight"] = binding.volume_weights
         if points is mesh.points:
             return {"out": Mesh(mesh.points, mesh.faces, primvars, mesh.name)}
-        return {"out": Mesh(readonly(points), mesh.faces, primvars, mesh.name)}
+        return {"out": Mesh(frozen(points), mesh.faces, primvars, mesh.name)}

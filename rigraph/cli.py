@@ -1,4 +1,4 @@
-"""The ``rigraph`` command line: run, render, graph, validate, schema, nodes.
+"""The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
 
 Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import open_writer
+from .formats import check_output_path, frame_path, open_writer, writer_for
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -35,6 +37,19 @@ def parse_frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
     if end < start:
         raise UsageError(f"--frames {text!r} is inverted: the first frame must not come after the last")
     return start, end
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"1200x500"`` -> (1200, 500); None -> None (the default size)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not match:
+        raise UsageError(f"--size {text!r}: write WxH in pixels (for example 1200x500)")
+    width, height = int(match.group(1)), int(match.group(2))
+    if not (16 <= width <= 16384 and 16 <= height <= 16384):
+        raise UsageError(f"--size {text!r}: width and height must be 16 to 16384 pixels")
+    return width, height
 
 
 class Progress:
@@ -63,16 +78,28 @@ class Progress:
 def _load(path, args=None):
     from .rig import load
 
-    rig = load(path)
+    rig = load(path, persistent=not getattr(args, "no_cache", False))
+    print_warnings(rig)
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
     return rig
+
+
+def print_warnings(rig) -> None:
+    for warning in rig.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def command_run(args) -> int:
     rig = _load(args.rig, args)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
+    if args.out:
+        try:
+            writer_for(args.out)
+            check_output_path(frame_path(args.out, start))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
@@ -114,6 +141,7 @@ def print_profile(rig) -> None:
 def command_render(args) -> int:
     from .viewer import render_rig
 
+    size = parse_size(args.size)  # a bad size is refused before the rig is loaded
     rig = _load(args.rig, args)
     if args.frame is not None and args.frames is not None:
         raise UsageError("give --frame F for a picture or --frames A-B for an animation, not both")
@@ -127,8 +155,28 @@ def command_render(args) -> int:
         raise UsageError(f"--out {args.out}: an animation (--frames) is written as .gif")
     if suffix not in (".png", ".gif"):
         raise UsageError(f"--out {args.out}: render writes .png (one frame) or .gif (frames)")
-    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights)
+    try:
+        check_output_path(args.out)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    render_rig(rig, args.out, range(start, end + 1), stack=args.stack, weights=args.weights,
+               curves=not args.no_curves, ghost=args.ghost, size=size)
     print(f"wrote {args.out}")
+    return 0
+
+
+def command_view(args) -> int:
+    from .view import serve
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port}: give a port from 1 to 65535 (0: any free port)")
+    rig = _load(args.rig, args)
+    viewer = serve(rig, port=args.port, announce=lambda text: print(text, flush=True))
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
+        viewer.server.stop()
     return 0
 
 
@@ -195,14 +243,45 @@ def command_validate(args) -> int:
     status = 0
     for path in args.rigs:
         try:
-            load(path)
+            rig = load(path, persistent=False)
         except RigFileError as error:
             for problem in error.problems:
                 print(problem, file=sys.stderr)
             status = 2
         else:
+            print_warnings(rig)
             print(f"{path}: ok")
     return status
+
+
+def command_cache(args) -> int:
+    from .cache import DiskCache, default_cache_folder
+
+    folder = default_cache_folder()
+    if folder is None:
+        print("the persistent cache is off (RIGRAPH_CACHE=off)")
+        return 0
+    cache = DiskCache(folder)
+    if args.action == "clear":
+        count, size = cache.clear()
+        print(f"removed {count} entries ({_size(size)}) from {folder}")
+        return 0
+    entries = cache.entries()
+    total = sum(size for _, size, _ in entries)
+    print(f"folder: {folder} (RIGRAPH_CACHE)")
+    print(f"entries: {len(entries)}, {_size(total)} of at most {_size(cache.max_bytes)} (RIGRAPH_CACHE_DISK)")
+    if entries:
+        newest = max(used for _, _, used in entries)
+        print(f"last used: {time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(newest))}")
+    return 0
+
+
+def _size(nbytes: int) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB"):
+        if nbytes < 1024 or unit == "GiB":
+            return f"{nbytes:.0f} {unit}" if unit == "bytes" else f"{nbytes:.1f} {unit}"
+        nbytes /= 1024
+    return f"{nbytes} bytes"
 
 
 def command_schema(args) -> int:
@@ -214,6 +293,12 @@ def command_schema(args) -> int:
 
 def command_nodes(args) -> int:
     types = node_types()
+    known = {**types, **composite_types()}
+    unknown = [name for name in args.names if name not in known]
+    if unknown:
+        from .node import unknown_name_message
+
+        raise UsageError("; ".join(unknown_name_message("unknown node type", name, known) for name in unknown))
     for name, cls in types.items():
         if args.names and name not in args.names:
             continue
@@ -252,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
     run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
     run.add_argument("--profile", action="store_true", help="print time and compute count per node")
+    run.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     run.set_defaults(handler=command_run)
 
     render = verbs.add_parser("render", help="draw reference, kinematic and resculpted meshes side by side")
@@ -261,7 +347,20 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", required=True, help="x.png or x.gif")
     render.add_argument("--stack", help="the stack to draw (default: the first)")
     render.add_argument("--weights", action="store_true", help="colour the reference by the resculptors' weights")
+    render.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    render.add_argument("--no-curves", action="store_true", help="leave the resculptors' curves out")
+    render.add_argument("--ghost", action="store_true",
+                        help="draw the kinematic silhouette behind the resculpted mesh, its outline dashed over it")
+    render.add_argument("--size", metavar="WxH", help="picture size in pixels (default 420 by 520 per panel, "
+                                                      "300 by 380 per panel for a .gif)")
     render.set_defaults(handler=command_render)
+
+    view = verbs.add_parser("view", help="serve an interactive viewer of the rig in the browser")
+    view.add_argument("rig")
+    view.add_argument("--port", type=int, default=8080,
+                      help="port on 127.0.0.1 (default 8080; the next free one when taken; 0: any free port)")
+    view.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    view.set_defaults(handler=command_view)
 
     graph = verbs.add_parser("graph", help="print the graph the rig file builds")
     graph.add_argument("rig")
@@ -275,17 +374,25 @@ def build_parser() -> argparse.ArgumentParser:
     schema = verbs.add_parser("schema", help="print the JSON Schema of rig files")
     schema.set_defaults(handler=command_schema)
 
+    cache = verbs.add_parser("cache", help="the persistent bind cache: where it is and what it holds, or clear it")
+    cache.add_argument("action", choices=["info", "clear"])
+    cache.set_defaults(handler=command_cache)
+
     nodes = verbs.add_parser("nodes", help="list node types with their plugs and docs")
     nodes.add_argument("names", nargs="*", help="only these types")
     nodes.set_defaults(handler=command_nodes)
     return parser
 
 
-def _where(args, error) -> str | None:
-    """Where in the rig file the node of a failed compute (``node.plug: ...``) was written."""
-    rig = getattr(args, "loaded_rig", None)
-    node = str(error).split(":", 1)[0].rpartition(".")[0]
-    return rig.where(node) if rig is not None and node else None
+def compute_error_lines(error: ComputeError, rig=None) -> list[str]:
+    """A failed compute as a user reads it: what failed where and when, then where the node is
+    written in the rig file."""
+    when = f" at frame {error.frame:g}" if error.frame is not None else ""
+    lines = [f"{error.node}.{error.plug}{when}: {error.message}"]
+    where = rig.where(error.node) if rig is not None else None
+    if where:
+        lines.append(f"  the node is defined at {where}")
+    return lines
 
 
 def quiet_blas_threads() -> None:
@@ -296,11 +403,41 @@ def quiet_blas_threads() -> None:
     threadpool_limits(1, user_api="blas")
 
 
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--frames -5-3`` as ``--frames=-5-3``: argparse takes a value that starts with '-' for
+    an option."""
+    joined, index = [], 0
+    while index < len(argv):
+        item = argv[index]
+        if item == "--frames" and index + 1 < len(argv) and argv[index + 1].startswith("-"):
+            joined.append(f"--frames={argv[index + 1]}")
+            index += 2
+            continue
+        joined.append(item)
+        index += 1
+    return joined
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def describe_os_error(error: OSError) -> str:
+    """An operating-system error in one line: what, on which file."""
+    reason = error.strerror or str(error) or type(error).__name__
+    names = [name for name in (error.filename, getattr(error, "filename2", None)) if name]
+    hints = {28: " (the disk is full)", 13: " (check the folder's permissions)", 30: " (a read-only file system)"}
+    where = f"{names[0]!s}: " if names else ""
+    return f"{where}{reason}{hints.get(error.errno, '')}"
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_values(list(sys.argv[1:] if argv is None else argv)))
     quiet_blas_threads()
     load_plugins()
+    previous_warning = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         return args.handler(args)
     except RigFileError as error:
@@ -311,10 +448,10 @@ def main(argv=None) -> int:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
     except ComputeError as error:
-        print(f"rigraph {args.verb}: {error}", file=sys.stderr)
-        where = _where(args, error)
-        if where:
-            print(f"  the node is defined at {where}", file=sys.stderr)
+        first, *rest = compute_error_lines(error, getattr(args, "loaded_rig", None))
+        print(f"rigraph {args.verb}: {first}", file=sys.stderr)
+        for line in rest:
+            print(line, file=sys.stderr)
         return 1
     except (GraphError, RigError) as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
@@ -322,9 +459,30 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`rigraph nodes | head -1`): say nothing more, and do not let
+        # Python complain about flushing stdout at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    except OSError as error:
+        print(f"rigraph {args.verb}: {describe_os_error(error)}", file=sys.stderr)
+        return 1
+    except RecursionError:
+        print(f"rigraph {args.verb}: a value is nested too deeply to read", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as error:  # noqa: BLE001 - the last resort: one line, never a traceback
+        if os.environ.get("RIGRAPH_DEBUG"):
+            raise
+        text = (str(error).strip().splitlines() or [""])[0]
+        print(f"rigraph {args.verb}: unexpected {type(error).__name__}: {text} (set RIGRAPH_DEBUG=1 for the "
+              f"traceback, and please report it)", file=sys.stderr)
+        return 1
+    finally:
+        warnings.showwarning = previous_warning
 
 
 if __name__ == "__main__":

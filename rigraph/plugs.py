@@ -163,17 +163,23 @@ class In:
 
 
 class Out:
-    """An output plug: a value that ``compute`` returns under the plug's name."""
+    """An output plug: a value that ``compute`` returns under the plug's name.
 
-    __slots__ = ("tp", "doc", "name", "owner")
+    ``depends_on``: the input plugs whose values affect this output (default: every input). Its
+    cache key is built from those inputs only, so an edit of another input does not recompute it
+    and nodes that agree on those inputs share it.
+    """
 
-    def __init__(self, tp, *, doc: str):
+    __slots__ = ("tp", "doc", "name", "owner", "depends_on")
+
+    def __init__(self, tp, *, doc: str, depends_on: tuple[str, ...] | None = None):
         if not doc:
             raise TypeError("every plug needs a doc")
         self.tp = tp
         self.doc = doc
         self.name = None
         self.owner = None
+        self.depends_on = tuple(depends_on) if depends_on is not None else None
 
     def __set_name__(self, owner, name):
         self.name = name
@@ -205,12 +211,21 @@ def _pydantic_message(error: pydantic.ValidationError) -> str:
         text = text[0].lower() + text[1:] if text else text
         if item.get("type") == "finite_number":
             text = f"must be a finite number, not {item.get('input')!r}"
+        elif item.get("type") in ("literal_error", "enum"):
+            text = f"{text}, got {item.get('input')!r}"
+        elif item.get("type", "").endswith(("_type", "_parsing")) and "input" in item:
+            text = f"{text}, got {_short_repr(item['input'])}"
         ctx = item.get("ctx") or {}
         for key, symbol in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             if key in ctx and item.get("type", "").startswith(("greater", "less")):
                 text = f"must be {symbol} {ctx[key]}"
         messages.append(f"{where}: {text}" if where else text)
     return "; ".join(messages)
+
+
+def _short_repr(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 class _FilePathTag:

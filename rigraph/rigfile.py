@@ -164,10 +164,14 @@ class Built:
         self.frames: tuple[int, int] | None = None
         self.view: dict | None = None
         self.lines: dict = {}  # document path -> line
+        self.spelled: dict[str, str] = {}  # graph input plug -> the source as the file wrote it
+        self.wired: set = set()  # every connection the file made, (source, target) graph plugs
+        self.warnings: list[Problem] = []  # what loading found worth saying that is not an error
 
 
 class _Builder:
-    def __init__(self, filename: str, base: Path, lines: dict, check_files: bool):
+    def __init__(self, filename: str, base: Path, lines: dict, check_files: bool, graph_options: dict | None = None):
+        self.graph_options = dict(graph_options or {})
         self.filename = filename
         self.base = base
         self.lines = lines
@@ -191,7 +195,7 @@ class _Builder:
             for item in error.errors():
                 self.problem(tuple(item["loc"]), _shape_message(item))
             raise RigFileError(self.problems) from None
-        graph = Graph(fps=spec.fps)
+        graph = Graph(fps=spec.fps, **self.graph_options)
         built = Built(graph, data, self.base, self.filename)
         built.lines = self.lines
         built.frames = spec.frames
@@ -239,9 +243,67 @@ class _Builder:
             resolved = self.resolve_source(graph, built, target, ("outputs", name))
             if resolved:
                 built.outputs[name] = resolved
+        self.inspect(graph, built, spec)
         if self.problems:
             raise RigFileError(sorted(self.problems, key=lambda p: p.line or 0))
+        built.wired = set(graph.connections())
         return built
+
+    def inspect(self, graph: Graph, built: Built, spec) -> None:
+        """Ask every node what it can tell without computing (files it names, names it needs from
+        upstream), in graph order; a node with problems already, or downstream of one, is not
+        asked, so one mistake is reported once."""
+        dotted_paths = {name: dotted(path) for name, path in built.node_paths.items()}
+        reported = [problem.path for problem in self.problems]
+
+        def has_problems(name):
+            path = dotted_paths.get(name)
+            return path is not None and any(p == path or p.startswith((path + ".", path + "[")) for p in reported)
+
+        rig = {"fps": spec.fps, "frames": tuple(spec.frames) if spec.frames else None}
+        first_frame = float(spec.frames[0]) if spec.frames else 1.0
+        facts: dict[tuple[str, str], dict] = {}
+        skipped: set[str] = set()
+        for name in graph.topological_order():
+            sources = {plug: graph.source(f"{name}.{plug}") for plug in type(graph.node(name)).inputs}
+            sources = {plug: source for plug, source in sources.items() if source}
+            if name in self.failed or has_problems(name) or any(
+                    split_plug(source)[0] in skipped for source in sources.values()):
+                skipped.add(name)
+                continue
+            cls = type(graph.node(name))
+            upstream = {plug: facts[split_plug(source)] for plug, source in sources.items()
+                        if split_plug(source) in facts}
+            node_path = built.node_paths.get(name, ())
+            try:
+                found = cls.inspect(graph.inspection_inputs(name, first_frame), upstream, rig)
+            except ValueError as error:
+                self.problem(node_path, str(error))
+                skipped.add(name)
+                continue
+            if found is None:
+                continue
+            for output, output_facts in (found.facts or {}).items():
+                if output_facts:
+                    facts[(name, output)] = output_facts
+            for plug, message in found.problems:
+                self.problem(self.plug_path(built, name, plug), message)
+            if found.problems:
+                skipped.add(name)
+            for plug, message in found.warnings:
+                path = self.plug_path(built, name, plug)
+                built.warnings.append(Problem(self.filename, line_of(self.lines, path), dotted(path), message))
+
+    def plug_path(self, built: Built, name: str, plug: str) -> tuple:
+        """Where in the file a node's plug is written (its param or input), or the node."""
+        home = built.homes.get(f"{name}.{plug}")
+        if home is not None:
+            return tuple(home[0]) + (home[1],)
+        path = tuple(built.node_paths.get(name, ()))
+        for kind in ("params", "inputs"):
+            if plug and path + (kind, plug) in self.lines:
+                return path + (kind, plug)
+        return path
 
     def plain(self, name, node: NodeSpec, path) -> InnerNode:
         params = {plug: (value, path + ("params", plug)) for plug, value in node.params.items()}
@@ -266,6 +328,7 @@ class _Builder:
                 result = self.composite(graph, built, entry_name, entry, entry_path, composite,
                                         Links(previous or "", source or "", kinematic or ""))
                 if result is None:
+                    self.failed.add(entry_name)  # reported where it broke: no follow-on errors
                     previous = None
                     continue
                 previous = result
@@ -434,6 +497,8 @@ class _Builder:
             graph.connect(resolved, target)
         except GraphError as error:
             self.problem(path, error.args[0])
+            return
+        built.spelled[target] = source
 
     def resolve_source(self, graph: Graph, built: Built, source: str, path) -> str | None:
         """An output plug named in the file (``node.plug``, or ``stack.out``) as a graph plug."""
@@ -505,12 +570,13 @@ def _shape_message(item) -> str:
     if kind == "missing":
         return f"{loc[-1]!r} is required" if loc else "a value is required"
     if kind == "literal_error" and loc == ("rigraph",):
-        return "this reader knows rig-file format 1: write `rigraph: 1`"
+        return (f"this reader knows rig-file format {FORMAT_VERSION}, the file says {item.get('input')!r}: "
+                f"write `rigraph: {FORMAT_VERSION}` (a newer rigraph may read a newer format)")
     message = item.get("msg", "invalid")
     return message[0].lower() + message[1:]
 
 
-def read_rig_file(path, check_files: bool = True) -> Built:
+def read_rig_file(path, check_files: bool = True, graph_options: dict | None = None) -> Built:
     """Read, check and build a rig file; raise :class:`RigFileError` listing every problem."""
     path = Path(path)
     filename = str(path)
@@ -520,12 +586,15 @@ def read_rig_file(path, check_files: bool = True) -> Built:
         raise RigFileError([Problem(filename, None, "", f"rig file not found (resolved to {path.resolve()})")]) from None
     except (OSError, UnicodeDecodeError) as error:
         raise RigFileError([Problem(filename, None, "", f"cannot read the rig file: {error}")]) from None
-    return build_rig(text, filename, path.resolve().parent, check_files=check_files)
+    return build_rig(text, filename, path.resolve().parent, check_files=check_files, graph_options=graph_options)
 
 
-def build_rig(text: str, filename: str = "<string>", base: Path | None = None, check_files: bool = True) -> Built:
+def build_rig(text: str, filename: str = "<string>", base: Path | None = None, check_files: bool = True,
+              graph_options: dict | None = None) -> Built:
+    """Build a rig from rig-file text; ``graph_options`` go to :class:`~rigraph.graph.Graph`
+    (``cache_bytes``, ``persistent``)."""
     data, lines = load_yaml(text, filename)
-    builder = _Builder(filename, Path(base or Path.cwd()), lines, check_files)
+    builder = _Builder(filename, Path(base or Path.cwd()), lines, check_files, graph_options)
     if isinstance(data, dict) and isinstance(data.get("stacks"), dict):
         builder.stack_names = tuple(data["stacks"])
     return builder.build(data)

@@ -10,6 +10,7 @@ from nodes.algo.bind import bind_resculptor
 from nodes.algo.curvature import (CURVATURE_STEPS, accumulated_curvature, accumulated_curvature_reference,
                                   vertex_normals, vertex_normals_reference)
 from nodes.algo.geodesic import GeodesicSolver
+from rigraph.values import sample_curve
 from tests.test_bind import line_curve
 from tests.test_geodesic import crease, grid, sphere
 
@@ -64,7 +65,7 @@ def test_height_noise_of_5_percent_of_an_edge_changes_the_reached_set_by_under_1
     # and cuts the falloff short: the reason for anchors.
     points, faces = noisy_sheet(0.05, seed)
     solver = GeodesicSolver(points, faces)
-    field = solver.solve(curve.sample(400), max_distance=30 * h + 0.2)
+    field = solver.solve(sample_curve(curve, 400), max_distance=30 * h + 0.2)
     at_falloff = np.isfinite(field.distance) & (np.abs(field.distance - 30 * h) < h / 2)
     by_edge = accumulated_curvature(field, solver.vertex_normals, 0.0)[at_falloff]
     anchored = accumulated_curvature(field, solver.vertex_normals, 30 * h / CURVATURE_STEPS)[at_falloff]

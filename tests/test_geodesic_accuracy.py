@@ -15,6 +15,7 @@ from nodes.algo import curve as curves
 from nodes.algo.bind import SAMPLES_PER_EDGE, bind_resculptor, curve_samples
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.values import Curve
+from rigraph.values import sample_curve
 from tests.test_geodesic import grid_faces
 
 pygeodesic = pytest.importorskip("pygeodesic.geodesic", reason="pygeodesic (the exact oracle) is in the test extra")
@@ -121,7 +122,7 @@ def test_the_oracle_is_exact_on_a_plane():
     points, faces = poor_sheet(stretch=6.0, seed=0)
     solver = GeodesicSolver(points, faces)
     curve = curve_on(points, 0.0)
-    foot = solver.footprint(curve.sample(120))
+    foot = solver.footprint(sample_curve(curve, 120))
     exact = exact_distance(points, faces, foot)
     straight = np.min(np.linalg.norm(points[:, None, :2] - foot.points[None, :, :2], axis=2), axis=1)
     assert np.abs(exact - straight).max() < 1e-3 * curves.arclength_table(curve).length

@@ -13,6 +13,7 @@ from nodes.algo.topology import weld_surface
 from nodes.curves import curve_through_vertices
 from nodes.values import Curve
 from rigraph.values import Mesh
+from rigraph.values import sample_curve
 from tests.helpers import MODELS, needs_models
 from tests.test_bind import line_curve
 from tests.test_geodesic import grid, sphere
@@ -137,7 +138,7 @@ def test_the_footprint_is_the_curves_own_sheet_under_a_finer_one():
     under = np.flatnonzero((np.abs(coarse[:, 1] - 5.0) < 1e-9) & (coarse[:, 0] >= 2.0) & (coarse[:, 0] <= 8.0))
     assert len(under) == 7 and np.all(binding.weights[under] > 0.999)  # w = 1 under the curve (to sampling)
     assert np.all(binding.weights[len(coarse):] == 0.0) and np.all(binding.volume_weights[len(coarse):] == 0.0)
-    foot = GeodesicSolver(points, faces).footprint(curve.sample(200))
+    foot = GeodesicSolver(points, faces).footprint(sample_curve(curve, 200))
     assert np.all(foot.faces < len(coarse_faces)) and np.abs(foot.distance).max() < 1e-12
 
 
