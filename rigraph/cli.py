@@ -16,7 +16,7 @@ import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import check_output_path, frame_path, open_writer, writer_for
+from .formats import check_output_path, frame_path, open_writer, writer_for, writer_options
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -75,10 +75,14 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def _load(path, args=None):
+#: A run visits each frame once: per-frame values need not stay cached beyond a few frames.
+RUN_FRAME_CACHE_BYTES = 64 << 20
+
+
+def _load(path, args=None, frame_cache_bytes=None):
     from .rig import load
 
-    rig = load(path, persistent=not getattr(args, "no_cache", False))
+    rig = load(path, persistent=not getattr(args, "no_cache", False), frame_cache_bytes=frame_cache_bytes)
     print_warnings(rig)
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
@@ -90,17 +94,52 @@ def print_warnings(rig) -> None:
         print(f"warning: {warning}", file=sys.stderr)
 
 
+def writer_arguments(args, frame_count: int | None) -> dict:
+    """The writer options ``--bake-targets`` and ``--bake`` ask for, checked against the output
+    format and (once the rig is loaded) the number of frames; UsageError otherwise."""
+    options = {}
+    if args.bake_targets is not None:
+        try:
+            options["bake_targets"] = int(args.bake_targets)
+        except ValueError:
+            raise UsageError(f"--bake-targets {args.bake_targets!r}: give a whole number of morph targets") from None
+        if options["bake_targets"] < 1:
+            raise UsageError(f"--bake-targets {args.bake_targets}: give at least 1 morph target")
+        if frame_count is not None and options["bake_targets"] > frame_count:
+            raise UsageError(f"--bake-targets {args.bake_targets}: more targets than the {frame_count} frames the run "
+                             f"writes; give at most {frame_count}")
+    if args.bake is not None:
+        if args.bake != "skel":
+            raise UsageError(f"--bake {args.bake!r}: the one bake is 'skel' (a UsdSkel character)")
+        options["bake"] = args.bake
+    if options and not args.out:
+        raise UsageError("--bake-targets and --bake shape what --out writes: give --out x.glb (or x.usda with --bake skel)")
+    if options:
+        taken = writer_options(args.out)
+        for option, flag in (("bake_targets", "--bake-targets"), ("bake", "--bake")):
+            if option in options and option not in taken:
+                raise UsageError(f"{flag} does not apply to {Path(args.out).suffix or args.out} output: it shapes .glb/.gltf "
+                                 f"files (--bake-targets) and USD with --bake skel")
+    return options
+
+
 def command_run(args) -> int:
-    rig = _load(args.rig, args)
+    if args.out:
+        try:  # an unknown format, and bad flags, are reported before the rig loads
+            writer_for(args.out)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+    writer_arguments(args, None)
+    rig = _load(args.rig, args, RUN_FRAME_CACHE_BYTES)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
     if args.out:
         try:
-            writer_for(args.out)
             check_output_path(frame_path(args.out, start))
         except ValueError as error:
             raise UsageError(str(error)) from None
-    writer = open_writer(args.out, frames, rig.fps, rig) if args.out else None
+    options = writer_arguments(args, len(frames))
+    writer = open_writer(args.out, frames, rig.fps, rig, **options) if args.out else None
     progress = Progress(len(frames), "run")
     started = time.perf_counter()
     try:
@@ -335,7 +374,13 @@ def build_parser() -> argparse.ArgumentParser:
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")
     run.add_argument("rig")
     run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
-    run.add_argument("--out", help="file to write: x.usda / x.usdc (one animated file) or x.####.obj (one per frame)")
+    run.add_argument("--out", help="file to write: x.glb / x.gltf (skin and morph targets), x.usda / x.usdc (one "
+                                   "animated file) or x.####.obj (one per frame)")
+    run.add_argument("--bake-targets", metavar="K",
+                     help="morph targets that glTF (and USD with --bake skel) bake everything but linear blend "
+                          "skinning into (default 8; at most the number of frames)")
+    run.add_argument("--bake", metavar="skel", help="skel: write USD as a UsdSkel character (skeleton, animation, "
+                                                  "the bake as blend shapes) instead of point caches")
     run.add_argument("--profile", action="store_true", help="print time and compute count per node")
     run.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     run.set_defaults(handler=command_run)

@@ -142,3 +142,18 @@ def test_a_mesh_without_area_is_refused():
     assert locator.face_count == 0
     with pytest.raises(ValueError, match="no face with area"):
         locator.closest(np.ones((2, 3)))
+
+
+def test_the_face_geometry_kernel_matches_numpy():
+    from nodes.algo.closest import _face_geometry
+
+    cases = [random_triangles(200)] + degenerate_triangles(50)
+    a, b, c = (np.concatenate([case[k] for case in cases]) for k in (1, 2, 3))
+    points = np.concatenate([a, b, c])
+    n = len(a)
+    faces = np.c_[np.arange(n), np.arange(n) + n, np.arange(n) + 2 * n]
+    flat, centroids, radius = _face_geometry(points, faces, np.arange(n))
+    assert np.array_equal(flat, triangle_is_flat(a, b, c))
+    expected = (a + b + c) / 3
+    assert np.allclose(centroids, expected, atol=1e-15)
+    assert np.allclose(radius, np.max([np.linalg.norm(x - expected, axis=1) for x in (a, b, c)], axis=0), atol=1e-15)

@@ -32,7 +32,8 @@ The method (see ``shared/design/RESCULPTOR.md``):
      points are **re-opened** when a later update lowers them (a label-correcting march): on a
      skinny or obtuse triangle the corner that the straight path crosses towards is often settled
      *after* the point it leads to, so a settle-once marcher (fast marching proper) would freeze
-     the edge path there. Re-opened points are few (under 1% on the meshes measured) and the
+     the edge path there. Points settle about once on a regular mesh (1.0 times on a
+     20k-vertex sphere, 1.07 on CesiumMan, 1.26 on the aspect-10 sheets of the tests), and the
      march still stops at ``max_distance``, so the work is proportional to the region inside the
      falloff, not to the mesh (Euclidean distance is a lower bound, so nothing inside is missed).
 

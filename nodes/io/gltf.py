@@ -139,6 +139,7 @@ class GltfFile:
         self._meshes: dict = {}
         self._bindings: dict = {}
         self._clips: dict = {}
+        self._bind_poses: dict = {}
         self._read_nodes()
         self.instances = [
             SkinnedInstance(self.order_of[n], node.mesh, node.skin)
@@ -461,15 +462,7 @@ class GltfFile:
         if joints_old.size == 0 or joints_old.min() < 0 or joints_old.max() >= len(self.order_of):
             raise GltfError(f"{self.path}: skin {instance.skin} lists joints {joints_old.tolist()[:8]} outside the {len(self.order_of)} nodes")
         joint_nodes = self.order_of[joints_old]
-        if gltf_skin.inverseBindMatrices is not None:
-            data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {instance.skin} inverseBindMatrices",
-                                 USE_MATRICES)
-            if len(data) < len(joints_old):
-                raise GltfError(f"{self.path}: skin {instance.skin} has {len(data)} inverse bind matrices for "
-                                f"{len(joints_old)} joints; it needs one per joint")
-            inverse_bind = data[:len(joints_old)].reshape(-1, 4, 4).transpose(0, 2, 1)
-        else:
-            inverse_bind = np.tile(np.eye(4), (len(joints_old), 1, 1))
+        inverse_bind = self._inverse_bind(instance.skin, gltf_skin, len(joints_old))
 
         _, joints, weights = self._read_mesh(mesh_index)
         indices, values = [], []
@@ -496,6 +489,59 @@ class GltfFile:
         values = normalize_weights(values, f"{self.path}: mesh {name!r}")
         joint_names = tuple(self.node_names[n] for n in joint_nodes)
         return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name)
+
+    def bind_matrices(self, first_skin: int | None = None) -> np.ndarray:
+        """#N by 4 by 4 world matrices of every node (parents first) at the bind pose (kept).
+
+        A joint's is the inverse of its inverse bind matrix, so skinning at this pose gives the
+        mesh's POSITION values; a node that several skins list takes it from skin ``first_skin``
+        when that skin lists it, else from the first skin (in file order) that does. Any other
+        node keeps its rest transform relative to its parent (a node under a joint follows the
+        joint; a node above every joint keeps its rest world matrix).
+        """
+        if first_skin not in self._bind_poses:
+            self._bind_poses[first_skin] = self._read_bind_matrices(first_skin)
+        return self._bind_poses[first_skin]
+
+    def _inverse_bind(self, index, gltf_skin, count) -> np.ndarray:
+        """#J by 4 by 4 inverse bind matrices of skin ``index`` for its ``count`` joints
+        (identities when the skin gives none, as the spec says)."""
+        if gltf_skin.inverseBindMatrices is None:
+            return np.tile(np.eye(4), (count, 1, 1))
+        data = self.accessor(gltf_skin.inverseBindMatrices, f"skin {index} inverseBindMatrices", USE_MATRICES)
+        if len(data) < count:
+            raise GltfError(f"{self.path}: skin {index} has {len(data)} inverse bind matrices for "
+                            f"{count} joints; it needs one per joint")
+        return data[:count].reshape(-1, 4, 4).transpose(0, 2, 1)
+
+    def _read_bind_matrices(self, first_skin):
+        skins = list(enumerate(self.document.skins or []))
+        if first_skin is not None:
+            skins.sort(key=lambda item: item[0] != first_skin)
+        world = np.array(self.rest_world)
+        fixed = np.zeros(len(world), dtype=bool)
+        for index, skin in reversed(skins):  # the preferred skin last, so its matrices win
+            joints = np.asarray(skin.joints or [], dtype=np.int64)
+            if joints.size == 0:
+                continue
+            if joints.min() < 0 or joints.max() >= len(self.order_of):
+                raise GltfError(f"{self.path}: skin {index} lists joints outside the {len(self.order_of)} nodes")
+            inverse_bind = self._inverse_bind(index, skin, len(joints))
+            singular = ~(np.abs(np.linalg.det(inverse_bind)) > 0.0)
+            if not singular.any():
+                bind = np.linalg.inv(inverse_bind)
+                singular = ~np.all(np.isfinite(bind), axis=(1, 2))
+            if singular.any():
+                joint = int(joints[np.flatnonzero(singular)[0]])
+                raise GltfError(f"{self.path}: skin {index} has a singular inverse bind matrix for joint {joint} "
+                                f"({self.node_names[self.order_of[joint]]!r}); its bind pose is undefined")
+            world[self.order_of[joints]] = bind
+            fixed[self.order_of[joints]] = True
+        for nodes in self.levels[1:]:
+            free = nodes[~fixed[nodes]]
+            world[free] = world[self.parents[free]] @ self.rest_local[free]
+        world.flags.writeable = False
+        return world
 
     # -- animations ----------------------------------------------------------------------------
 
@@ -619,6 +665,142 @@ def normalize_weights(weights, where: str, tolerance: float = 1e-5, error=GltfEr
             stacklevel=3,
         )
     return weights / sums
+
+
+# -- surface attributes, materials and morph targets (for export and round trips) --------------
+# Kept apart from GltfFile: each reads what it needs through GltfFile.accessor, in the order in
+# which GltfFile merges a mesh's primitives (triangle primitives only).
+
+_USE_SURFACE = {"TEXCOORD_0": _Use("a TEXCOORD attribute", "VEC2", ((5126, None), (5121, True), (5123, True))),
+                "NORMAL": _Use("a NORMAL attribute", "VEC3", ((5126, None),))}
+_USE_TARGET_POSITION = _Use("a morph target's POSITION", "VEC3", ((5126, None),))
+_USE_WEIGHT_KEYS = _Use("the output of a weights channel", "SCALAR",
+                        ((5126, None), (5120, True), (5121, True), (5122, True), (5123, True)))
+
+
+def _triangle_primitives(document: GltfFile, mesh_index: int) -> list:
+    primitives = document.document.meshes[mesh_index].primitives
+    return [p for p in primitives if (4 if p.mode is None else p.mode) in (4, 5, 6)]
+
+
+def primitive_ranges(document: GltfFile, mesh_index: int) -> list[tuple[int, int, int | None]]:
+    """(first vertex, end vertex, material index or None) of each triangle primitive of a mesh,
+    as ranges of the merged mesh's vertices."""
+    ranges, start = [], 0
+    for primitive in _triangle_primitives(document, mesh_index):
+        count = document.document.accessors[primitive.attributes.POSITION].count
+        ranges.append((start, start + count, primitive.material))
+        start += count
+    return ranges
+
+
+def surface_mesh(document: GltfFile, mesh_index: int) -> Mesh:
+    """Mesh ``mesh_index`` (as :meth:`GltfFile.mesh`) with the source's facts attached:
+    primvars ``st`` (TEXCOORD_0 with v flipped, origin at the bottom left) and ``normals``
+    (NORMAL), each only when every triangle primitive has it, and metadata ``up_axis`` "Y" and
+    ``meters_per_unit`` 1.0 (what glTF states), ``source`` and ``source_mesh``."""
+    mesh = document.mesh(mesh_index)
+    primitives = _triangle_primitives(document, mesh_index)
+    name = document.mesh_names()[mesh_index]
+    primvars = {}
+    for key, attribute, width in (("st", "TEXCOORD_0", 2), ("normals", "NORMAL", 3)):
+        indices = [getattr(p.attributes, attribute, None) for p in primitives]
+        if not indices or any(index is None for index in indices):
+            continue
+        values = np.concatenate([document.accessor(index, f"mesh {name!r} primitive {p} {attribute}",
+                                                   _USE_SURFACE[attribute]) for p, index in enumerate(indices)])
+        if values.shape != (mesh.vertex_count, width):
+            raise GltfError(f"{document.path}: mesh {name!r} {attribute} has shape {values.shape}, expected "
+                            f"({mesh.vertex_count}, {width})")
+        if key == "st":
+            values = np.column_stack([values[:, 0], 1.0 - values[:, 1]])
+        primvars[key] = values
+    metadata = {"up_axis": "Y", "meters_per_unit": 1.0, "source": str(document.path), "source_mesh": int(mesh_index)}
+    return Mesh(mesh.points, mesh.faces, primvars, mesh.name, metadata)
+
+
+def morph_targets(document: GltfFile, mesh_index: int) -> np.ndarray:
+    """#K by #V by 3 POSITION displacements of a mesh's morph targets (bind space), merged over
+    its triangle primitives; #K = 0 when it has none."""
+    primitives = _triangle_primitives(document, mesh_index)
+    name = document.mesh_names()[mesh_index]
+    counts = {len(p.targets or []) for p in primitives}
+    if len(counts) > 1:
+        raise GltfError(f"{document.path}: mesh {name!r} has primitives with different numbers of morph targets "
+                        f"({sorted(counts)})")
+    count = counts.pop() if counts else 0
+    parts = []
+    for p, primitive in enumerate(primitives):
+        size = document.document.accessors[primitive.attributes.POSITION].count
+        rows = []
+        for k, target in enumerate(primitive.targets or []):
+            index = target.get("POSITION") if isinstance(target, dict) else getattr(target, "POSITION", None)
+            rows.append(np.zeros((size, 3)) if index is None else
+                        document.accessor(index, f"mesh {name!r} primitive {p} target {k} POSITION",
+                                          _USE_TARGET_POSITION))
+        parts.append(np.stack(rows) if rows else np.zeros((0, size, 3)))
+    return np.concatenate(parts, axis=1) if parts else np.zeros((count, 0, 3))
+
+
+def morph_weights(document: GltfFile, clip_index: int | None, mesh_index: int, time: float) -> np.ndarray:
+    """#K morph target weights of mesh ``mesh_index`` at ``time`` seconds of a clip: the first
+    ``weights`` channel of the clip that animates a node drawing the mesh (STEP, LINEAR or
+    CUBICSPLINE, clamped to its keys), else the node's or the mesh's default weights, else 0."""
+    from ..algo.keyframes import sample_group
+
+    primitives = _triangle_primitives(document, mesh_index)
+    count = len(primitives[0].targets or []) if primitives else 0
+    if count == 0:
+        return np.zeros(0)
+    nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == mesh_index]
+    if clip_index is not None:
+        animation = document.document.animations[clip_index]
+        for c, channel in enumerate(animation.channels):
+            target = channel.target
+            if target is None or target.path != "weights" or target.node not in nodes:
+                continue
+            what = f"animation {document.clip_names()[clip_index]!r} channel {c} (weights)"
+            sampler = animation.samplers[channel.sampler]
+            interpolation = sampler.interpolation or "LINEAR"
+            times = document.accessor(sampler.input, f"{what} input", USE_TIMES)[:, 0]
+            values = document.accessor(sampler.output, f"{what} output", _USE_WEIGHT_KEYS)[:, 0]
+            per_key = 3 if interpolation == "CUBICSPLINE" else 1
+            if len(times) == 0 or count == 0 or len(values) != per_key * count * len(times):
+                raise GltfError(f"{document.path}: {what} has {len(values)} values for {len(times)} keys of "
+                                f"{count} targets")
+            shape = (len(times), 3, count) if per_key == 3 else (len(times), count)
+            group = make_channel_group("weights", interpolation, [0], [times], [values.reshape(shape)])
+            return sample_group(group, float(time))[0]
+    for n in nodes:
+        if getattr(document.document.nodes[n], "weights", None):
+            return np.asarray(document.document.nodes[n].weights, dtype=np.float64)
+    defaults = document.document.meshes[mesh_index].weights
+    return np.asarray(defaults, dtype=np.float64) if defaults else np.zeros(count)
+
+
+
+def image_bytes(document: GltfFile, image_index: int) -> tuple[bytes, str | None]:
+    """(the encoded bytes, the MIME type or None) of image ``image_index``: from its bufferView,
+    its data URI or the external file beside the glTF."""
+    image = document.document.images[image_index]
+    if image.bufferView is not None:
+        view = document.document.bufferViews[image.bufferView]
+        data = document._buffer(view.buffer)
+        start = view.byteOffset or 0
+        return bytes(data[start:start + view.byteLength]), image.mimeType
+    uri = image.uri or ""
+    if uri.startswith("data:"):
+        header, _, payload = uri.partition(",")
+        mime = header[5:].split(";", 1)[0] or image.mimeType
+        return base64.b64decode(payload), mime
+    try:  # only a regular file inside the glTF's folder, as for buffers
+        external = document._external(image_index, uri)
+        data = read_regular_file(external, GltfError, "image")
+    except GltfError as error:
+        raise GltfError(f"{document.path}: image {image_index} (uri {_show(uri)}) cannot be read: "
+                        f"{str(error).removeprefix(f'{document.path}: ')}") from None
+    mime = image.mimeType or {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}.get(external.suffix.lower())
+    return data, mime
 
 
 # ---------------------------------------------------------------------------------------------

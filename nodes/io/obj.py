@@ -1,4 +1,5 @@
-"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`).
+"""Wavefront OBJ reading (writing is :func:`rigraph.formats.write_obj`; the node library
+registers the core's OBJ sequence writer with per-frame normals, :func:`obj_sequence_writer`).
 
 Positions (``v``) and faces (``f``) only: polygons are fan-triangulated; corners may be written
 ``i``, ``i/t``, ``i//n`` or ``i/t/n`` and indices may be negative (relative to the last vertex
@@ -6,12 +7,16 @@ read). Texture coordinates, normals, groups and materials are ignored.
 """
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from rigraph.formats import ObjSequenceWriter
 from rigraph.values import Mesh
 
+from ..algo.normals import mesh_normals
+from .character import bind_mesh
 from .files import decode_text, read_regular_file
 
 
@@ -61,6 +66,15 @@ def read_obj(path) -> Mesh:
     if not points:
         raise ObjError(f"{path}: no vertices")
     return Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64).reshape(-1, 3), name=path.stem)
+
+
+def _obj_normals(rig, name, frame, mesh):
+    return mesh_normals(bind_mesh(rig, name, mesh, frame))
+
+
+#: The core's OBJ sequence writer with per-frame normals (``vn``) as :mod:`nodes.algo.normals`
+#: computes them, welded on each output's bind mesh.
+obj_sequence_writer = partial(ObjSequenceWriter, normals=_obj_normals)
 
 
 def _is_number(text: str) -> bool:
