@@ -2,10 +2,10 @@
 
 ``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
 when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
-alone (its welded topology, and the geodesic solver built on it: normals, nearest-face search)
-are entries of the engine's cache keyed by the reference mesh's hash (``i.memo``): changing
-``falloff_distance`` or the metric re-binds without rebuilding them, and every bind of the same
-mesh content shares them.
+alone in geodesic mode (its welded topology, and the geodesic solver built on it: normals,
+nearest-face search) are entries of the engine's cache keyed by the reference mesh's hash
+(``i.memo``): changing ``falloff_distance`` re-binds without rebuilding them, and every bind of
+the same mesh content shares them.
 """
 from __future__ import annotations
 
@@ -73,13 +73,14 @@ class ResculptorBind(Node):
 
 
 def _rest_data(i, mesh: Mesh, where: str):
-    """(solver, topology) of the reference mesh from the engine's cache: the welded topology,
-    and in geodesic mode the solver built on it; a ValueError naming the reference plug when the
-    mesh cannot be welded."""
+    """(solver, topology) of the reference mesh from the engine's cache: in geodesic mode the
+    solver on the welded topology; in Euclidean mode nothing (the bind welds the points alone, a
+    few milliseconds without the adjacency); a ValueError naming the reference plug when the mesh
+    cannot be welded."""
+    if i.distance_metric != "geodesic":
+        return None, None
     try:
         topology = i.memo("surface_topology", lambda: weld_surface(mesh.points, mesh.faces), "reference")
-        if i.distance_metric != "geodesic":
-            return None, topology
         return i.memo("geodesic_solver", lambda: GeodesicSolver(mesh.points, mesh.faces, topology), "reference"), None
     except ValueError as error:
         raise ValueError(f"{where}: reference: {error}") from None

@@ -27,7 +27,7 @@ from nodes.algo.closest import coordinate_problem
 from nodes.algo.curvature import CURVATURE_STEPS, accumulated_curvature
 from nodes.algo.falloff import donut, shifted_gaussian
 from nodes.algo.geodesic import GeodesicSolver
-from nodes.algo.topology import SurfaceTopology, weld_surface
+from nodes.algo.topology import SurfaceTopology, weld_points
 from nodes.values import Curve
 
 #: Footprint samples per mean edge length along the curve (geodesic mode).
@@ -111,8 +111,9 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
       steps of ``D / CURVATURE_STEPS`` (``nodes/algo/curvature.py``).
     - ``volume_distance`` (``Dv``) and ``volume_width`` (``sigma`` in (0, 1)): the secondary
       weight is ``h = donut(d / Dv, sigma)``.
-    - ``solver``: a :class:`GeodesicSolver` of the same mesh to reuse (built when None);
-      ``topology``: the mesh's welded topology to reuse (the solver's, or welded when None).
+    - ``solver``: a :class:`GeodesicSolver` of the same mesh to reuse (built when None, on
+      ``topology`` when given); in Euclidean mode ``topology`` gives the weld (the points alone
+      are welded when None).
     - ``where``: names the caller in error messages, which name the input at fault
       (``reference:`` or ``curve:``) and say how to fix it.
     """
@@ -139,8 +140,8 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
             raise ValueError(f"{where}: reference: no face of the mesh has area (all {len(faces)} are flat or "
                              f"have corners at one point), so there is no surface to measure geodesic distance "
                              f"over; fix the mesh, or use distance_metric: euclidean")
-        topology = solver.topology
-        welded = topology.points
+        weld = solver.topology.weld
+        welded = solver.topology.points
         spacing = solver.mean_edge / SAMPLES_PER_EDGE if solver.mean_edge > 0 else table.length / 1024
         field = solver.solve(curve_samples(curve, spacing, table), reach, max_offset=reach)
         distance = np.array(field.distance)
@@ -151,32 +152,33 @@ def bind_resculptor(points, faces, curve: Curve, falloff_distance: float, fallof
         u_region = np.asarray(u_region, float)
     else:
         if topology is None:
-            topology = weld_surface(points, faces)
+            weld, representatives = weld_points(points)  # no adjacency needed
         elif topology.vertex_count != count:
             raise ValueError(f"{where}: the topology is for {topology.vertex_count} vertices, the mesh has {count}")
-        welded = topology.points
+        else:
+            weld, representatives = topology.weld, topology.representatives
+        welded = points[representatives]
         samples = curve_samples(curve, table.length / 2048, table)
         spacing = np.max(np.linalg.norm(np.diff(samples, axis=0), axis=1)) if len(samples) > 1 else 0.0
         near, _ = cKDTree(samples).query(welded, k=1, distance_upper_bound=reach + spacing)
         region = np.flatnonzero(np.isfinite(near))
         u_region, d_region = curves.closest_parameters(curve, welded[region])
         u_region, d_region = np.asarray(u_region, float), np.asarray(d_region, float)
-        distance = np.full(topology.welded_count, np.inf)
+        distance = np.full(len(representatives), np.inf)
         distance[region] = d_region
-        curvature = np.zeros(topology.welded_count)
+        curvature = np.zeros(len(representatives))
 
     # Weights per welded point, then spread to every vertex copy.
     d_region = distance[region]
     w_region = shifted_gaussian(d_region / falloff_distance) * shifted_gaussian(curvature[region] / falloff_curvature)
     h_region = donut(d_region / volume_distance, volume_width)
-    welded_count = topology.welded_count
+    welded_count = len(welded)
     u_w = np.full(welded_count, np.nan)
     u_w[region] = u_region
     w_w = np.zeros(welded_count)
     w_w[region] = w_region
     h_w = np.zeros(welded_count)
     h_w[region] = h_region
-    weld = topology.weld
     u, distance, curvature = u_w[weld], distance[weld], curvature[weld]
     weights, volume_weights = w_w[weld], h_w[weld]
     active = np.flatnonzero((weights > 0) | (volume_weights > 0))

@@ -114,10 +114,8 @@ def weld_surface(points, faces, tolerance: float | None = None) -> SurfaceTopolo
     if len(faces) and (faces.min() < 0 or faces.max() >= count):
         raise ValueError(f"face indices must be in [0, {count}), got [{faces.min()}, {faces.max()}]")
     tolerance = weld_tolerance(points) if tolerance is None else float(tolerance)
-    weld = _weld_indices(points, tolerance)
-    welded_count = int(weld.max()) + 1 if count else 0
-    representatives = np.zeros(welded_count, np.int64)
-    representatives[weld[::-1]] = np.arange(count - 1, -1, -1)  # the first vertex of each point
+    weld, representatives = weld_points(points, tolerance)
+    welded_count = len(representatives)
     welded_faces = weld[faces] if len(faces) else np.zeros((0, 3), np.int64)
     proper = ((welded_faces[:, 0] != welded_faces[:, 1]) & (welded_faces[:, 1] != welded_faces[:, 2])
               & (welded_faces[:, 0] != welded_faces[:, 2]))
@@ -130,6 +128,19 @@ def weld_surface(points, faces, tolerance: float | None = None) -> SurfaceTopolo
         neighbors_indptr=readonly(nb_indptr), neighbors=readonly(neighbors),
         boundary=readonly(boundary), tolerance=tolerance,
     )
+
+
+def weld_points(points, tolerance: float | None = None):
+    """The weld alone, without the surface: (#V welded index of every vertex, #W first vertex of
+    each welded point), as :func:`weld_surface` numbers them. For work that needs no adjacency
+    (Euclidean binds); ``points`` #V by 3, finite; ``tolerance`` as for :func:`weld_surface`."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    tolerance = weld_tolerance(points) if tolerance is None else float(tolerance)
+    weld = _weld_indices(points, tolerance)
+    count = len(points)
+    representatives = np.zeros(int(weld.max()) + 1 if count else 0, np.int64)
+    representatives[weld[::-1]] = np.arange(count - 1, -1, -1)  # the first vertex of each point
+    return weld, representatives
 
 
 def _weld_indices(points, tolerance) -> np.ndarray:
