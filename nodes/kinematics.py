@@ -18,14 +18,16 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import hierarchy_levels, world_matrices
-from .algo.skinning import SkinningError, compact_influences, skin_points_dqs, skin_points_lbs, skinning_matrices
+from .algo.offset_curve import OffsetCurveBinding, bind_offset_curve
+from .algo.skinning import (SkinningError, compact_influences, skin_points_dqs, skin_points_lbs,
+                            skin_points_offset_curve, skinning_matrices)
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
 from .io.obj import read_obj
 from .io.usd import load_usd_skel, read_usd_mesh
 from .values import Binding, Pose, Skeleton
 
-Method = Literal["linear", "dual_quaternion"]
+Method = Literal["linear", "dual_quaternion", "offset_curve"]
 
 
 def _gltf(i):
@@ -369,20 +371,25 @@ class PoseNode(Node):
 PARALLEL_VERTICES = 20_000
 
 
-@register_node("skin", version=1)
+@register_node("skin", version=2)
 class Skin(Deformer):
-    """Skin a mesh by its binding to a pose: linear blend or dual quaternion skinning.
+    """Skin a mesh by its binding to a pose: linear blend, dual quaternion or offset curve skinning.
 
     Dual quaternions follow UsdSkel: each joint's skinning matrix is split ``A = R S`` (right
     polar decomposition); the stretches ``S`` (scale, shear) blend linearly and apply first, the
     rigid parts blend as dual quaternions flipped to the hemisphere of the vertex's
-    largest-weight joint.
+    largest-weight joint. Offset curve skinning (``../shared/design/PEERS.md``) moves each vertex
+    with a curve through its bending joint, its parent and its child, carrying its bind offset by
+    the blended joint rotations; it binds on the skin's input mesh (once: the engine keeps it
+    while the binding and the mesh are unchanged), or takes the bind of an ``offset_curve_bind``
+    node connected as the binding (to bind on another reference).
     """
 
     binding = In(Binding, doc="How the mesh is bound (gltf_mesh.binding, usd_mesh.binding).")
     pose = In(Pose, doc="World matrices the binding's joint_nodes index (gltf_animation.pose, pose.pose).")
     method = In(Method, default="linear",
-                doc="linear (LBS) or dual_quaternion (DQS: no candy-wrapper collapse under twist).")
+                doc="linear (LBS), dual_quaternion (DQS: no candy-wrapper collapse under twist) or offset_curve "
+                    "(offsets carried along joint-chain curves; the binding needs its joints' parents).")
     parallel = In(bool, default=True,
                   doc="Skin big meshes (20,000 vertices and more) on every numba thread; smaller ones "
                       "always run on one, where threads cost more than they give.")
@@ -404,14 +411,22 @@ class Skin(Deformer):
                 f"{self.name}: the binding of {binding.mesh_name!r} has weights for {len(binding.weights)} "
                 f"vertices but mesh {mesh.name!r} has {mesh.vertex_count}: connect the binding of the same mesh"
             )
+        if i.method == "offset_curve" and not isinstance(binding, OffsetCurveBinding):
+            # bound on this skin's input mesh, once per (binding, mesh) content: bind-time work
+            binding = i.memo("offset_curve_binding",
+                             lambda: bind_offset_curve(binding, mesh.points, where=f"{self.name}.binding: "),
+                             "binding", "mesh")
         try:
             matrices = skinning_matrices(i.pose.matrices, binding.joint_nodes, binding.inverse_bind)
-            skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
             parallel = i.parallel and mesh.vertex_count >= PARALLEL_VERTICES
-            # The binding's influences in compact types (uint8/uint16 indices): bind-time work.
-            compact = i.memo("compact_influences", lambda: compact_influences(binding.indices, binding.weights),
-                             "binding")
-            points = skin(mesh.points, matrices, *compact, parallel=parallel)
+            if i.method == "offset_curve":
+                points = skin_points_offset_curve(mesh.points, matrices, binding, parallel=parallel)
+            else:
+                skin = skin_points_dqs if i.method == "dual_quaternion" else skin_points_lbs
+                # The binding's influences in compact types (uint8/uint16 indices): bind-time work.
+                compact = i.memo("compact_influences", lambda: compact_influences(binding.indices, binding.weights),
+                                 "binding")
+                points = skin(mesh.points, matrices, *compact, parallel=parallel)
         except SkinningError as error:
             raise ValueError(f"{self.name}: {error}") from None
         return {"out": mesh.with_points(frozen(points))}

@@ -249,7 +249,8 @@ def test_bad_input_gives_an_error_naming_the_node_and_the_plug(tmp_path, case):
     with pytest.raises(ComputeError) as error:
         graph.pull("wrapped.binding")
     message = str(error.value)
-    assert message.startswith("wrapped.binding: reference: " if "reference" in wrap_message else "wrapped.binding: curve: ")
+    plug = "reference" if wrap_message.startswith("reference") else "curve"
+    assert message.startswith(f"wrapped.binding: {plug}: ")
     assert re.search(wrap_message, message), message
     assert not any(word in message for word in numpy_words), message
 
@@ -276,5 +277,6 @@ def test_a_point_curve_is_refused():
     no extent): refused before anything is measured."""
     points, faces = grid(5, 5, 0.1)
     for metric in ("geodesic", "euclidean"):
-        with pytest.raises(ValueError, match=r"x: curve: it has zero length \(all 4 control points at \[0\.2, 0\.2, 0\.0\]\)"):
+        message = r"x: curve: it has zero length \(all 4 control points at \[0\.2, 0\.2, 0\.0\]\)"
+        with pytest.raises(ValueError, match=message):
             bind_resculptor(points, faces, Curve([[0.2, 0.2, 0.0]] * 4, 3), 0.3, 1.0, metric, where="x")

@@ -45,7 +45,8 @@ def test_projection_is_never_beaten_by_dense_samples():
     l1, l2 = np.meshgrid(s, s)
     keep = l1 + l2 <= 1
     l1, l2 = l1[keep], l2[keep]
-    samples = (1 - l1 - l2)[None, :, None] * a[:, None] + l1[None, :, None] * b[:, None] + l2[None, :, None] * c[:, None]
+    samples = ((1 - l1 - l2)[None, :, None] * a[:, None] + l1[None, :, None] * b[:, None]
+               + l2[None, :, None] * c[:, None])
     dense = np.linalg.norm(samples - queries[:, None], axis=2).min(axis=1)
     assert np.all(distance <= dense + 1e-12)
     assert np.all(dense - distance < 0.05 * np.linalg.norm(b - a, axis=1).max())
@@ -84,7 +85,8 @@ def brute_nearest(points, faces, queries):
     best = np.full(len(queries), np.inf)
     best_face = np.zeros(len(queries), np.int64)
     for i, q in enumerate(queries):
-        foot, _ = closest_points_on_triangles(np.repeat(q[None], len(faces), 0), corners[:, 0], corners[:, 1], corners[:, 2])
+        repeated = np.repeat(q[None], len(faces), 0)
+        foot, _ = closest_points_on_triangles(repeated, corners[:, 0], corners[:, 1], corners[:, 2])
         d = np.linalg.norm(foot - q, axis=1)
         best[i], best_face[i] = d.min(), int(np.argmin(d))
     return best, best_face
@@ -129,7 +131,8 @@ def test_faces_within_a_radius_are_all_found():
     owner, face, _, _, distance = locator.within(queries, [0.2, 0.4, 0.5])
     corners = points[faces]
     for q, radius in enumerate([0.2, 0.4, 0.5]):
-        foot, _ = closest_points_on_triangles(np.repeat(queries[q][None], len(faces), 0), corners[:, 0], corners[:, 1], corners[:, 2])
+        repeated = np.repeat(queries[q][None], len(faces), 0)
+        foot, _ = closest_points_on_triangles(repeated, corners[:, 0], corners[:, 1], corners[:, 2])
         d = np.linalg.norm(foot - queries[q], axis=1)
         expected = sorted(set(np.flatnonzero(d <= radius).tolist()) - {300})
         assert face[owner == q].tolist() == expected

@@ -4,7 +4,7 @@ footprint is the truly nearest surface."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
+from scipy.spatial import cKDTree
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import bind_resculptor
@@ -12,8 +12,7 @@ from nodes.algo.geodesic import GeodesicSolver
 from nodes.algo.topology import weld_surface
 from nodes.curves import curve_through_vertices
 from nodes.values import Curve
-from rigraph.values import Mesh
-from rigraph.values import sample_curve
+from rigraph.values import Mesh, sample_curve
 from tests.helpers import MODELS, needs_models
 from tests.test_bind import line_curve
 from tests.test_geodesic import grid, sphere
@@ -74,7 +73,7 @@ def check_copies_move_together(points, faces, curve, offset, **params):
         assert binding.active_count > 20
         for name, values in bind_data(binding).items():
             copies = np.asarray(values)[topology.representatives][topology.weld]
-            assert np.array_equal(np.asarray(values), copies, equal_nan=True), f"{metric}: {name} differs between copies"
+            assert np.array_equal(np.asarray(values), copies, equal_nan=True), f"{metric}: {name} differs"
         for mode in ("parametric", "arclength"):
             moved = apply_resculptor(binding, points, curve, sculpt(curve, offset), mode, 1.0, 1.0, 1.0)
             shift = np.linalg.norm(moved - points, axis=1).max()
@@ -97,7 +96,7 @@ def test_seams_do_not_change_the_bind():
     whole = bind_resculptor(points, faces, curve, 0.6, 1.5, volume_distance=0.4)
     pieces = bind_resculptor(split, split_faces, curve, 0.6, 1.5, volume_distance=0.4)
     # the vertex of the whole mesh at each split vertex's position
-    _, index = __import__("scipy.spatial", fromlist=["cKDTree"]).cKDTree(points).query(split)
+    _, index = cKDTree(points).query(split)
     reached = np.isfinite(whole.distance[index])
     assert np.allclose(pieces.distance[reached], whole.distance[index][reached], rtol=1e-6, atol=1e-9)
     assert np.allclose(pieces.weights, whole.weights[index], atol=1e-6)

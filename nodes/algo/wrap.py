@@ -2,9 +2,9 @@
 mesh of the same topology.
 
 Bind (once): every point ``q`` is projected exactly onto its closest triangle of the reference
-mesh (``nodes/algo/closest.py``: face, barycentric coordinates of the foot ``c``) and the offset ``q - c`` is stored in that
-face's orthonormal frame (first edge, in-plane perpendicular, face normal), so points above or
-inside the surface follow it too. With ``blend_radius > 0`` every face of the reference mesh
+mesh (``nodes/algo/closest.py``: face, barycentric coordinates of the foot ``c``) and the offset
+``q - c`` is stored in that face's orthonormal frame (first edge, in-plane perpendicular, face
+normal), so points above or inside the surface follow it too. With ``blend_radius > 0`` every face of the reference mesh
 within that distance of the foot also binds the point (its own foot, frame and offset), and the
 rebuilt point is the average of what every face rebuilds, weighted by a shifted Gaussian of the
 face's distance from the foot (1 at the foot, 0 at the radius), as cvWrap blends its samples.

@@ -43,7 +43,7 @@ from rigraph.values import Mesh
 from ..algo.keyframes import (PATHS, Clip, hierarchy_levels, local_matrices, make_channel_group, make_clip,
                               sample_clip, world_matrices)
 from ..algo.transforms import matrix_to_trs, trs_to_matrix
-from ..values import Binding, Pose, Skeleton
+from ..values import Binding, Pose, Skeleton, joint_parents
 from .files import check_regular, read_regular_file
 
 
@@ -488,7 +488,8 @@ class GltfFile:
         indices = np.where(values != 0.0, indices, 0)
         values = normalize_weights(values, f"{self.path}: mesh {name!r}")
         joint_names = tuple(self.node_names[n] for n in joint_nodes)
-        return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name)
+        return Binding(joint_names, joint_nodes, inverse_bind, indices, values, name,
+                       parents=joint_parents(joint_nodes, self.parents))
 
     def bind_matrices(self, first_skin: int | None = None) -> np.ndarray:
         """#N by 4 by 4 world matrices of every node (parents first) at the bind pose (kept).

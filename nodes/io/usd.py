@@ -32,7 +32,7 @@ from rigraph.values import Mesh
 
 from ..algo.normals import mesh_normals
 from ..algo.uniform_bspline import uniform_bspline_points
-from ..values import Binding, Curve, Pose, Skeleton
+from ..values import Binding, Curve, Pose, Skeleton, joint_parents
 from .character import BakeRecorder, bind_mesh
 from .gltf import file_key, normalize_weights
 
@@ -213,7 +213,9 @@ class UsdSkelFile:
                            f"skel:bindTransforms needs one matrix per joint, in the order of skel:joints")
         _check_matrices(bind, where, "bindTransforms", skeleton_joints, invertible=True)
         inverse_bind = np.linalg.inv(bind[joint_nodes]) @ np.linalg.inv(world)
-        binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name)
+        skeleton_parents = self._skeleton_query(entry.skel_path).GetTopology().GetParentIndices()
+        binding = Binding(mesh_joints, joint_nodes, inverse_bind, indices, weights, entry.name,
+                          parents=joint_parents(joint_nodes, np.asarray(skeleton_parents, dtype=np.int64)))
         method = "dual_quaternion" if str(query.GetSkinningMethod()) == "dualQuaternion" else "linear"
         result = (Mesh(points, faces, name=entry.name), binding, method)
         self._bindings[entry.prim_path] = result
