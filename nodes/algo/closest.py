@@ -348,6 +348,8 @@ def coordinate_problem(points, what: str = "point") -> str | None:
     """A message naming the first of #N by 3 ``points`` that is not finite or beyond
     ``MAX_COORDINATE`` (``what`` names a point, e.g. "control point"), else None."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0 or np.abs(points).max() <= MAX_COORDINATE:  # one pass when all is well (NaN fails it)
+        return None
     bad = ~np.all(np.isfinite(points), axis=1)
     if np.any(bad):
         index = int(np.flatnonzero(bad)[0])
