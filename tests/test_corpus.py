@@ -251,7 +251,7 @@ CASES = {
                                    ["at frame 3", "frame 3 is bad"]),
     "a resculptor curve far off the mesh": (lambda s: ["run", s.strip(replaced(STRIP, "[[0.5, 0.0, 0.0], [0.5, 0.4, 0.02], [0.5, 0.8, 0.05], [0.5, 1.2, 0.1]]",
                                                                                "[[1e200, 0, 0], [1e200, 1, 0], [1e200, 2, 0], [1e200, 3, 0]]")),
-                                                    "--out", str(s.out / "x.####.obj")], 1, ["bulge"]),
+                                                    "--out", str(s.out / "x.####.obj")], 1, ["bulge/bind.binding at frame 1", "move or rescale the curve"]),
     # ---------------------------------------------------------------- write failures (exit 1)
     "usd into a folder that cannot hold files": (lambda s: ["run", s.rig(), "--out", "/proc/rigraph-corpus.usda"], 1,
                                                  ["/proc/rigraph-corpus.usda"]),

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .wrap import closest_points_on_triangles
+from .closest import closest_points_on_triangles
 
 
 def mesh_volume(points, faces) -> float:
