@@ -1,6 +1,7 @@
 """One contract over every registered node type: documented, versioned, sane defaults."""
 import pytest
 
+import tests.engine_nodes  # noqa: F401  (registered first, so every worker collects the same types)
 from rigraph.plugs import REQUIRED
 from rigraph.registry import composite_types, node_types
 
