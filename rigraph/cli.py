@@ -129,6 +129,7 @@ def command_run(args) -> int:
     outs = _outputs(args)
     for out in dict.fromkeys(filter(None, outs)):
         try:  # an unknown format, and bad flags, are reported before any rig loads
+            check_output_path(out)
             writer_for(out)
         except ValueError as error:
             raise UsageError(str(error)) from None
@@ -435,8 +436,15 @@ def _print_plugs(kind: str, plugs: dict, describe) -> None:
         print(f"  {kind:<5} {plug}: {describe(declaration)}\n        {declaration.doc}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors in one line (and the way to the help) instead of a usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rigraph", description="Evaluate character rigs written as node graphs.")
+    parser = _Parser(prog="rigraph", description="Evaluate character rigs written as node graphs.")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")

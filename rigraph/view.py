@@ -308,6 +308,8 @@ class Session:
             for entry in self.entries[name]:
                 views = self.rig.views(entry)
                 for kind in CURVES:
+                    if kind not in views:  # a peer entry (wire, lattice...) shows only the views it has
+                        continue
                     if (entry, kind) in shown.curves or (kind == "reference_curve" and shown.reference):
                         wanted[name, entry, kind] = views[kind]
                 if shown.colour.startswith(entry + "."):
@@ -443,11 +445,15 @@ class Viewer:
             colourings = {"none": "none", "moved by the resculptors": "moved"}
             for entries in self.session.entries.values():
                 for entry in entries:
+                    views = self.session.rig.views(entry)
                     for kind in ("kinematic_curve", "resculpted_curve"):
+                        if kind not in views:
+                            continue
                         toggle = gui.add_checkbox(f"{entry}: {kind.replace('_', ' ')}", False)
                         toggle.on_update(lambda event, t=toggle, key=(entry, kind): self._show_curve(key, t.value))
-                    colourings[f"{entry}: weights"] = f"{entry}.weights"
-                    colourings[f"{entry}: volume weights"] = f"{entry}.volume_weights"
+                    for kind in ("weights", "volume_weights"):
+                        if kind in views:
+                            colourings[f"{entry}: {kind.replace('_', ' ')}"] = f"{entry}.{kind}"
             colour = gui.add_dropdown("colour", list(colourings), initial_value="none",
                                       hint="colour the result by a resculptor's weights, or by how far it moved")
             colour.on_update(lambda event: self._show("colour", colourings[colour.value]))
