@@ -45,8 +45,8 @@ again on another worker after a fault):
 Faults: a worker that dies (even by SIGKILL) loses no frame: dask runs its tasks again elsewhere
 (a chunk rewrites its part files from scratch). A task whose worker died more than
 ``distributed.scheduler.allowed-failures`` times fails the run with :class:`FarmError`. A
-compute error stops the run with the serial run's error: chunks after the failing frame stop at
-their next frame, chunks before it finish (so the error reported is the earliest, as in the
+compute error stops the run with the serial run's error: chunks after the failing frame stop
+before their next frame (they look at most every ``ABORT_POLL_SECONDS``), chunks before it finish (so the error reported is the earliest, as in the
 serial run), rigs before the failing one are written as the serial run would have written them,
 and no output of the failing rig or later ones is written.
 """
