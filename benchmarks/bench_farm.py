@@ -94,7 +94,7 @@ def frame_costs(rig_path, folder):
     bytes, write one frame to USD)."""
     import rigraph
     from rigraph.cli import quiet_blas_threads
-    from rigraph.formats import open_writer, write_obj
+    from rigraph.formats import open_writer
 
     quiet_blas_threads()
     rig = rigraph.load(rig_path, persistent=False)
@@ -107,7 +107,8 @@ def frame_costs(rig_path, folder):
         mesh = rig.evaluate(frame)["mesh"]
         evaluate.append(time.perf_counter() - started)
         started = time.perf_counter()
-        write_obj(folder / f"f{frame}.obj", mesh)
+        with open_writer(folder / "f.####.obj", [frame], rig.fps, rig) as writer:  # as rigraph run (normals too)
+            writer.write(frame, {"mesh": mesh})
         write.append(time.perf_counter() - started)
     outputs = [rig.evaluate(frame) for frame in range(2, 8)]
     started = time.perf_counter()
@@ -115,7 +116,7 @@ def frame_costs(rig_path, folder):
         for frame, values in zip(range(2, 8), outputs):
             writer.write(frame, values)
     usd = (time.perf_counter() - started) / len(outputs)
-    return first, statistics.median(evaluate), statistics.median(write), (folder / "f2.obj").stat().st_size, usd
+    return first, statistics.median(evaluate), statistics.median(write), (folder / "f.0002.obj").stat().st_size, usd
 
 
 def main():
