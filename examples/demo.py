@@ -33,7 +33,8 @@ SHOWCASE = [
     ("neck", 14, False),
     ("arm", 18, False),
     ("layered", 14, False),
-    ("cesium_man", 20, True),
+    ("cesium_man", 11, True),
+    ("fox", 24, True),
 ]
 
 

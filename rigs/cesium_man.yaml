@@ -7,7 +7,7 @@ rigraph: 1
 name: cesium_man
 fps: 24
 frames: [1, 47]
-view: {azimuth: -90, elevation: 5}
+view: {azimuth: -55, elevation: 5}
 nodes:
   body: {type: gltf_mesh, params: {path: ../../shared/models/CesiumMan/glTF-Binary/CesiumMan.glb}}
   walk: {type: gltf_animation, params: {path: ../../shared/models/CesiumMan/glTF-Binary/CesiumMan.glb, clip: 0}}

@@ -12,7 +12,7 @@ from nodes.algo.curve import closest_parameters, derivative
 from tests.helpers import MODELS
 
 RIGS = Path(__file__).resolve().parent.parent / "rigs"
-REAL = {"cesium_man"}
+REAL = {"cesium_man", "fox"}
 
 
 def mesh_volume(mesh):
@@ -145,5 +145,34 @@ def test_cesium_man_resculptor_moves_only_the_thigh_it_reaches():
         skinned = rig.pull("skin.out", frame).points
         result = rig.evaluate(frame)["mesh"].points
         assert np.array_equal(result[~reach], skinned[~reach])  # untouched beyond the falloff
-    moved = np.linalg.norm(rig.evaluate(9)["mesh"].points - rig.pull("skin.out", 9).points, axis=1)
-    assert moved.max() > 0.01  # the bent knee bulges the thigh
+    moved = np.linalg.norm(rig.evaluate(11)["mesh"].points - rig.pull("skin.out", 11).points, axis=1)
+    assert moved.max() > 0.02  # the bent knee bulges the thigh by more than 2 cm (the demo's frame)
+    assert_seams_closed(rig, (5, 11, 30))
+
+
+def assert_seams_closed(rig, frames):
+    """Copies of one bind point (glTF splits vertices at seams) end at one point, every frame."""
+    from nodes.algo.topology import weld_surface
+
+    reference = rig.evaluate(rig.frame_range[0])["mesh"]
+    weld = weld_surface(reference.points, reference.faces).weld
+    order = np.argsort(weld, kind="stable")
+    first = np.searchsorted(weld[order], weld)  # each vertex's first copy, in sorted order
+    for frame in frames:
+        points = rig.evaluate(frame)["mesh"].points
+        gap = np.linalg.norm(points - points[order[first]], axis=1).max()
+        assert gap <= 1e-9 * reference.bounding_box_diagonal(), (frame, gap)
+
+
+@pytest.mark.skipif(not MODELS.is_dir(), reason=f"needs the real characters at {MODELS}")
+def test_the_fox_tail_lags_with_dynamics_and_no_seam_opens():
+    rig = rigraph.load(RIGS / "fox.yaml")
+    length = rig.pull("body.mesh").bounding_box_diagonal()
+    start, end = rig.frame_range
+    assert np.array_equal(rig.pull("tail/apply.out", start).points, rig.pull("skin.out", start).points)  # at rest
+    lag = max(np.linalg.norm(rig.pull("tail/apply.out", frame).points - rig.pull("skin.out", frame).points,
+                             axis=1).max() for frame in (9, 18, 24))
+    assert lag > 0.05 * length  # the tail visibly trails the run
+    reach = rig.pull("tail.weights") > 0
+    assert 0.05 * len(reach) < reach.sum() < 0.3 * len(reach)  # the tail, welded across its split faces
+    assert_seams_closed(rig, (start, 9, 24, end))
