@@ -54,8 +54,8 @@ def _finite_vectors(name: str, size: int | None = 3):
     return check
 
 
-def _count_error(node: str, what: str, given: int, curve: Curve) -> ValueError:
-    return ValueError(f"{node}: {what} has {given} offsets but the curve has {len(curve.points)} control "
+def _count_error(what: str, given: int, curve: Curve) -> ValueError:
+    return ValueError(f"{what} has {given} offsets but the curve has {len(curve.points)} control "
                       f"points; give one [x, y, z] per control point")
 
 
@@ -82,7 +82,7 @@ class CurveSculpt(Node):
             return {"out": i.curve}
         offsets = np.asarray(i.offsets, dtype=np.float64)
         if offsets.shape != i.curve.points.shape:
-            raise _count_error(f"curve_sculpt {self.name!r}", "offsets", len(offsets), i.curve)
+            raise _count_error("offsets", len(offsets), i.curve)
         world = offsets_to_world(i.curve, offsets, i.space)
         return {"out": i.curve.with_points(i.curve.points + i.amount * world)}
 
@@ -123,7 +123,7 @@ class CurveSimplify(Node):
         if i.amount == 0.0 or i.control_points >= len(i.curve.points):
             return {"out": i.curve}
         if i.control_points < i.curve.degree + 1:
-            raise ValueError(f"curve_simplify {self.name!r}: control_points {i.control_points} is too few for a "
+            raise ValueError(f"control_points {i.control_points} is too few for a "
                              f"degree-{i.curve.degree} curve; use at least {i.curve.degree + 1}")
         points = simplify_points(i.curve.points, i.curve.degree, i.control_points, 1.0)
         return {"out": _blend(i.curve, points, i.amount)}
@@ -193,7 +193,7 @@ class CurveDynamics(Node):
             state = dynamics_rest(goal)
         else:
             if previous.positions.shape != goal.shape:
-                raise ValueError(f"curve_dynamics {self.name!r}: the goal curve now has {len(goal)} control points, "
+                raise ValueError(f"the goal curve now has {len(goal)} control points, "
                                  f"the simulation {len(previous.positions)}; a simulated curve must keep its count")
             state = dynamics_step(previous, goal, 1.0 / i.context.fps, i.stiffness, i.damping, i.mass,
                                   i.gravity, i.preserve_length, i.length_iterations, i.substeps, i.pin_root)
@@ -334,7 +334,7 @@ class PoseSpaceOffset(Node):
             try:
                 return _bind_examples(i.examples, i.kernel, i.radius)
             except RBFError as error:
-                raise ValueError(f"pose_space_offset {self.name!r}: {error}") from None
+                raise ValueError(f"{error}") from None
         return i.memo("rbf", solve, "examples", "kernel", "radius")
 
     def _drivers(self, i) -> np.ndarray:
@@ -344,27 +344,27 @@ class PoseSpaceOffset(Node):
         for k, spec in enumerate(i.drivers):
             if "value" in spec:
                 if spec["value"] >= len(i.driver_values):
-                    raise ValueError(f"pose_space_offset {self.name!r}: drivers[{k}] reads driver_values[{spec['value']}] "
+                    raise ValueError(f"drivers[{k}] reads driver_values[{spec['value']}] "
                                      f"but driver_values has {len(i.driver_values)} values")
                 values.append(float(i.driver_values[spec["value"]]))
                 continue
             if i.pose is None:
-                raise ValueError(f"pose_space_offset {self.name!r}: drivers[{k}] reads joint {spec['joint']!r} but no "
+                raise ValueError(f"drivers[{k}] reads joint {spec['joint']!r} but no "
                                  f"pose is connected; connect a Pose to the pose input")
             try:
                 values.extend(pose_driver(i.pose, spec["joint"], spec.get("mode", "swing_twist"),
                                           spec.get("axis", (0.0, 1.0, 0.0)), spec.get("parent"), i.rest_pose))
             except ValueError as error:
-                raise ValueError(f"pose_space_offset {self.name!r}: drivers[{k}]: {error}") from None
+                raise ValueError(f"drivers[{k}]: {error}") from None
         return np.asarray(values, dtype=np.float64)
 
     def _initial_normal(self, i):
         if not i.frame_joint:
             return None
         if i.pose is None:
-            raise ValueError(f"pose_space_offset {self.name!r}: frame_joint {i.frame_joint!r} needs a connected pose")
+            raise ValueError(f"frame_joint {i.frame_joint!r} needs a connected pose")
         if i.frame_joint not in i.pose.names:
-            raise ValueError(f"pose_space_offset {self.name!r}: frame_joint {i.frame_joint!r} is not in the pose")
+            raise ValueError(f"frame_joint {i.frame_joint!r} is not in the pose")
         return rotation_of(i.pose.matrices[i.pose.names.index(i.frame_joint)]) @ np.asarray(i.frame_axis, float)
 
     def compute(self, i):
@@ -374,11 +374,11 @@ class PoseSpaceOffset(Node):
             return {"out": i.curve, "driver_vector": vector}
         rbf = self._bound(i)
         if len(x) != rbf.centers.shape[1]:
-            raise ValueError(f"pose_space_offset {self.name!r}: the drivers give {len(x)} values but the example "
+            raise ValueError(f"the drivers give {len(x)} values but the example "
                              f"poses have {rbf.centers.shape[1]}")
         count = rbf.weights.shape[1] // 3
         if count != len(i.curve.points):
-            raise _count_error(f"pose_space_offset {self.name!r}", "each example", count, i.curve)
+            raise _count_error("each example", count, i.curve)
         local = rbf_evaluate(rbf, x).reshape(count, 3)
         if not np.any(local):
             return {"out": i.curve, "driver_vector": vector}

@@ -236,7 +236,7 @@ class OffsetCurveBind(Node):
     out = Out(OffsetCurveBinding, doc="The binding with its offset curve bind data, for skin.binding.")
 
     def compute(self, i):
-        return {"out": bind_offset_curve(i.binding, i.reference.points, where=f"{self.name}: ")}
+        return {"out": bind_offset_curve(i.binding, i.reference.points, where="")}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -54,7 +54,7 @@ class ResculptorBind(Node):
 
     def compute(self, i):
         mesh = i.reference
-        where = f"{self.type_name} {self.name!r}"
+        where = "resculptor bind"
         try:
             checked_reference(mesh.points, mesh.faces, where)  # before the rest data is built on it
             solver, topology = _rest_data(i, mesh, where)
@@ -65,7 +65,7 @@ class ResculptorBind(Node):
             raise ValueError(f"{error} (reference mesh {mesh.name!r})") from None
         if binding.active_count == 0:
             warnings.warn(
-                f"{self.type_name} {self.name!r}: no vertex of mesh {mesh.name!r} lies within the falloff "
+                f"{self.name}: no vertex of mesh {mesh.name!r} lies within the falloff "
                 f"(falloff_distance {i.falloff_distance:g}, volume_distance {i.volume_distance:g}) of the "
                 f"curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
                 f"falloff.", stacklevel=2)
@@ -122,7 +122,7 @@ class ResculptorApply(Deformer):
             return {"out": mesh}
         points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
-                                  where=f"{self.type_name} {self.name!r} (mesh {mesh.name!r})")
+                                  where=f"resculptor apply (mesh {mesh.name!r})")
         primvars = dict(mesh.primvars)
         stem = weight_primvar_stem(self.name)
         primvars[f"{stem}_weight"] = binding.weights

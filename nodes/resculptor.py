@@ -266,7 +266,7 @@ class CurveRestRelative(Node):
         if offset is None:
             return {"out": result}
         if result.points.shape != curve.points.shape or result.degree != curve.degree:
-            raise ValueError(f"{self.name}: the method's result has {len(result.points)} degree-{result.degree} "
+            raise ValueError(f"the method's result has {len(result.points)} degree-{result.degree} "
                              f"control points, its input {len(curve.points)} of degree {curve.degree}; a resculpt "
                              f"method must keep its input's count and degree")
         return {"out": Curve(frozen(carry_rest_offset(offset, curve, subtract_from=result.points)), result.degree)}

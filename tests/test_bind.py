@@ -159,7 +159,7 @@ def test_bind_node_warns_when_nothing_is_in_reach():
     from tests.helpers import run_node
 
     points, faces = grid(5, 5, 0.1)
-    with pytest.warns(UserWarning, match="resculptor_bind 'resculptor_bind'.*passes the mesh through"):
+    with pytest.warns(UserWarning, match="resculptor_bind: no vertex.*passes the mesh through"):
         out = run_node(ResculptorBind, reference=Mesh(points, faces, name="patch"),
                        curve=line_curve([5, 5, 5], [6, 5, 5]), falloff_distance=0.1, volume_distance=0.1)
     assert out["binding"].active_count == 0
@@ -242,7 +242,7 @@ def test_bad_input_gives_an_error_naming_the_node_and_the_plug(tmp_path, case):
         with pytest.raises(ComputeError) as error:
             graph.pull("bulge.binding")
         message = str(error.value)
-        assert message.startswith("bulge.binding: resculptor_bind 'bulge': ")
+        assert message.startswith("bulge.binding: resculptor bind: ")
         assert re.search(bind_message, message), message
         assert not any(word in message for word in numpy_words), message
     graph = _bad_input_graph(tmp_path, obj_text, curve_points, "geodesic")
