@@ -211,6 +211,6 @@ def test_apply_node_deforms_passes_through_and_adds_primvars():
     half = run_node(ResculptorApply, mesh=mesh, binding=binding, kinematic_curve=curve, resculpted_curve=squash,
                     envelope=0.5, parameterization="arclength", volume_envelope=-1.0)["out"]
     assert np.allclose(half.points, apply_resculptor(binding, points, curve, squash, "arclength", 1.0, 0.5, -1.0))
-    with pytest.raises(ValueError, match="resculptor_apply 'resculptor_apply'.*re-bind"):
+    with pytest.raises(ValueError, match="resculptor apply.*re-bind"):
         run_node(ResculptorApply, mesh=Mesh(points[:10], faces[:1]), binding=binding, kinematic_curve=curve,
                  resculpted_curve=squash)
