@@ -1,6 +1,7 @@
 """The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
 
-Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
+Exit status: 0 on success, 1 when a compute fails (or a farm run does), 2 for a bad rig file or
+bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
 traceback, and a failed ``run`` or ``render`` leaves no partial output file.
 """
@@ -16,7 +17,8 @@ import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import check_output_path, frame_path, open_writer, writer_for, writer_options
+from .formats import (assembler_for, check_output_path, frame_path, open_writer, write_frames, writer_for,
+                      writer_options)
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -124,53 +126,119 @@ def writer_arguments(args, frame_count: int | None) -> dict:
 
 
 def command_run(args) -> int:
-    if args.out:
-        try:  # an unknown format, and bad flags, are reported before the rig loads
-            check_output_path(args.out)
-            writer_for(args.out)
+    outs = _outputs(args)
+    for out in dict.fromkeys(filter(None, outs)):
+        try:  # an unknown format, and bad flags, are reported before any rig loads
+            check_output_path(out)
+            writer_for(out)
         except ValueError as error:
             raise UsageError(str(error)) from None
     writer_arguments(args, None)
-    rig = _load(args.rig, args, RUN_FRAME_CACHE_BYTES)
-    start, end = parse_frames(args.frames, rig.frame_range)
-    frames = list(range(start, end + 1))
-    if args.out:
-        try:
-            check_output_path(frame_path(args.out, start))
-        except ValueError as error:
-            raise UsageError(str(error)) from None
-    options = writer_arguments(args, len(frames))
-    writer = open_writer(args.out, frames, rig.fps, rig, **options) if args.out else None
-    progress = Progress(len(frames), "run")
-    started = time.perf_counter()
-    try:
-        for index, frame in enumerate(frames):
-            outputs = rig.evaluate(frame)
-            if writer is not None:
-                writer.write(frame, outputs)
-            progress.update(index + 1)
-        if writer is not None:
-            writer.commit()
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
-    finally:
-        progress.close()
-    elapsed = time.perf_counter() - started
-    if writer is not None:
-        print(f"wrote {args.out} ({len(frames)} frames in {elapsed:.2f}s)")
-    else:
-        print(f"evaluated {len(frames)} frames in {elapsed:.2f}s ({1000 * elapsed / len(frames):.2f} ms a frame)")
-    if args.profile:
-        print_profile(rig)
+    if args.workers is not None or args.scheduler is not None:
+        return _run_on_farm(args, outs)
+    for path, out in zip(args.rig, outs):
+        _run_serially(path, out, args)
     return 0
 
 
-def print_profile(rig) -> None:
-    counts = rig.graph.compute_counts()
-    seconds = rig.graph.compute_seconds()
-    rows = sorted(counts, key=lambda name: -seconds[name])
+def _outputs(args) -> list:
+    """The output of each rig: ``--out`` with ``{rig}`` replaced by the rig file's name."""
+    if args.out is None:
+        return [None] * len(args.rig)
+    if len(args.rig) > 1 and "{rig}" not in args.out:
+        raise UsageError(f"--out {args.out}: {len(args.rig)} rigs would write one file; put {{rig}} in it (it becomes "
+                         f"each rig file's name)")
+    outs = [args.out.replace("{rig}", Path(path).stem) for path in args.rig]
+    if len(set(map(os.path.abspath, outs))) < len(outs):
+        raise UsageError(f"--out {args.out}: two rig files have the same name; give them different names")
+    return outs
+
+
+def _run_serially(path, out, args) -> None:
+    rig = _load(path, args, RUN_FRAME_CACHE_BYTES)
+    start, end = parse_frames(args.frames, rig.frame_range)
+    frames = list(range(start, end + 1))
+    _check_output(out, start)
+    options = writer_arguments(args, len(frames))
+    writer = open_writer(out, frames, rig.fps, rig, **options) if out else None
+    progress = Progress(len(frames), "run")
+    started = time.perf_counter()
+    try:
+        write_frames(rig, frames, writer, lambda done, frame: progress.update(done))
+    finally:
+        progress.close()
+    _report(out, len(frames), time.perf_counter() - started)
+    if args.profile:
+        print_profile(rig.graph.compute_counts(), rig.graph.compute_seconds())
+
+
+def _report(out, count: int, elapsed: float, where: str = "") -> None:
+    if out is not None:
+        print(f"wrote {out} ({count} frames in {elapsed:.2f}s{where})")
+    else:
+        print(f"evaluated {count} frames in {elapsed:.2f}s ({1000 * elapsed / count:.2f} ms a frame{where})")
+
+
+def _check_output(out, first_frame) -> None:
+    if out:
+        try:
+            check_output_path(frame_path(out, first_frame))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+
+
+def _run_on_farm(args, outs) -> int:
+    from . import farm
+
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("give --workers N (a cluster on this machine) or --scheduler ADDRESS (a running one), "
+                         "not both")
+    if args.bake_targets is not None or args.bake is not None:
+        raise UsageError("--bake-targets and --bake fit the bake to every frame at once, which chunks of frames "
+                         "cannot do: run without --workers and --scheduler")
+    ranges = []
+    for path, out in zip(args.rig, outs):  # every file checked (exit 2) before a cluster starts
+        rig = _load(path, args)
+        ranges.append(parse_frames(args.frames, rig.frame_range))
+        _check_output(out, ranges[-1][0])
+        if out:
+            try:
+                assembler_for(out)
+            except ValueError as error:
+                raise UsageError(str(error)) from None
+    frames = ranges[0] if args.frames is not None else None
+    if args.workers is not None:
+        cluster = farm.local_client(args.workers)
+    else:
+        cluster = farm.scheduler_client(args.scheduler)
+    progress = Progress(sum(end - start + 1 for start, end in ranges), "run")
+    try:
+        with cluster as client:
+            result = farm.run(args.rig, out=args.out, client=client, frames=frames,
+                              persistent=not args.no_cache, progress=lambda done, total: progress.update(done))
+    except ComputeError as error:
+        args.loaded_rig = getattr(error, "rig", None)
+        raise
+    finally:
+        progress.close()
+    where = f" on {result.workers} worker{'s' if result.workers != 1 else ''}"
+    if len(result.rigs) == 1:
+        _report(outs[0], len(result.rigs[0].frames), result.seconds, where)
+    else:
+        for rig_run, out in zip(result.rigs, outs):
+            print(f"wrote {out} ({len(rig_run.frames)} frames)" if out else f"evaluated {rig_run.path}")
+        print(f"{sum(len(r.frames) for r in result.rigs)} frames of {len(result.rigs)} rigs in {result.seconds:.2f}s{where}")
+    if args.profile:
+        for rig_run in result.rigs:
+            if len(result.rigs) > 1:
+                print(f"{rig_run.path}:")
+            print_profile(rig_run.counts, rig_run.seconds)
+    return 0
+
+
+def print_profile(counts: dict, seconds: dict) -> None:
+    """Computes and time per node (summed over workers on a farm), slowest first."""
+    rows = sorted(counts, key=lambda name: -seconds.get(name, 0.0))
     width = max((len(n) for n in rows), default=4)
     print(f"{'node':<{width}}  {'computes':>8}  {'seconds':>9}  {'ms each':>8}")
     for name in rows:
@@ -380,16 +448,20 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     run = verbs.add_parser("run", help="evaluate frames and write the outputs")
-    run.add_argument("rig")
-    run.add_argument("--frames", help="A-B, inclusive (default: the rig's frames)")
+    run.add_argument("rig", nargs="+", help="one or several rig files (a shot list)")
+    run.add_argument("--frames", help="A-B, inclusive (default: each rig's frames)")
     run.add_argument("--out", help="file to write: x.glb / x.gltf (skin and morph targets), x.usda / x.usdc (one "
-                                   "animated file) or x.####.obj (one per frame)")
+                                   "animated file) or x.####.obj (one per frame); {rig} becomes each rig file's name")
     run.add_argument("--bake-targets", metavar="K",
                      help="morph targets that glTF (and USD with --bake skel) bake everything but linear blend "
                           "skinning into (default 8; at most the number of frames)")
     run.add_argument("--bake", metavar="skel", help="skel: write USD as a UsdSkel character (skeleton, animation, "
                                                   "the bake as blend shapes) instead of point caches")
-    run.add_argument("--profile", action="store_true", help="print time and compute count per node")
+    run.add_argument("--workers", type=int, metavar="N",
+                     help="evaluate frame chunks on a dask cluster of N worker processes on this machine")
+    run.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="evaluate frame chunks on a running dask cluster")
+    run.add_argument("--profile", action="store_true", help="print time and compute count per node (summed over "
+                                                            "workers)")
     run.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
     run.set_defaults(handler=command_run)
 
@@ -508,7 +580,7 @@ def main(argv=None) -> int:
         return 1
     except (GraphError, RigError) as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
-        return 2
+        return getattr(error, "exit_status", 2)
     except ValueError as error:
         print(f"rigraph {args.verb}: {error}", file=sys.stderr)
         return 2
