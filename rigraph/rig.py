@@ -32,7 +32,12 @@ def load(path, check_files: bool = True, cache_bytes: int | None = None, persist
     ``file:line: dotted.path: message``.
     """
     options = {"cache_bytes": cache_bytes, "persistent": persistent, "frame_cache_bytes": frame_cache_bytes}
-    return Rig(read_rig_file(path, check_files=check_files, graph_options=options))
+    rig = Rig(read_rig_file(path, check_files=check_files, graph_options=options))
+    try:  # the text, for saving with its comments (Rig.save checks that it is still what was built)
+        rig._text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        pass
+    return rig
 
 
 def loads(text: str, base=None, filename: str = "<string>", cache_bytes: int | None = None,
@@ -40,7 +45,9 @@ def loads(text: str, base=None, filename: str = "<string>", cache_bytes: int | N
     """Build a rig from rig-file text; relative paths resolve against ``base`` (default: cwd).
     ``cache_bytes`` and ``persistent`` as for :func:`load`."""
     options = {"cache_bytes": cache_bytes, "persistent": persistent}
-    return Rig(build_rig(text, filename, Path(base) if base else None, graph_options=options))
+    rig = Rig(build_rig(text, filename, Path(base) if base else None, graph_options=options))
+    rig._text = text
+    return rig
 
 
 class Rig:
@@ -52,6 +59,10 @@ class Rig:
     """
 
     def __init__(self, built: Built):
+        self._adopt(built)
+        self._text: str | None = None  # the rig file's text, when known: Rig.save edits it in place
+
+    def _adopt(self, built: Built) -> None:
         self._built = built
         self.graph: Graph = built.graph
         self.outputs: dict[str, str] = dict(built.outputs)
@@ -258,14 +269,48 @@ class Rig:
         return _Document(self, Path(folder) if folder is not None else Path(self._built.base)).build()
 
     def save(self, path) -> None:
-        """Write a rig file that loads back to the same graph (file paths re-relativized)."""
+        """Write a rig file that loads back to the same graph (file paths re-relativized).
+
+        The file's text is edited in place where it can be (:mod:`rigraph.yamledit`): comments,
+        key order, flow styles and quoting stay as they were, and only the values that changed
+        are rewritten; otherwise (a rig built without its text, or a file that ruamel.yaml reads
+        otherwise than the rig-file reader) the document is written plainly."""
         from .formats import atomic_path
 
         path = Path(path)
-        document = self.document(path.resolve().parent)
-        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=100)
+        text = self._text_of(self.document(path.resolve().parent))
         with atomic_path(path) as temporary:
             temporary.write_text(text, encoding="utf-8")
+
+    def _text_of(self, document: dict) -> str:
+        """Rig-file text of ``document``: this rig's text edited into it, or a plain dump."""
+        if self._text is not None:
+            from .yamledit import edit_text
+
+            edited = edit_text(self._text, self._built.spec, document)
+            if edited is not None:
+                return edited
+        return yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=100)
+
+    def _rebuild(self, document: dict):
+        """Build this rig anew from ``document`` (an edit of its structure, such as a method added
+        to a resculptor, that ``set`` cannot make); its file's comments are kept for ``save``, and
+        its cache is shared (values are keyed by content, so what did not change is not
+        recomputed). Raises :class:`~rigraph.errors.RigFileError` for a document that is not a
+        valid rig, leaving the rig as it was. Returns what :meth:`_restore` takes to undo it."""
+        text = self._text_of(document)
+        built = build_rig(text, self._built.filename, Path(self._built.base),
+                          graph_options={"persistent": self.graph.persistent or False})
+        built.graph.cache = self.graph.cache
+        previous = (self._built, self._text)
+        self._adopt(built)
+        self._text = text
+        return previous
+
+    def _restore(self, previous) -> None:
+        """Undo a :meth:`_rebuild`."""
+        built, self._text = previous
+        self._adopt(built)
 
     def __repr__(self):
         return f"<Rig {self.name!r}: {len(self.graph.node_names)} nodes, outputs {list(self.outputs)}>"
