@@ -9,6 +9,7 @@ The public API::
     for frame, outputs in rig.frames(1, 48): ...
     rig.compute_counts()                    # {"skin": 48, "bulge/bind": 2, ...}
     rig.save("edited.yaml")
+    rigraph.fit(rig, "bulge", sculpt_points, frame=14, example="nod")  # a sculpt as pose-space offsets
 
 Write node types with :class:`Node` / :class:`Deformer`, :class:`In`, :class:`Out` and
 :func:`register_node`, and publish them through the ``rigraph.nodes`` entry-point group.
@@ -16,6 +17,7 @@ Write node types with :class:`Node` / :class:`Deformer`, :class:`In`, :class:`Ou
 from .animation import Animated
 from .composite import Composite, Expansion, InnerNode, Links
 from .errors import ComputeError, GraphError, Problem, RigError, RigFileError
+from .fit import FitError, FitReport, fit
 from .graph import Graph
 from .node import Context, Deformer, Inputs, Node
 from .plugs import REQUIRED, FilePath, In, Out
@@ -29,5 +31,5 @@ __all__ = [
     "Animated", "Composite", "ComputeError", "Context", "Curve", "Deformer", "Expansion", "FilePath", "Graph",
     "GraphError", "In", "InnerNode", "Inputs", "Links", "Mesh", "Node", "Out", "Problem", "REQUIRED",
     "Rig", "RigError", "RigFileError", "get_node_type", "load", "loads", "node_types", "readonly",
-    "register_composite", "register_node", "frozen", "sample_curve",
+    "register_composite", "register_node", "fit", "frozen", "sample_curve",
 ]

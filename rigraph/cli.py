@@ -1,4 +1,4 @@
-"""The ``rigraph`` command line: run, render, view, graph, validate, schema, nodes.
+"""The ``rigraph`` command line: run, render, view, graph, validate, fit, schema, nodes.
 
 Exit status: 0 on success, 1 when a compute fails, 2 for a bad rig file or bad arguments.
 A bad rig file gives one line per problem (``file:line: dotted.path: message``), never a
@@ -293,6 +293,29 @@ def command_validate(args) -> int:
     return status
 
 
+def command_fit(args) -> int:
+    from .fit import FitError, fit, read_target
+
+    rig = _load(args.rig, args)
+    out = Path(args.out) if args.out else Path(args.rig)
+    try:
+        check_output_path(out)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    drivers = [name.strip() for name in args.drivers.split(",") if name.strip()] if args.drivers else None
+    try:
+        target = read_target(args.target)
+        report = fit(rig, args.entry, target, args.frame, args.example, args.smoothness, drivers=drivers,
+                     method=args.method)
+    except FitError as error:
+        raise UsageError(str(error)) from None
+    for line in report.lines():
+        print(line)
+    rig.save(out)
+    print(f"wrote {out}")
+    return 0
+
+
 def command_cache(args) -> int:
     from .cache import DiskCache, default_cache_folder
 
@@ -418,6 +441,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     schema = verbs.add_parser("schema", help="print the JSON Schema of rig files")
     schema.set_defaults(handler=command_schema)
+
+    from .fit import DEFAULT_SMOOTHNESS
+
+    fitting = verbs.add_parser("fit", help="fit a resculptor's pose-space offsets to a sculpted target at a frame")
+    fitting.add_argument("rig")
+    fitting.add_argument("--entry", required=True, help="the resculptor entry to fit")
+    fitting.add_argument("--target", required=True, help="the sculpt: a mesh file (.obj, .glb/.gltf, .usd*) with the "
+                                                         "rig's vertex count and order")
+    fitting.add_argument("--frame", required=True, type=float, help="the frame the sculpt is at")
+    fitting.add_argument("--example", required=True, metavar="NAME",
+                         help="the example's name in the entry's pose_space_offset (one of that name is replaced)")
+    fitting.add_argument("--out", help="the rig file to write (default: RIG itself, edited in place)")
+    fitting.add_argument("--smoothness", type=float, default=DEFAULT_SMOOTHNESS, metavar="λ",
+                         help=f"weight of the offsets' second differences along the curve, relative to the match "
+                              f"(default {DEFAULT_SMOOTHNESS:g}; 0: none)")
+    fitting.add_argument("--drivers", metavar="JOINT,...",
+                         help="when the entry has no pose_space_offset and fit adds one: the joints that drive it "
+                              "(default: those the skin turns most near the curve at the frame)")
+    fitting.add_argument("--method", metavar="NAME", help="the pose_space_offset method to fit when the entry has "
+                                                          "several")
+    fitting.add_argument("--no-cache", action="store_true", help="do not read or write the persistent bind cache")
+    fitting.set_defaults(handler=command_fit)
 
     cache = verbs.add_parser("cache", help="the persistent bind cache: where it is and what it holds, or clear it")
     cache.add_argument("action", choices=["info", "clear"])
