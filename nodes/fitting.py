@@ -16,10 +16,10 @@ def _apply_normal_equations(values: dict, residual):
 
 
 def _apply_stages(values: dict) -> list[dict]:
-    """Arclength mode: solve with no sliding, then half, before the node's own (rigraph.fit)."""
+    """Arclength mode: solve with no sliding first, then with the node's own (rigraph.fit)."""
     if values["parameterization"] != "arclength" or values["sliding"] == 0.0:
         return []
-    return [{"sliding": 0.0}, {"sliding": 0.5 * values["sliding"]}]
+    return [{"sliding": 0.0}]
 
 
 def _skin_drivers(values: dict, importance, joints):

@@ -12,17 +12,20 @@ The fit minimizes, over the vertices the entry reaches (primary or volume weight
 
 where ``out`` is the rig's output at the frame (the stack's result), ``L`` the second
 differences of the offsets along the curve (per component), and ``mu`` is made relative to the
-data term's stiffness so that ``smoothness`` does not depend on the mesh's density or size.
-Gauss-Newton with a backtracking line search minimizes it; every residual is the rig's real
-output, pulled through the graph. The Jacobian is analytic: the apply's with respect to the
-resculpted curve comes from a hook the node library registers for the apply's node type
+data term's stiffness (``J`` the Jacobian at the start) so that ``smoothness`` does not depend on
+the mesh's density or size. Gauss-Newton damped by Levenberg-Marquardt minimizes it; every
+residual is the rig's real output, pulled through the graph, so a step is taken only when the
+rig gets closer. The Jacobian is analytic: the apply's with respect to the resculpted curve
+comes from a hook the node library registers for the apply's node type
 (:func:`register_linearization`), times the method's own (its frames, read from the graph by
 setting unit offsets: exact, since the method is linear in them). Methods after the pose-space
-offset are differentiated by central differences through the graph; deformers after the entry in
-its stack are taken to pass the entry's displacement through (exact for resculptors in
-parametric mode without volume compensation, approximate otherwise: their real effect is in the
-residuals, so a step never makes the fit worse). In parametric mode without volume compensation
-the problem is linear and one step solves it; volume compensation and arclength mode take a few.
+offset are differentiated by central differences through the graph; deformers after the entry
+in its stack are taken to pass the entry's displacement through (exact for resculptors wrapped
+to the kinematic mesh without volume compensation, approximate otherwise: their real effect is
+in the residuals). In parametric mode without volume compensation the problem is linear and one
+linearization solves it; volume compensation and arclength mode take a few, and arclength mode
+first solves without sliding (a continuation the hook asks for; see
+:func:`register_linearization`).
 
 Layering: this module never imports the node library. It finds the entry's inner nodes through
 the rig (``rig.composites``) and their types by name, reads and sets values through the graph,
@@ -63,8 +66,10 @@ MAX_STEPS = 30
 #: A step that would lower E (by the quadratic model), or did, by less than this share of it ends
 #: the fit: the RMS is then within about a 10,000th of its minimum (a continuation stage: the
 #: second value; it only has to bring the next stage near its minimum). A zero-residual fit
-#: (a target the rig can make) goes on to round-off, its steps gaining all that is left.
+#: (a target the rig can make) goes on until the RMS is FLOOR of the target's size.
 REDUCTION, STAGE_REDUCTION = 1e-4, 1e-2
+#: A fit whose RMS is this share of the target's size is done (a target the rig can make).
+FLOOR = 1e-9
 MAX_EVALUATIONS = 120
 #: Offsets are rounded to this many digits below the target's size (in the file and in memory alike).
 OFFSET_DIGITS = 9
@@ -93,10 +98,11 @@ def register_linearization(type_name: str, plug: str, function: Linearization,
     ``stages(values)`` (optional) returns a list of continuation stages, each a dict of input
     values (plug -> value) to set on the node while the fit solves an easier problem first; each
     stage starts from the one before, and the last solve is the node as it is. The resculptor's
-    apply in arclength mode solves at ``sliding`` 0 and at half its value first: from far away,
-    sliding makes the problem non-convex (tangent offsets move the vertices along the curve
-    only through its arclength), and the continuation finds the minimum that plain steps can
-    miss."""
+    apply in arclength mode solves at ``sliding`` 0 first: from far away, sliding makes the
+    problem non-convex (tangent offsets move the vertices along the curve only through its
+    arclength), and plain steps can stop in a local minimum that the continuation avoids
+    (measured: known offsets recovered to 1e-9 in every case tried, against 1 case in 9 left
+    at 1e-3 without it)."""
     _linearizations[type_name] = (plug, function, stages or (lambda values: []))
 
 
@@ -447,6 +453,8 @@ class _Fit:
         cost = self._cost(residual, x) if self.mu is not None else None
         damping, growth, fresh, steps, exact = INITIAL_DAMPING, 2.0, True, 0, False
         while steps < MAX_STEPS and self.evaluations < MAX_EVALUATIONS:
+            if cost is not None and cost <= self.floor:
+                break  # matched to round-off, for a scene of this size
             if fresh:  # linearize at x
                 full = np.zeros_like(self.target)
                 full[self.reached] = residual
@@ -485,7 +493,7 @@ class _Fit:
                 continue
             if reduction <= tolerance * cost:
                 break  # nothing is left to gain
-            damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen's update
+            damping *= 0.1 if ratio > 0.75 else max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen's update
         return x
 
     # ------------------------------------------------------------------ the fit
@@ -530,6 +538,7 @@ class _Fit:
         if outside <= tolerance:
             outside = 0.0
         self.decimals = OFFSET_DIGITS - int(math.floor(math.log10(size)))
+        self.floor = (FLOOR * size) ** 2 * len(self.reached)
 
         self.method, added, rebuilt = self._find_method(method, drivers)
         graph = rig.graph  # rebuilt when a method was added

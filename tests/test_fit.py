@@ -198,7 +198,7 @@ def test_length_gradient_is_the_gradient_of_the_arclength(degree):
     curve = Curve(np.cumsum(rng.normal(0.0, 0.1, (9, 3)) + [0.2, 0, 0], axis=0), degree)
     grid = length_gradient_grid(curve)
     x = np.array([0.0, 0.13, 0.5, 0.77, 1.0])
-    gradient = length_gradient(curve, grid, x)
+    gradient = length_gradient(grid, x)
 
     def lengths(points):
         moved = Curve(points, degree)
@@ -516,3 +516,37 @@ def test_a_failed_fit_leaves_the_rig_as_it_was():
     with pytest.raises(FitError, match="disabled"):
         rigraph.fit(rig, "bulge", rig.evaluate(FRAME)["mesh"].points + 0.001, FRAME, "x")
     assert rig.get("bulge/flex.examples") == []
+
+
+def test_the_readme_example_runs_as_written(tmp_path, monkeypatch, capsys):
+    import re
+
+    block = next(b for b in re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+                 if "rigraph.fit(" in b)
+    rig = rigraph.load(ROOT / "rigs/arm.yaml", persistent=False)
+    target, _ = bump_target(rig, "bicep", 12, height=0.014, width=0.035)
+    write_obj(tmp_path / "bicep_sculpt.obj", rig.evaluate(12)["mesh"].with_points(target))
+    monkeypatch.chdir(ROOT)
+    block = block.replace('"bicep_sculpt.obj"', repr(str(tmp_path / "bicep_sculpt.obj")))
+    block = block.replace('"arm_fitted.yaml"', repr(str(tmp_path / "arm_fitted.yaml")))
+    exec(compile(block, "README.md", "exec"), {})
+    assert "the entry reaches" in capsys.readouterr().out
+    fitted = rigraph.load(tmp_path / "arm_fitted.yaml", persistent=False)
+    assert [e["name"] for e in fitted.get("bicep/flex.examples")] == ["full bend", "half bend"]
+    assert (tmp_path / "arm_fitted.yaml").read_text().startswith((ROOT / "rigs/arm.yaml").read_text().splitlines()[0])
+
+
+def test_a_fit_binds_nothing_again():
+    rig = tube()
+    rig.evaluate(FRAME)
+    target, _ = bump_target(rig, "bulge", FRAME, height=0.02, width=0.08)
+    rigraph.fit(rig, "bulge", target, FRAME, "bump")
+    counts = rig.compute_counts()
+    assert counts["bulge/bind"] == 1 and counts["bulge/wrap_bind"] == 1 and counts["skin"] == 1
+    # adding a method rebuilds the graph; it shares the rig's cache, so the binds are not redone
+    rig = tube(PLAIN)
+    rig.evaluate(FRAME)
+    rigraph.fit(rig, "bulge", target, FRAME, "bump")
+    counts = rig.compute_counts()
+    assert counts["bulge/bind"] == 0 and counts["bulge/wrap_bind"] == 0 and counts["tube"] == 0
+    assert counts["bulge/pose_space_offset"] > 0

@@ -24,8 +24,9 @@ The derivatives (``dq``, ``dd`` the changes of ``q`` and ``d``, ``dlambda`` of `
   int_0^x B'_j(v) tau(v) dv`` is the gradient of the arclength ``l(x)`` of ``Rr`` from 0 to ``x``
   with respect to control point ``P_j`` (``tau`` the unit tangent); then ``dq = B(u') dRr + d du'``
   and ``dd = B'(u') dRr + Rr''(u') du'``. ``lambda = L_Rr / L_R0`` gives ``dlambda = G(1) dRr /
-  L_R0``. ``G`` is integrated on a grid of 64 intervals per span, and from the grid to each
-  vertex's parameter, by 3-point Gauss-Legendre (accurate to ~1e-10 of the length).
+  L_R0``. ``G`` is integrated on a grid of 1024 intervals per span by 3-point Gauss-Legendre
+  and interpolated linearly between its nodes (accurate to ~1e-7 of the length: the Jacobian
+  only steers Gauss-Newton, whose residuals are exact).
 
 Where ``u'`` is clamped to an end of the curve it does not move. Everything goes through the
 binding's documented fields and the curve module's public functions (``basis_matrix``,
@@ -44,7 +45,7 @@ from nodes.algo.bind import ResculptorBinding
 from nodes.values import Curve
 
 #: Intervals per span of the grid on which the arclength gradient ``G`` is integrated.
-GRADIENT_INTERVALS = 64
+GRADIENT_INTERVALS = 1024
 #: Active vertices per chunk of the normal equations (a chunk's rows: 3 * CHUNK by 3 * #P).
 CHUNK = 2048
 
@@ -71,24 +72,17 @@ def length_gradient_grid(curve: Curve, intervals: int = GRADIENT_INTERVALS) -> n
     return grid
 
 
-def length_gradient(curve: Curve, grid: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """#S by #P by 3: ``G(x)`` at parameters ``x`` (clamped to [0, 1]): the grid row at or below
-    each ``x`` (:func:`length_gradient_grid`) plus the 3-point Gauss-Legendre integral from it to
-    ``x`` (within one grid interval the integrand is a smooth function, so the result is accurate
-    to ~1e-10 of the length)."""
+def length_gradient(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """#S by #P by 3: ``G(x)`` at parameters ``x`` (clamped to [0, 1]), interpolated linearly
+    between the rows of ``grid`` (:func:`length_gradient_grid`): within a grid interval (a
+    fraction of one span) ``G`` is smooth, so the error is that of linear interpolation, about
+    ``1e-7`` of the length with the default grid; for a polyline, whose spans have a constant
+    tangent, it is exact."""
     n = len(grid) - 1
-    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
-    k = np.minimum((x * n).astype(np.int64), n - 1)
-    left = k / n
-    half = (x - left) / 2.0
-    samples = (left[:, None] + half[:, None] * (_GAUSS_X[None] + 1.0)).ravel()  # 3 per parameter
-    slopes = curves.basis_matrix(curve, samples, order=1)
-    tangents = slopes @ np.asarray(curve.points, dtype=np.float64)
-    speed = np.linalg.norm(tangents, axis=1)
-    tangents = np.divide(tangents, speed[:, None], out=np.zeros_like(tangents), where=speed[:, None] > 0)
-    slopes = slopes.toarray().reshape(len(x), 3, -1)
-    rest = np.einsum("g,sgp,sgd->spd", _GAUSS_W, slopes, tangents.reshape(len(x), 3, 3)) * half[:, None, None]
-    return grid[k] + rest
+    position = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * n
+    k = np.minimum(position.astype(np.int64), n - 1)
+    fraction = (position - k)[:, None, None]
+    return grid[k] * (1.0 - fraction) + grid[k + 1] * fraction
 
 
 class ApplyLinearization:
@@ -164,7 +158,7 @@ class ApplyLinearization:
             grid = length_gradient_grid(resculpted_curve)
             self.length_gradient = grid[-1] / binding.length if binding.length > 0 else np.zeros_like(points)
             # u' moves with the curve: d u' / d Rr (#A by #P by 3), and where its effect goes (#A by 3)
-            gradient = length_gradient(resculpted_curve, grid, u_slide) - binding.active_s[:, None, None] * grid[-1]
+            gradient = length_gradient(grid, u_slide) - binding.active_s[:, None, None] * grid[-1]
             speed = np.linalg.norm(curves.derivative(resculpted_curve, u_slide).reshape(-1, 3), axis=1)
             moves = (blend > 0.0) & (blend < 1.0)  # clamped at an end: u' does not move
             scale = np.divide(-float(sliding), speed, out=np.zeros(len(speed)), where=speed > 0) * moves
