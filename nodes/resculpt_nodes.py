@@ -2,9 +2,10 @@
 
 ``resculptor_bind`` is not time dependent: the engine caches its outputs and recomputes them only
 when the reference mesh, the curve or a bind param changes. What depends on the reference mesh
-alone (the geodesic solver: adjacency, normals, k-d tree) is an entry of the engine's cache keyed
-by the reference mesh's hash (``i.memo``): changing ``falloff_distance`` re-binds without
-rebuilding it, and every bind of the same mesh content shares it.
+alone in geodesic mode (its welded topology, and the geodesic solver built on it: normals,
+nearest-face search) are entries of the engine's cache keyed by the reference mesh's hash
+(``i.memo``): changing ``falloff_distance`` re-binds without rebuilding them, and every bind of
+the same mesh content shares them.
 """
 from __future__ import annotations
 
@@ -17,17 +18,19 @@ from rigraph.registry import register_node
 from rigraph.values import Mesh, frozen
 
 from nodes.algo.apply import apply_resculptor
-from nodes.algo.bind import ResculptorBinding, bind_resculptor
+from nodes.algo.bind import ResculptorBinding, bind_resculptor, checked_reference
 from nodes.algo.geodesic import GeodesicSolver
+from nodes.algo.topology import weld_surface
 from nodes.values import Curve
 
 import numpy as np
 
-@register_node("resculptor_bind", version=1)
+@register_node("resculptor_bind", version=2)
 class ResculptorBind(Node):
     """Binds a resculptor curve to the reference mesh: per-vertex curve parameters, surface (or
     Euclidean) distance and accumulated curvature, the primary weights ``G(d/D) G(c/K)`` and the
-    donut-shaped volume weights."""
+    donut-shaped volume weights. Vertices at one position (the copies glTF writes along UV and
+    normal seams) are one surface point and get identical bind data."""
 
     reference = In(Mesh, doc="The reference (bind) mesh M0, in bind space.")
     curve = In(Curve, doc="The resculptor curve R0, in the reference mesh's space.")
@@ -51,22 +54,36 @@ class ResculptorBind(Node):
 
     def compute(self, i):
         mesh = i.reference
-        solver = None
-        if i.distance_metric == "geodesic":  # mesh-only data, shared by every bind of this mesh
-            solver = i.memo("geodesic_solver", lambda: GeodesicSolver(mesh.points, mesh.faces), "reference")
+        where = "resculptor bind"
         try:
-            binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance,
-                                      i.falloff_curvature, i.distance_metric, i.volume_distance,
-                                      i.volume_width, solver=solver, where=f"{self.type_name} {self.name!r}")
+            checked_reference(mesh.points, mesh.faces, where)  # before the rest data is built on it
+            solver, topology = _rest_data(i, mesh, where)
+            binding = bind_resculptor(mesh.points, mesh.faces, i.curve, i.falloff_distance, i.falloff_curvature,
+                                      i.distance_metric, i.volume_distance, i.volume_width,
+                                      solver=solver, topology=topology, where=where)
         except ValueError as error:
             raise ValueError(f"{error} (reference mesh {mesh.name!r})") from None
         if binding.active_count == 0:
             warnings.warn(
-                f"{self.type_name} {self.name!r}: no vertex of mesh {mesh.name!r} lies within the falloff "
+                f"{self.name}: no vertex of mesh {mesh.name!r} lies within the falloff "
                 f"(falloff_distance {i.falloff_distance:g}, volume_distance {i.volume_distance:g}) of the "
                 f"curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
                 f"falloff.", stacklevel=2)
         return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
+
+
+def _rest_data(i, mesh: Mesh, where: str):
+    """(solver, topology) of the reference mesh from the engine's cache: in geodesic mode the
+    solver on the welded topology; in Euclidean mode nothing (the bind welds the points alone, a
+    few milliseconds without the adjacency); a ValueError naming the reference plug when the mesh
+    cannot be welded."""
+    if i.distance_metric != "geodesic":
+        return None, None
+    try:
+        topology = i.memo("surface_topology", lambda: weld_surface(mesh.points, mesh.faces), "reference")
+        return i.memo("geodesic_solver", lambda: GeodesicSolver(mesh.points, mesh.faces, topology), "reference"), None
+    except ValueError as error:
+        raise ValueError(f"{where}: reference: {error}") from None
 
 
 def weight_primvar_stem(node_name: str) -> str:
@@ -105,7 +122,7 @@ class ResculptorApply(Deformer):
             return {"out": mesh}
         points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
-                                  where=f"{self.type_name} {self.name!r} (mesh {mesh.name!r})")
+                                  where=f"resculptor apply (mesh {mesh.name!r})")
         primvars = dict(mesh.primvars)
         stem = weight_primvar_stem(self.name)
         primvars[f"{stem}_weight"] = binding.weights
