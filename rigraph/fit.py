@@ -280,8 +280,8 @@ class _Fit:
             raise FitError(f"frame {frame!r} is not a number") from None
         first, last = rig.frame_range
         if not (math.isfinite(self.frame) and first <= self.frame <= last):
-            raise FitError(f"frame {frame:g} is outside the rig's frames {first}-{last}: fit at a frame the rig "
-                           f"plays (its frames: in the rig file)")
+            raise FitError(f"frame {self.frame:g} is outside the rig's frames {first}-{last}: give a frame within "
+                           f"them (the rig file's frames)")
         stacks = rig.stacks
         self.stack = next((name for name, info in stacks.items() if entry in info["entries"]), None)
         document = rig.document()
@@ -293,9 +293,9 @@ class _Fit:
             raise FitError(unknown_name_message("the rig has no stack entry named", entry, known)
                            + ("" if resculptors else "; the rig has no resculptor entry"))
         if kinds[entry] != ENTRY_TYPE:
-            others = f" (its resculptors: {', '.join(resculptors)})" if resculptors else ""
-            raise FitError(f"{entry} is a {kinds[entry]} entry, not a resculptor: fit fits a resculptor's "
-                           f"pose-space offsets{others}")
+            others = f" (this rig's: {', '.join(resculptors)})" if resculptors else " (this rig has none)"
+            raise FitError(f"{entry} is a {kinds[entry]} entry, not a resculptor: fit works on resculptor "
+                           f"entries{others}")
         self.out_plug = stacks[self.stack]["out"]
         members = rig.composites[entry]
         linearized = [name for name in members if _node_type(rig, name) in _linearizations]
@@ -377,11 +377,11 @@ class _Fit:
         examples = list(self.others)
         examples.insert(self.position, example)
         self.rig.set(f"{self.method}.examples", examples)
-        self.evaluations += 1
 
     def _evaluate(self, x):
         """Set the example's offsets to ``x`` and pull the output and the apply's inputs."""
         self._set_offsets(x)
+        self.evaluations += 1
         values = self.rig.graph.pull_many([self.out_plug] + [self.sources[p] for p in self.connected], self.frame)
         inputs = dict(self.constants)
         inputs.update(zip(self.connected, values[1:]))
@@ -429,9 +429,12 @@ class _Fit:
         """Minimize E from ``x`` with the apply's inputs ``overrides`` (a continuation stage; none
         for the last) by Levenberg-Marquardt on the Gauss-Newton normal equations: the damping
         grows on a step that does not lower E (the same linearization is tried again), and
-        shrinks by Nielsen's rule on one that does; a step that would lower E, or did, by less
+        shrinks on one that does (tenfold when the model predicted it well, else by Nielsen's
+        rule); a step that would lower E, or did, by less
         than ``tolerance`` of it ends the stage. Returns the best ``x``."""
         graph = self.rig.graph
+        if any(graph.source(f"{self.apply}.{plug}") for plug in overrides):
+            return x  # a connected input: the stage cannot be set up, the next one starts here
         saved = {plug: graph.set_values(self.apply).get(plug) for plug in overrides}
         try:
             with graph.batch():
@@ -493,7 +496,8 @@ class _Fit:
                 continue
             if reduction <= tolerance * cost:
                 break  # nothing is left to gain
-            damping *= 0.1 if ratio > 0.75 else max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)  # Nielsen's update
+            # a step the model predicted well: a tenth of the damping (Marquardt); otherwise Nielsen's rule
+            damping *= 0.1 if ratio > 0.75 else max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)
         return x
 
     # ------------------------------------------------------------------ the fit

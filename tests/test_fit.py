@@ -482,7 +482,8 @@ def test_the_command_fits_prints_the_residuals_and_writes_the_rig(files, capsys)
 
 
 @pytest.mark.parametrize("arguments, message", [
-    (["--entry", "skin"], "skin is a skin entry, not a resculptor"),
+    (["--entry", "skin"], "skin is a skin entry, not a resculptor: fit works on resculptor entries (this rig's: "
+                          "bulge)"),
     (["--entry", "bulgy"], "did you mean 'bulge'"),
     (["--frame", "30"], "frame 30 is outside the rig's frames 1-24"),
     (["--frame", "1"], "read the rest pose"),
