@@ -120,7 +120,7 @@ class TestFailAt(Node):
 
     x = In(float, default=0.0, doc="The value.")
     frame = In(float, default=3.0, doc="The frame that fails.")
-    out = Out(float, doc="x.")
+    out = Out(float, doc="x, passed through.")
 
     def compute(self, i):
         if i.context.frame == i.frame:

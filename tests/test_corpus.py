@@ -408,10 +408,10 @@ def test_a_closed_pipe_is_not_an_error():
 KILLED = textwrap.dedent("""\
     rigraph: 1
     name: slow
-    frames: [1, 40]
+    frames: [1, 400]
     nodes:
       grid: {type: test_grid, params: {size: 30}}
-      slow: {type: test_slow_square, params: {x: {keys: [[1, 1.0], [40, 40.0]]}}}
+      slow: {type: test_slow_square, params: {x: {keys: [[1, 1.0], [400, 400.0]]}}}
     stacks:
       body:
         mesh: grid.mesh
