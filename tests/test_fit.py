@@ -19,8 +19,7 @@ from rigraph.yamlio import load_yaml
 
 from nodes.algo import curve as curves
 from nodes.algo.apply import apply_resculptor
-from nodes.algo.apply_jacobian import (ApplyLinearization, apply_jacobian, apply_normal_equations,
-                                       length_gradient, length_gradient_grid)
+from nodes.algo.apply_jacobian import LengthGradient, apply_jacobian, apply_normal_equations
 from nodes.algo.bind import bind_resculptor
 from nodes.algo.driver_choice import choose_drivers
 from nodes.algo.procedural import arm, capsule
@@ -196,9 +195,9 @@ def test_normal_equations_are_those_of_the_dense_jacobian(mode):
 def test_length_gradient_is_the_gradient_of_the_arclength(degree):
     rng = np.random.default_rng(2)
     curve = Curve(np.cumsum(rng.normal(0.0, 0.1, (9, 3)) + [0.2, 0, 0], axis=0), degree)
-    grid = length_gradient_grid(curve)
+    length_gradient = LengthGradient(curve)
     x = np.array([0.0, 0.13, 0.5, 0.77, 1.0])
-    gradient = length_gradient(grid, x)
+    gradient = length_gradient(x)
 
     def lengths(points):
         moved = Curve(points, degree)
@@ -214,7 +213,7 @@ def test_length_gradient_is_the_gradient_of_the_arclength(degree):
             moved[k, d] -= 2 * step
             numeric[:, k, d] = (ahead - lengths(moved)) / (2 * step)
     np.testing.assert_allclose(gradient, numeric, atol=1e-7)
-    np.testing.assert_allclose(grid[-1], gradient[-1], atol=1e-12)
+    np.testing.assert_allclose(length_gradient.total, gradient[-1], atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------- drivers

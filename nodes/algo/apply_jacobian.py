@@ -52,43 +52,66 @@ CHUNK = 2048
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
 
 
-def length_gradient_grid(curve: Curve, intervals: int = GRADIENT_INTERVALS) -> np.ndarray:
-    """(N + 1) by #P by 3: ``G(x)``, the gradient of the curve's arclength from 0 to ``x`` with
-    respect to each control point, at the ``N + 1 = #spans * intervals + 1`` grid parameters
-    ``x = k / N`` (module doc). ``G(1)`` (the last row) is the gradient of the whole length."""
-    points = np.asarray(curve.points, dtype=np.float64)
-    n = curves.span_count(curve) * intervals
-    left = np.arange(n) / n
-    x = (left[:, None] + (_GAUSS_X[None] + 1.0) / (2.0 * n)).ravel()  # 3 per interval
-    slopes = curves.basis_matrix(curve, x, order=1)  # 3N by #P
-    tangents = slopes @ points
-    speed = np.linalg.norm(tangents, axis=1)
-    tangents = np.divide(tangents, speed[:, None], out=np.zeros_like(tangents), where=speed[:, None] > 0)
-    slopes = slopes.toarray().reshape(n, 3, -1)
-    weights = _GAUSS_W / (2.0 * n)
-    per_interval = np.einsum("g,ngp,ngd->npd", weights, slopes, tangents.reshape(n, 3, 3))
-    grid = np.zeros((n + 1, len(points), 3))
-    np.cumsum(per_interval, axis=0, out=grid[1:])
-    return grid
+class LengthGradient:
+    """``G(x)`` of a curve (module doc): the gradient of its arclength from 0 to ``x`` with
+    respect to each control point, integrated by 3-point Gauss-Legendre on ``intervals``
+    sub-intervals of each span, kept span by span: ``knots`` ((#spans + 1) by #P by 3, ``G`` at
+    the span ends; ``knots[-1]`` is the gradient of the whole length) and ``local`` (#spans by
+    (intervals + 1) by (degree + 1) by 3: the integral from the span's start to each of its
+    nodes, for the degree + 1 control points the span depends on, the span's index onwards). A
+    clamped uniform B-spline's span ``s`` depends on control points ``s .. s + degree``. Between
+    the nodes ``G`` is interpolated linearly (about 1e-7 of the length with the default 1024
+    sub-intervals; exact for a polyline, whose spans have a constant tangent)."""
 
+    def __init__(self, curve: Curve, intervals: int = GRADIENT_INTERVALS):
+        points = np.asarray(curve.points, dtype=np.float64)
+        self.spans, self.intervals, self.degree = curves.span_count(curve), intervals, curve.degree
+        self.count = len(points)
+        n = self.spans * intervals
+        left = np.arange(n) / n
+        x = (left[:, None] + (_GAUSS_X[None] + 1.0) / (2.0 * n)).ravel()  # 3 per sub-interval
+        slopes = curves.basis_matrix(curve, x, order=1).tocsr()  # 3N by #P
+        tangents = slopes @ points
+        speed = np.linalg.norm(tangents, axis=1)
+        tangents = np.divide(tangents, speed[:, None], out=np.zeros_like(tangents), where=speed[:, None] > 0)
+        span = np.arange(len(x)) // (3 * intervals)
+        columns = span[:, None] + np.arange(self.degree + 1)
+        local = np.asarray(slopes[np.repeat(np.arange(len(x)), self.degree + 1), columns.ravel()]).reshape(
+            len(x), self.degree + 1)
+        weighted = (local[:, :, None] * tangents[:, None, :]).reshape(n, 3, self.degree + 1, 3)
+        per_interval = np.einsum("g,ngjd->njd", _GAUSS_W / (2.0 * n), weighted)
+        self.local = np.zeros((self.spans, intervals + 1, self.degree + 1, 3))
+        np.cumsum(per_interval.reshape(self.spans, intervals, self.degree + 1, 3), axis=1, out=self.local[:, 1:])
+        self.knots = np.zeros((self.spans + 1, self.count, 3))
+        for k in range(self.spans):
+            self.knots[k + 1] = self.knots[k]
+            self.knots[k + 1, k:k + self.degree + 1] += self.local[k, -1]
 
-def length_gradient(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """#S by #P by 3: ``G(x)`` at parameters ``x`` (clamped to [0, 1]), interpolated linearly
-    between the rows of ``grid`` (:func:`length_gradient_grid`): within a grid interval (a
-    fraction of one span) ``G`` is smooth, so the error is that of linear interpolation, about
-    ``1e-7`` of the length with the default grid; for a polyline, whose spans have a constant
-    tangent, it is exact."""
-    n = len(grid) - 1
-    position = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * n
-    k = np.minimum(position.astype(np.int64), n - 1)
-    fraction = (position - k)[:, None, None]
-    return grid[k] * (1.0 - fraction) + grid[k + 1] * fraction
+    @property
+    def total(self) -> np.ndarray:
+        """#P by 3: the gradient of the curve's whole length."""
+        return self.knots[-1]
+
+    def __call__(self, x) -> np.ndarray:
+        """#S by #P by 3: ``G`` at parameters ``x`` (clamped to [0, 1])."""
+        x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+        span = np.minimum((x * self.spans).astype(np.int64), self.spans - 1)
+        position = (x * self.spans - span) * self.intervals
+        node = np.minimum(position.astype(np.int64), self.intervals - 1)
+        fraction = (position - node)[:, None, None]
+        partial = self.local[span, node] * (1.0 - fraction) + self.local[span, node + 1] * fraction
+        result = self.knots[span].copy()
+        rows = np.arange(len(x))[:, None]
+        result[rows, span[:, None] + np.arange(self.degree + 1)] += partial
+        return result
 
 
 class ApplyLinearization:
     """The apply's Jacobian at one state (its inputs as :func:`~nodes.algo.apply.apply_resculptor`
-    takes them). What every row needs is computed once for all active vertices (#A by #P dense
-    bases, per-vertex 3 by 3 blocks); :meth:`rows` assembles the rows of any of them."""
+    takes them). The per-vertex 3 by 3 blocks are computed once for all active vertices;
+    :meth:`rows` assembles the dense rows of any of them (the bases are kept sparse, and the
+    arclength mode's dense ``d u' / d Rr`` is made per call), so memory grows with the rows asked
+    for, not with #A * #P."""
 
     def __init__(self, binding: ResculptorBinding, input_points, kinematic_curve: Curve, resculpted_curve: Curve,
                  parameterization: str = "parametric", sliding: float = 1.0, envelope: float = 1.0,
@@ -109,18 +132,18 @@ class ApplyLinearization:
         points = np.asarray(resculpted_curve.points, dtype=np.float64)
         self.count = len(points)
         self.arclength = parameterization == "arclength"
+        self.sliding = float(sliding)
         volume_gain = float(envelope) * float(volume_envelope)
-        bind_basis = binding.basis.toarray()
         if self.arclength:
             table = curves.arclength_table(resculpted_curve)
             u_slide = table.u_of_s(binding.active_s) if binding.active_count else np.zeros(0)
             blend = u_slide if sliding == 1.0 else (1.0 - sliding) * binding.active_u + sliding * u_slide
             u = np.clip(blend, 0.0, 1.0)
-            self.basis = curves.basis_matrix(resculpted_curve, u).toarray()
-            self.slope_basis = curves.basis_matrix(resculpted_curve, u, order=1).toarray()
+            self.basis = curves.basis_matrix(resculpted_curve, u).tocsr()
+            self.slope_basis = curves.basis_matrix(resculpted_curve, u, order=1).tocsr()
             lam = np.full(binding.active_count, table.length / binding.length if binding.length > 0 else 1.0)
         else:
-            self.basis, self.slope_basis = bind_basis, binding.basis_derivative.toarray()
+            self.basis, self.slope_basis = binding.basis, binding.basis_derivative
             speed0 = binding.bind_speed
         q, d = self.basis @ points, self.slope_basis @ points
         sigma = np.sqrt(np.einsum("jd,jd->j", d, d))
@@ -128,7 +151,7 @@ class ApplyLinearization:
             lam = np.divide(sigma, speed0, out=np.zeros(len(sigma)), where=speed0 > 0)
         g = float(envelope) * binding.active_weights
         h = binding.active_volume_weights
-        p = input_points[binding.active] + g[:, None] * (q - bind_basis @ np.asarray(kinematic_curve.points))
+        p = input_points[binding.active] + g[:, None] * (q - binding.basis @ np.asarray(kinematic_curve.points))
         self.gain = g
         #: Active vertices where the volume term acts (the others' blocks are g I and 0).
         self.volume = (volume_gain != 0.0) & (h != 0.0) & (lam > 0.0) & (sigma > 0.0)
@@ -155,14 +178,14 @@ class ApplyLinearization:
                 scale = np.divide(phi, speed0, out=np.zeros(len(phi)), where=speed0 > 0)
                 self.n = self.n + scale[:, None, None] * e[:, :, None] * t[:, None, :]
         if self.arclength:
-            grid = length_gradient_grid(resculpted_curve)
-            self.length_gradient = grid[-1] / binding.length if binding.length > 0 else np.zeros_like(points)
-            # u' moves with the curve: d u' / d Rr (#A by #P by 3), and where its effect goes (#A by 3)
-            gradient = length_gradient(grid, u_slide) - binding.active_s[:, None, None] * grid[-1]
+            self.gradient = LengthGradient(resculpted_curve)
+            self.length_gradient = self.gradient.total / binding.length if binding.length > 0 else np.zeros_like(points)
+            # u' moves with the curve: d u' / d Rr = slide_scale (G(u_s) - s G(1)) (made per chunk), and its
+            # effect on the deformed point (#A by 3)
+            self.u_slide = u_slide
             speed = np.linalg.norm(curves.derivative(resculpted_curve, u_slide).reshape(-1, 3), axis=1)
             moves = (blend > 0.0) & (blend < 1.0)  # clamped at an end: u' does not move
-            scale = np.divide(-float(sliding), speed, out=np.zeros(len(speed)), where=speed > 0) * moves
-            self.du = scale[:, None, None] * gradient
+            self.slide_scale = np.divide(-self.sliding, speed, out=np.zeros(len(speed)), where=speed > 0) * moves
             second = curves.basis_matrix(resculpted_curve, u, order=2) @ points
             self.slide = np.einsum("jab,jb->ja", self.m1, d) + np.einsum("jab,jb->ja", self.n, second)
 
@@ -176,11 +199,14 @@ class ApplyLinearization:
         ``binding.active[index]`` (``index``: a slice or #I positions among the active
         vertices) with respect to the resculpted curve's control points, both flattened point by
         point (x, y, z)."""
-        basis, slope_basis = self.basis[index], self.slope_basis[index]
+        basis, slope_basis = self.basis[index].toarray(), self.slope_basis[index].toarray()
         jacobian = basis[:, None, :, None] * self.m1[index][:, :, None, :]
         jacobian += slope_basis[:, None, :, None] * self.n[index][:, :, None, :]
         if self.arclength:
-            jacobian += self.slide[index][:, :, None, None] * self.du[index][:, None, :, :]
+            s = self.binding.active_s[index]
+            du = self.slide_scale[index][:, None, None] * (self.gradient(self.u_slide[index])
+                                                            - s[:, None, None] * self.gradient.total)
+            jacobian += self.slide[index][:, :, None, None] * du[:, None, :, :]
             if self.e is not None:
                 jacobian += self.e[index][:, :, None, None] * self.length_gradient[None, None]
         return jacobian.reshape(-1, self.size)
@@ -193,10 +219,10 @@ class ApplyLinearization:
         normal, gradient = np.zeros((self.size, self.size)), np.zeros(self.size)
         dense = np.arange(len(residual))
         if not self.arclength:
-            plain = ~self.volume
+            plain = np.flatnonzero(~self.volume)
             basis, g = self.basis[plain], self.gain[plain]
-            normal += np.kron((basis * (g * g)[:, None]).T @ basis, np.eye(3))
-            gradient += (basis.T @ (g[:, None] * residual[plain])).ravel()
+            normal += np.kron((basis.T @ basis.multiply((g * g)[:, None]).tocsr()).toarray(), np.eye(3))
+            gradient += np.asarray(basis.T @ (g[:, None] * residual[plain])).ravel()
             dense = np.flatnonzero(self.volume)
         for start in range(0, len(dense), chunk):
             index = dense[start:start + chunk]
