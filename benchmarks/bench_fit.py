@@ -157,8 +157,8 @@ def main(count=100_000, runs=3):
                 report = rigraph.fit(rig, "bulge", target, FRAME, "sculpt", smoothness)
                 times.append(report.seconds)
             print(f"  {name:13s} fit {min(times):5.2f} to {max(times):5.2f} s over {runs} runs (target <= 5 s): "
-                  f"{report.iterations} steps, {report.linearizations} linearizations, {report.evaluations} evaluations; "
-                  f"RMS {report.before.rms:.3g} -> {report.after.rms:.3g}", flush=True)
+                  f"{report.iterations} steps, {report.linearizations} linearizations, {report.evaluations} "
+                  f"evaluations; RMS {report.before.rms:.3g} -> {report.after.rms:.3g}", flush=True)
             if name == "bump":  # the peer once per mode: at 100k vertices it takes a minute or more
                 rig.set("bulge/flex.examples", [])
                 peer_seconds, peer_rms, peer_evaluations = peer(rig, target, smoothness)

@@ -583,6 +583,14 @@ class _Fit:
                                f"again under its name (--example {other.get('name') or 'NAME'}) or fit another frame")
         self.pose = pose
         self.evaluations = 0
+        cls = type(graph.node(self.apply))
+        self.sources = {p: graph.source(f"{self.apply}.{p}") for p in cls.inputs if graph.source(f"{self.apply}.{p}")}
+        self.connected = list(self.sources)
+        self.constants = {p: v for p, v in _values(graph, self.apply, self.frame).items() if p not in self.sources}
+        self._original_constants = dict(self.constants)
+        if not self.constants.get("enabled", True) or self.constants.get("envelope", 1.0) == 0.0:
+            raise FitError(f"{self.entry} is disabled at frame {self.frame:g} (enabled false or envelope 0): it cannot "
+                           f"move the mesh, so there is nothing to fit")
 
         # The method's current output at the frame, then its frames: the starting offsets.
         incoming = graph.pull(graph.source(f"{self.method}.curve"), self.frame).points
@@ -595,14 +603,6 @@ class _Fit:
         self.scale = max(float(np.ptp(incoming, axis=0).max()), 1e-12)
         self.resculpted = graph.source(f"{self.apply}.{self.wrt}")
         self.linear = self.resculpted == f"{self.method}.out"
-        cls = type(graph.node(self.apply))
-        self.sources = {p: graph.source(f"{self.apply}.{p}") for p in cls.inputs if graph.source(f"{self.apply}.{p}")}
-        self.connected = list(self.sources)
-        self.constants = {p: v for p, v in _values(graph, self.apply, self.frame).items() if p not in self.sources}
-        self._original_constants = dict(self.constants)
-        if not self.constants.get("enabled", True) or self.constants.get("envelope", 1.0) == 0.0:
-            raise FitError(f"{self.entry} is disabled at frame {self.frame:g} (enabled false or envelope 0): it cannot "
-                           f"move the mesh, so there is nothing to fit")
         self.smoothing = _smoothing(len(incoming))
         self.mu, self.steps, self.linearizations = None, 0, 0
         self.smoothness = smoothness
@@ -615,5 +615,5 @@ class _Fit:
             entry=self.entry, method=self.method, example=self.example, frame=self.frame, pose=self.pose,
             offsets=offsets, reached=len(self.reached), vertex_count=len(target),
             before=Residual.of(before[self.reached] - target[self.reached]), after=Residual.of(residual),
-            outside=outside, iterations=self.steps, linearizations=self.linearizations, evaluations=self.evaluations, seconds=0.0, smoothness=smoothness,
-            added=added, replaced=replaced)
+            outside=outside, iterations=self.steps, linearizations=self.linearizations,
+            evaluations=self.evaluations, seconds=0.0, smoothness=smoothness, added=added, replaced=replaced)

@@ -18,6 +18,9 @@ import re
 from collections import Counter
 
 import yaml
+from ruamel.yaml import YAML
+from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.error import YAMLError
 
 from .errors import RigFileError
 from .yamlio import load_yaml
@@ -25,11 +28,6 @@ from .yamlio import load_yaml
 
 def edit_text(text: str, old: dict, new: dict) -> str | None:
     """``text`` (whose plain content is ``old``) edited into ``new`` (module doc), or None."""
-    try:
-        from ruamel.yaml import YAML
-        from ruamel.yaml.error import YAMLError
-    except ImportError:  # pragma: no cover - a dependency; an install without it writes plainly
-        return None
     editor = _editor(text)
     try:
         tree = editor.load(text)
@@ -104,9 +102,7 @@ def _patched(text: str, before: str, after: str) -> str | None:
     return "".join(original)
 
 
-def _editor(text: str):
-    from ruamel.yaml import YAML
-
+def _editor(text: str) -> YAML:
     editor = YAML()  # round trip
     editor.preserve_quotes = True
     editor.width = 4096  # never fold a line the file had on one
@@ -204,8 +200,6 @@ def _merge(tree, new, shared: set):
     """``tree`` (ruamel's) changed where it differs from ``new`` (plain); returns the merged value.
     A collection that is ``shared`` (aliased) stays shared where it is unchanged and is replaced
     by a copy where it changes, so its other uses keep their value."""
-    from ruamel.yaml.comments import CommentedMap, CommentedSeq
-
     if id(tree) in shared:
         return tree if _same(_plain(tree), new) else _fresh(new)
     if isinstance(tree, CommentedMap) and isinstance(new, dict):
@@ -235,8 +229,6 @@ def _merge(tree, new, shared: set):
 def _fresh(value):
     """A new value for the tree: collections of plain values in flow style, as PyYAML's
     ``default_flow_style=None`` writes them."""
-    from ruamel.yaml.comments import CommentedMap, CommentedSeq
-
     if isinstance(value, dict):
         result = CommentedMap((key, _fresh(item)) for key, item in value.items())
     elif isinstance(value, (list, tuple)):

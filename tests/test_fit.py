@@ -103,6 +103,15 @@ def target_with(rig, method, frame, offsets) -> np.ndarray:
     return target
 
 
+def reached_of(rig, entry, frame) -> np.ndarray:
+    """The vertices the entry reaches: primary or volume weight above 0."""
+    return np.flatnonzero((rig.pull(f"{entry}.weights", frame) > 0) | (rig.pull(f"{entry}.volume_weights", frame) > 0))
+
+
+def case_id(value):
+    return value if isinstance(value, str) else ""
+
+
 def vertex_normals(points, faces) -> np.ndarray:
     normals = np.zeros_like(points)
     face_normals = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
@@ -280,7 +289,7 @@ def _recovery_cases():
     return cases
 
 
-@pytest.mark.parametrize("name, make, entry, method, frame", _recovery_cases(), ids=lambda v: v if isinstance(v, str) else "")
+@pytest.mark.parametrize("name, make, entry, method, frame", _recovery_cases(), ids=case_id)
 def test_a_target_the_rig_made_with_known_offsets_is_recovered(name, make, entry, method, frame):
     rig = make()
     incoming = rig.pull(rig.graph.source(f"{method}.curve"), frame)
@@ -291,8 +300,7 @@ def test_a_target_the_rig_made_with_known_offsets_is_recovered(name, make, entry
     size = diagonal(target)
     assert np.abs(fitted - target).max() <= 1e-5 * size, name
     assert report.after.max <= 1e-5 * size < report.before.max
-    assert report.reached == int(np.count_nonzero((rig.pull(f"{entry}.weights", frame) > 0)
-                                                  | (rig.pull(f"{entry}.volume_weights", frame) > 0)))
+    assert report.reached == len(reached_of(rig, entry, frame))
     assert [e["name"] for e in rig.get(f"{method}.examples")][-1] == "sculpt"
 
 
@@ -315,13 +323,13 @@ def _bump_cases():
     ]
 
 
-@pytest.mark.parametrize("name, make, entry, frame", _bump_cases(), ids=lambda v: v if isinstance(v, str) else "")
+@pytest.mark.parametrize("name, make, entry, frame", _bump_cases(), ids=case_id)
 def test_an_unrelated_bump_is_fitted_to_half_its_rms_or_better(name, make, entry, frame):
     rig = make()
     reach = rig.get(f"{entry}.falloff_distance")  # a bump of the entry's size: sigma a quarter of its falloff
     target, bump = bump_target(rig, entry, frame, height=reach / 10, width=reach / 4)
     report = rigraph.fit(rig, entry, target, frame, "bump")
-    reached = np.flatnonzero((rig.pull(f"{entry}.weights", frame) > 0) | (rig.pull(f"{entry}.volume_weights", frame) > 0))
+    reached = reached_of(rig, entry, frame)
     bump_rms = float(np.sqrt(np.mean(np.sum(bump[reached] ** 2, axis=1))))
     assert report.before.rms == pytest.approx(bump_rms, rel=1e-6)
     assert report.after.rms <= 0.5 * bump_rms, name
@@ -463,15 +471,14 @@ def test_the_command_fits_prints_the_residuals_and_writes_the_rig(files, capsys)
     printed = capsys.readouterr().out
     assert code == 0
     assert rig_path.read_text() == TUBE  # --out: the rig itself is not touched
-    reached = int(np.count_nonzero((rigraph.load(rig_path, persistent=False).pull("bulge.weights", FRAME) > 0)
-                                   | (rigraph.load(rig_path, persistent=False).pull("bulge.volume_weights", FRAME) > 0)))
+    reached = len(reached_of(rigraph.load(rig_path, persistent=False), "bulge", FRAME))
     assert f"the entry reaches {reached} of 1154 vertices" in printed
     assert "before: RMS" in printed and "(100%)" in printed and "after:  RMS" in printed
     fitted = rigraph.load(out, persistent=False)
     target = read_target(folder / "sculpt.obj")
     report_rms = float(printed.split("after:  RMS ")[1].split()[0])
     difference = (fitted.evaluate(FRAME)["mesh"].points - target)
-    inside = np.flatnonzero((fitted.pull("bulge.weights", FRAME) > 0) | (fitted.pull("bulge.volume_weights", FRAME) > 0))
+    inside = reached_of(fitted, "bulge", FRAME)
     assert report_rms == pytest.approx(float(np.sqrt(np.mean(np.sum(difference[inside] ** 2, axis=1)))), rel=1e-5)
     # without --out the rig file itself is edited, keeping its comments
     assert main(["fit", str(rig_path), "--entry", "bulge", "--target", str(folder / "sculpt.obj"), "--frame", "12",
@@ -516,6 +523,13 @@ def test_a_failed_fit_leaves_the_rig_as_it_was():
     with pytest.raises(FitError, match="disabled"):
         rigraph.fit(rig, "bulge", rig.evaluate(FRAME)["mesh"].points + 0.001, FRAME, "x")
     assert rig.get("bulge/flex.examples") == []
+    # a failure after the method was added: the rig is rebuilt as it was
+    rig = tube(PLAIN)
+    rig.set("bulge.envelope", 0.0)
+    graph = rig.graph
+    with pytest.raises(FitError, match="disabled"):
+        rigraph.fit(rig, "bulge", rig.evaluate(FRAME)["mesh"].points + 0.001, FRAME, "x")
+    assert rig.graph is graph and rig.composites["bulge"] == before and rig.get("bulge.envelope") == 0.0
 
 
 def test_the_readme_example_runs_as_written(tmp_path, monkeypatch, capsys):

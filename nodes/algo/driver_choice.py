@@ -93,8 +93,8 @@ def choose_drivers(pose, binding, importance, joints=None, share: float = SHARE,
     for row in chosen:
         spec = {"joint": row["name"], **({"parent": row["parent"]} if row["parent"] else {}), "mode": "quaternion"}
         relative = f", relative to {row['parent']}" if row["parent"] else ""
-        pairs.append((spec, f"{row['name']} (turned {np.degrees(row['turn']):.1f} degrees from its bind pose{relative}; "
-                            f"{100 * row['reach']:.0f}% of the skin weight the resculptor reaches)"))
+        pairs.append((spec, f"{row['name']} (turned {np.degrees(row['turn']):.1f} degrees from its bind pose"
+                            f"{relative}; {100 * row['reach']:.0f}% of the skin weight the resculptor reaches)"))
     return pairs
 
 
