@@ -183,7 +183,7 @@ class CurveDynamics(Node):
     length_iterations = In(int, default=4, ge=1, le=64, doc="Constraint passes per substep.")
     substeps = In(int, default=4, ge=1, le=64, doc="Integration steps per frame.")
     pin_root = In(bool, default=True, doc="Keep the first control point on its goal.")
-    start_frame = In(float, default=1.0, doc="Frame where the simulation starts, at rest on the goal.")
+    start_frame = In(float, default=1.0, animatable=False, doc="Frame where the simulation starts, at rest on the goal.")
     amount = _amount("the simulated curve")
     out = Out(Curve, doc="The simulated curve (same degree and control point count).")
 

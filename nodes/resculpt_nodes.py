@@ -63,12 +63,6 @@ class ResculptorBind(Node):
                                       solver=solver, topology=topology, where=where)
         except ValueError as error:
             raise ValueError(f"{error} (reference mesh {mesh.name!r})") from None
-        if binding.active_count == 0:
-            warnings.warn(
-                f"{self.name}: no vertex of mesh {mesh.name!r} lies within the falloff "
-                f"(falloff_distance {i.falloff_distance:g}, volume_distance {i.volume_distance:g}) of the "
-                f"curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
-                f"falloff.", stacklevel=2)
         return {"binding": binding, "weights": binding.weights, "volume_weights": binding.volume_weights}
 
 
@@ -119,6 +113,13 @@ class ResculptorApply(Deformer):
         binding = i.binding
         mesh = i.mesh
         if binding.active_count == 0:
+            # Said here, where it takes effect every time, not where the bind is computed (a
+            # bind read from the cache would say nothing); Python says one message once.
+            warnings.warn(
+                f"{weight_primvar_stem(self.name)}: no vertex of mesh {mesh.name!r} lies within the falloff "
+                f"(falloff_distance {binding.falloff_distance:g}, volume_distance {binding.volume_distance:g}) of "
+                f"the curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
+                f"falloff.", stacklevel=2)
             return {"out": mesh}
         points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,

@@ -94,7 +94,7 @@ class Animated:
 
     __slots__ = ("frames", "values", "interpolation", "_shape", "_flat", "_slopes", "_scalar", "_int")
 
-    def __init__(self, keys, interpolation: Interpolation = "linear"):
+    def __init__(self, keys, interpolation: Interpolation = "linear", integer: bool | None = None):
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation must be linear, smooth or step, not {interpolation!r}")
         if not keys:
@@ -124,13 +124,27 @@ class Animated:
         self.interpolation = interpolation
         self._shape = stacked.shape[1:]
         self._scalar = stacked.ndim == 1
-        self._int = all(isinstance(v, int) and not isinstance(v, bool) for v in values)
+        # Whole numbers out (rounded) for an int plug; by default as the keys were written.
+        self._int = (all(isinstance(v, int) and not isinstance(v, bool) for v in values)
+                     if integer is None else bool(integer))
         self._flat = stacked.reshape(len(frames), -1)
         self._slopes = smooth_slopes(frames, self._flat) if interpolation == "smooth" else None
 
     @property
+    def integer(self) -> bool:
+        """Whether the value is rounded to whole numbers (the keyframes of an int plug)."""
+        return self._int
+
+    def typed(self, integer: bool) -> "Animated":
+        """The same keys giving whole numbers (``integer``) or floats."""
+        if integer == self._int:
+            return self
+        return Animated(self.keys, self.interpolation, integer=integer)
+
+    @property
     def keys(self) -> list:
-        return [[_plain(f), _plain(v)] for f, v in zip(self.frames, self.values)]
+        value = (lambda v: _plain(v)) if self._int else (lambda v: np.asarray(v, dtype=float).tolist())
+        return [[_plain(f), value(v)] for f, v in zip(self.frames, self.values)]
 
     def __call__(self, frame: float):
         flat = interpolate(self.frames, self._flat, frame, self.interpolation, self._slopes)

@@ -30,7 +30,9 @@ import struct
 import sys
 import threading
 import time
+import warnings
 from collections import OrderedDict
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,9 @@ DEFAULT_DISK = 4 << 30
 PERSIST_SECONDS = 0.02
 
 MISSING = object()
+
+#: Bytes counted for each cache entry besides its value (the key, the bookkeeping).
+ENTRY_OVERHEAD = 200
 
 _UNITS = {"": 1, "b": 1, "k": 1e3, "kb": 1e3, "kib": 1 << 10, "m": 1e6, "mb": 1e6, "mib": 1 << 20,
           "g": 1e9, "gb": 1e9, "gib": 1 << 30, "t": 1e12, "tb": 1e12, "tib": 1 << 40}
@@ -77,7 +82,7 @@ def value_nbytes(value, depth: int = 0) -> int:
         if len(value) > 64:
             return 64 + sum(value_nbytes(v, depth + 1) for v in value[:64]) * len(value) // 64
         return 64 + sum(value_nbytes(v, depth + 1) for v in value)
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):  # dicts, and the read-only views of primvars
         return 64 + sum(value_nbytes(v, depth + 1) for v in value.values())
     if dataclasses.is_dataclass(value):
         return 64 + sum(value_nbytes(getattr(value, f.name), depth + 1) for f in dataclasses.fields(value))
@@ -106,6 +111,7 @@ class MemoryCache:
         self.budget = memory_budget(budget)
         self.frame_budget = self.budget // 4 if frame_budget is None else min(int(frame_budget), self.budget)
         self._pools = (OrderedDict(), OrderedDict())  # bind-time, per-frame
+        self._warned_too_big = False
         self._bytes = [0, 0]
         self._lock = threading.Lock()
 
@@ -127,9 +133,14 @@ class MemoryCache:
         return entry[0]
 
     def put(self, key, value, nbytes: int | None = None) -> None:
-        size = value_nbytes(value) if nbytes is None else nbytes
+        size = (value_nbytes(value) if nbytes is None else nbytes) + ENTRY_OVERHEAD
         which = self._pool_of(key)
         if size > (self.frame_budget if which else self.budget):
+            if not which and not self._warned_too_big:
+                self._warned_too_big = True
+                warnings.warn(f"a bind-time value of {size / 2**20:.0f} MiB does not fit the cache's "
+                              f"{self.budget / 2**20:.0f} MiB: it is computed again each time it is needed; raise "
+                              f"RIGRAPH_CACHE_MEMORY (or cache_bytes)", stacklevel=3)
             return
         pools, counts = self._pools, self._bytes
         with self._lock:
@@ -171,6 +182,7 @@ class MemoryCache:
 # Disk
 
 _MAGIC = b"RIGRAPH-CACHE-1\n"
+_ENTRY_NAME = re.compile(r"^[0-9a-f]{32}\.pkl$")
 _HEADER = struct.Struct("<Q32s")  # payload length, blake2b-256 of the payload
 
 
@@ -203,6 +215,7 @@ class DiskCache:
         self.writes = 0
         self.errors = 0
         self._written_since_prune = 0
+        self._warned = False
 
     def path(self, key: str) -> Path:
         return self.folder / key[:2] / f"{key}.pkl"
@@ -240,11 +253,15 @@ class DiskCache:
             with open(temporary, "wb") as stream:
                 stream.write(data)
             os.replace(temporary, path)
-        except OSError:
+        except OSError as error:
             try:
                 os.unlink(temporary)
             except OSError:
                 pass
+            if not self._warned:
+                self._warned = True
+                warnings.warn(f"the persistent cache at {self.folder} cannot be written ({error.strerror or error}): "
+                              f"running without it; set RIGRAPH_CACHE to a folder you can write, or off", stacklevel=2)
             return False
         self.writes += 1
         self._written_since_prune += len(data)
@@ -259,6 +276,8 @@ class DiskCache:
         if not self.folder.is_dir():
             return found
         for path in self.folder.glob("*/*.pkl"):
+            if not _ENTRY_NAME.match(path.name) or path.parent.name != path.name[:2]:
+                continue  # not ours: never touched
             try:
                 stat = path.stat()
             except OSError:
@@ -272,6 +291,8 @@ class DiskCache:
         removed = 0
         now = time.time()
         for path in self.folder.glob("*/.*.tmp") if self.folder.is_dir() else []:
+            if not _ENTRY_NAME.match(path.name[1:].split(".pkl.")[0] + ".pkl"):
+                continue
             try:
                 if now - path.stat().st_mtime > 3600:
                     removed += path.stat().st_size
@@ -302,10 +323,11 @@ class DiskCache:
             count += 1
             size += nbytes
         for path in self.folder.glob("*/.*.tmp") if self.folder.is_dir() else []:
-            try:
-                path.unlink()
-            except OSError:
-                pass
+            if _ENTRY_NAME.match(path.name[1:].split(".pkl.")[0] + ".pkl"):
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
         return count, size
 
 

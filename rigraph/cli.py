@@ -17,8 +17,8 @@ import warnings
 from pathlib import Path
 
 from .errors import ComputeError, GraphError, RigError, RigFileError
-from .formats import (assembler_for, check_output_path, frame_path, open_writer, write_frames, writer_for,
-                      writer_options)
+from .formats import (assembler_for, check_output_path, frame_path, missing_folders, open_writer,
+                      remove_empty_folders, write_frames, writer_for, writer_options)
 from .plugs import type_name
 from .registry import composite_types, load_plugins, node_types
 
@@ -85,14 +85,16 @@ def _load(path, args=None, frame_cache_bytes=None):
     from .rig import load
 
     rig = load(path, persistent=not getattr(args, "no_cache", False), frame_cache_bytes=frame_cache_bytes)
-    print_warnings(rig)
+    if getattr(args, "frames", None) is None or getattr(args, "verb", "") != "run":
+        print_warnings(rig)  # a run with --frames says those of its own range
     if args is not None:
         args.loaded_rig = rig  # so a compute error can say where its node is written
     return rig
 
 
-def print_warnings(rig) -> None:
-    for warning in rig.warnings:
+def print_warnings(rig, frames=None) -> None:
+    """The rig's warnings (with ``frames``, those of that range: a clip it leaves, say)."""
+    for warning in (rig.warnings if frames is None else rig.warnings_for(frames)):
         print(f"warning: {warning}", file=sys.stderr)
 
 
@@ -134,10 +136,15 @@ def command_run(args) -> int:
         except ValueError as error:
             raise UsageError(str(error)) from None
     writer_arguments(args, None)
-    if args.workers is not None or args.scheduler is not None:
-        return _run_on_farm(args, outs)
-    for path, out in zip(args.rig, outs):
-        _run_serially(path, out, args)
+    created = [folder for out in dict.fromkeys(filter(None, outs)) for folder in missing_folders(out)]
+    try:
+        if args.workers is not None or args.scheduler is not None:
+            return _run_on_farm(args, outs)
+        for path, out in zip(args.rig, outs):
+            _run_serially(path, out, args)
+    except BaseException:
+        remove_empty_folders(created)  # a failed run leaves nothing, not even the folders it made
+        raise
     return 0
 
 
@@ -158,6 +165,8 @@ def _run_serially(path, out, args) -> None:
     rig = _load(path, args, RUN_FRAME_CACHE_BYTES)
     start, end = parse_frames(args.frames, rig.frame_range)
     frames = list(range(start, end + 1))
+    if args.frames is not None:
+        print_warnings(rig, (start, end))
     _check_output(out, start)
     options = writer_arguments(args, len(frames))
     writer = open_writer(out, frames, rig.fps, rig, **options) if out else None

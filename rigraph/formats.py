@@ -168,6 +168,24 @@ def write_frames(rig, frames: Sequence[float], writer: OutputWriter | None, afte
         raise
 
 
+def missing_folders(path) -> list[Path]:
+    """The folders above ``path`` that do not exist yet (deepest first): what writing it would
+    create, and what a failed run removes again."""
+    missing = []
+    folder = Path(path).absolute().parent
+    while not folder.exists() and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def remove_empty_folders(folders) -> None:
+    """Remove ``folders`` (deepest first) where they are empty."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
 def check_output_path(path) -> None:
     """``ValueError`` saying why ``path`` cannot be written (its folder is a file, or cannot be
     made or written), before anything is computed."""
@@ -378,7 +396,8 @@ class ObjSequenceWriter(OutputWriter):
 
 def _with_output_name(pattern: str, name: str) -> str:
     path = Path(pattern)
-    return str(path.with_name(f"{path.stem}.{name}{path.suffix}"))
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name)  # an output name is never a folder
+    return str(path.with_name(f"{path.stem}.{safe}{path.suffix}"))
 
 
 class ObjSequenceAssembler(Assembler):

@@ -26,7 +26,9 @@ How evaluation works (Gaffer's model):
   ``CHECKPOINT_EVERY`` frames from the start frame plus the most recent one, keyed by the node's
   hash (an edit upstream starts them afresh); a missing state is re-simulated from the nearest
   earlier checkpoint, so any frame costs at most ``CHECKPOINT_EVERY`` steps once a later one was
-  evaluated, and a result never depends on the order frames were evaluated in.
+  evaluated, and a result never depends on the order frames were evaluated in. A node's
+  checkpoints may hold at most a quarter of the cache's budget: beyond it every other one goes
+  (the spacing doubles), so memory stays bounded and a jump costs at most the new spacing.
   ``export_states(frame)`` / ``import_states(...)`` hand them to another graph of the same
   definition (keyed by node name and hash), which then continues from ``frame`` (farm chunks).
 - **Threads.** Several threads may pull at once; edits wait for running pulls and pulls wait
@@ -35,6 +37,8 @@ How evaluation works (Gaffer's model):
 from __future__ import annotations
 
 import contextlib
+import copy
+import struct
 import threading
 import time
 from typing import Any, Iterable
@@ -45,9 +49,9 @@ import numpy as np
 from .animation import Animated
 from .cache import MISSING, PERSIST_SECONDS, DiskCache, MemoryCache, open_disk_cache, value_nbytes
 from .errors import ComputeError, GraphError
-from .hashing import code_digest, digest, file_digest, file_signature, value_digest
+from .hashing import code_digest, digest, file_and_companions, file_digest, file_signature, value_digest
 from .node import Context, Deformer, Inputs, Node, unknown_name_message
-from .plugs import REQUIRED, is_file_path, type_name, types_compatible
+from .plugs import REQUIRED, is_file_path, is_integer_type, type_name, types_compatible
 from .registry import get_node_type
 
 #: States of a stateful node are kept at every this many frames from its start frame.
@@ -62,7 +66,7 @@ _CONSTANT, _ANIMATED, _CONNECTED = 0, 1, 2
 class _States:
     """Checkpointed states of one stateful node for one hash of its inputs."""
 
-    __slots__ = ("digest", "lock", "checkpoints", "latest_frame", "latest")
+    __slots__ = ("digest", "lock", "checkpoints", "latest_frame", "latest", "every", "nbytes")
 
     def __init__(self, node_digest: bytes):
         self.digest = node_digest
@@ -70,6 +74,8 @@ class _States:
         self.checkpoints: dict[float, Any] = {}
         self.latest_frame: float | None = None
         self.latest = None
+        self.every = CHECKPOINT_EVERY  # doubles when the checkpoints outgrow their bytes
+        self.nbytes = 0
 
 
 class _Entry:
@@ -191,10 +197,10 @@ class Graph:
         self._entries: dict[str, _Entry] = {}
         self._dag = nx.DiGraph()
         self._order: list[str] | None = None
+        self._file_list: list[_Entry] = []
         self._stale: set[str] = set()
         self._structure_stale = True
         self._lock = _ReadWriteLock()
-        self._refresh_lock = threading.Lock()
         self.refreshes = 0
 
     # ------------------------------------------------------------------ structure
@@ -285,6 +291,7 @@ class Graph:
         if isinstance(value, Animated):
             if not inp.animatable:
                 raise GraphError(f"{target} ({type_name(inp.tp)}) cannot be keyframed")
+            value = value.typed(is_integer_type(inp.tp))
             for frame, keyed in zip(value.frames, value.values):
                 try:
                     inp.validate(keyed.tolist())
@@ -343,11 +350,11 @@ class Graph:
         name, plug = split_plug(target)
         entry = self._entry(name)
         inp = self._input(entry, plug)
-        return entry.values.get(plug, inp.default)
+        return _handed_out(entry.values.get(plug, inp.default))
 
     def set_values(self, name: str) -> dict:
         """The values explicitly set on node ``name`` (not defaults, not connections)."""
-        return dict(self._entry(name).values)
+        return {plug: _handed_out(value) for plug, value in self._entry(name).values.items()}
 
     def source(self, target: str) -> str | None:
         """The output plug connected into ``target``, or None."""
@@ -366,21 +373,18 @@ class Graph:
         return nx.descendants(self._dag, name)
 
     def topological_order(self) -> list[str]:
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             return list(self._order)
 
     def is_varying(self, name: str) -> bool:
         """Whether any output of node ``name`` changes with the frame."""
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             return any(self._entry(name).varies.values())
 
     def output_hash(self, plug: str, frame: float | None = None) -> str:
         """The hash of output ``plug`` ("node.plug") as hex: at ``frame`` when it varies."""
         name, output = split_plug(plug)
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             entry = self._entry(name)
             self._output(entry, output)
             key = entry.digests[output]
@@ -400,8 +404,7 @@ class Graph:
 
     def is_dirty(self, name: str, frame: float | None = None) -> bool:
         """Whether pulling node ``name``'s outputs at ``frame`` would compute it."""
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             entry = self._entry(name)
             return any((entry.digests[o], float(frame) if entry.varies[o] and frame is not None else None)
                        not in self.cache for o in entry.output_names)
@@ -417,8 +420,7 @@ class Graph:
         frame = float(frame)
         if frame != frame or frame in (float("inf"), float("-inf")):
             raise GraphError(f"frame must be a finite number, got {frame}")
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             targets = []
             for plug in plugs:
                 name, output = split_plug(plug)
@@ -427,7 +429,7 @@ class Graph:
                 targets.append((entry, output))
             context = Context(frame, self.fps)
             memo: dict = {}
-            return [self._value(entry, output, context, memo) for entry, output in targets]
+            return [_handed_out(self._value(entry, output, context, memo)) for entry, output in targets]
 
     def _value(self, entry: _Entry, output: str, context: Context, memo: dict):
         passthrough = entry.passthrough
@@ -502,12 +504,17 @@ class Graph:
             self._check_outputs(entry, output, frame, outputs)
         persistent = self.persistent if elapsed >= PERSIST_SECONDS else None
         digests, varies, put = entry.digests, entry.varies, self.cache.put
+        if entry.files and any(file_signature(path) != signature for path, signature in entry.files):
+            # A file changed while the node read it: its result belongs to no hash we know.
+            put = persistent = None
+            self._stale.add(node.name)
         for name, value in outputs.items():
             if type(value) is np.ndarray and value.flags.writeable:
                 value.flags.writeable = False
             key = (digests[name], frame if varies[name] else None)
             memo[key] = value
-            put(key, value)
+            if put is not None:
+                put(key, value)
             if persistent is not None and key[1] is None:
                 persistent.put(key[0].hex(), value)
         return outputs
@@ -527,8 +534,7 @@ class Graph:
     def inspection_inputs(self, name: str, frame: float) -> Inputs:
         """The unconnected inputs of node ``name`` at ``frame`` (keyframed ones evaluated), with
         ``memo`` bound to the engine, for :meth:`~rigraph.node.Node.inspect`."""
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             entry = self._entry(name)
             context = Context(float(frame), self.fps)
             inputs = Inputs()
@@ -544,6 +550,9 @@ class Graph:
     # -- stateful nodes
 
     def _compute_stateful(self, entry: _Entry, inputs: Inputs, context: Context, memo: dict) -> dict:
+        if entry.input_varies.get("start_frame"):
+            raise ValueError("start_frame comes from a value that changes with the frame; a simulation needs one "
+                             "start: connect a constant or set a number")
         states = entry.states
         with states.lock:
             previous = self._state_before(entry, states, inputs, context.frame)
@@ -559,10 +568,15 @@ class Graph:
     def _keep_state(self, entry: _Entry, states: _States, inputs: Inputs, frame: float, state) -> None:
         start = self._start_frame(entry, inputs)
         offset = frame - start
-        if offset >= 0 and offset.is_integer() and int(offset) % CHECKPOINT_EVERY == 0:
+        if offset >= 0 and offset.is_integer() and int(offset) % states.every == 0 and frame not in states.checkpoints:
             states.checkpoints[frame] = state
-            if len(states.checkpoints) > MAX_CHECKPOINTS:
-                del states.checkpoints[min(states.checkpoints)]
+            states.nbytes += value_nbytes(state)
+            budget = self.cache.budget // 4
+            while (states.nbytes > budget or len(states.checkpoints) > MAX_CHECKPOINTS) and len(states.checkpoints) > 1:
+                # Keep every other checkpoint: memory stays bounded, a jump costs twice the steps.
+                states.every *= 2
+                for kept in [k for k in states.checkpoints if int(k - start) % states.every]:
+                    states.nbytes -= value_nbytes(states.checkpoints.pop(kept))
         states.latest_frame, states.latest = frame, state
 
     def _state_before(self, entry: _Entry, states: _States, inputs: Inputs, frame: float):
@@ -624,8 +638,7 @@ class Graph:
         objects: never edit them.
         """
         frame = float(frame)
-        with self._lock.reading():
-            self._refresh()
+        with self._fresh():
             return {name: (entry.node_digest.hex(), frame, self._state_at(entry, frame))
                     for name in self._order if (entry := self._entries[name]).cls.stateful}
 
@@ -727,37 +740,52 @@ class Graph:
     def _structure_changed(self) -> None:
         self._structure_stale = True
 
+    @contextlib.contextmanager
+    def _fresh(self):
+        """Hold the read lock with hashes up to date. Hashes are only ever recomputed under the
+        write lock, so no pull sees them change under it (a file edited meanwhile is noticed at
+        the next pull)."""
+        while True:
+            with self._lock.reading():
+                if not self._needs_refresh():
+                    yield
+                    return
+            with self._lock.writing():
+                self._refresh()
+
+    def _changed_files(self) -> list[_Entry]:
+        return [entry for entry in self._file_entries()
+                if any(file_signature(path) != signature for path, signature in entry.files)]
+
+    def _needs_refresh(self) -> bool:
+        return bool(self._stale or self._structure_stale or self._changed_files())
+
     def _refresh(self) -> None:
-        """Bring hashes up to date with edits and with the files that file plugs name."""
-        for entry in self._file_entries():
-            for path, signature in entry.files:
-                if file_signature(path) != signature:
-                    self._stale.add(entry.node.name)
-                    break
+        """Bring hashes up to date with edits and with the files that file plugs name (under the
+        write lock)."""
+        for entry in self._changed_files():
+            self._stale.add(entry.node.name)
         if not self._stale and not self._structure_stale:
             return
-        with self._refresh_lock:
-            if not self._stale and not self._structure_stale:
-                return
-            if self._structure_stale:
-                self._order = list(nx.topological_sort(self._dag))
-                affected = set(self._entries)
-            else:
-                affected = set()
-                for name in self._stale:
-                    if name in self._entries:
-                        affected.add(name)
-                        affected |= nx.descendants(self._dag, name)
-            for name in self._order:
-                if name in affected:
-                    self._rehash(self._entries[name])
-            self._stale = set()
-            self._structure_stale = False
-            self._file_list = [e for e in self._entries.values() if e.files]
-            self.refreshes += 1
+        if self._structure_stale:
+            self._order = list(nx.topological_sort(self._dag))
+            affected = set(self._entries)
+        else:
+            affected = set()
+            for name in self._stale:
+                if name in self._entries:
+                    affected.add(name)
+                    affected |= nx.descendants(self._dag, name)
+        for name in self._order:
+            if name in affected:
+                self._rehash(self._entries[name])
+        self._stale = set()
+        self._structure_stale = False
+        self._file_list = [e for e in self._entries.values() if e.files]
+        self.refreshes += 1
 
     def _file_entries(self):
-        return getattr(self, "_file_list", ())
+        return self._file_list
 
     def _rehash(self, entry: _Entry) -> None:
         cls = entry.cls
@@ -789,16 +817,18 @@ class Graph:
                 recipe.append((plug, _CONSTANT, value))
                 input_varies[plug] = False
             if is_file_path(declaration.tp) and isinstance(value, str) and value:
-                files.append((value, file_signature(value)))
-                value_hash = digest(b"file", value_hash, file_digest(value))
+                read = file_and_companions(value)  # the file and what it reads (a .gltf's buffers)
+                files += [(path, file_signature(path)) for path in read]
+                value_hash = digest(b"file", value_hash, *(file_digest(path) for path in read))
             input_digests[plug] = value_hash
         entry.recipe, entry.input_digests, entry.input_varies, entry.files = recipe, input_digests, input_varies, files
         node_varies = cls.time_dependent or cls.stateful
-        entry.node_digest = digest(b"node", entry.type_digest,
+        fps = struct.pack("<d", self.fps)  # time = frame / fps: a frame means another time at another fps
+        entry.node_digest = digest(b"node", entry.type_digest, fps,
                                    *(p.encode() + input_digests[p] for p in cls.inputs))
         for output, declaration in cls.outputs.items():
             depends = declaration.depends_on if declaration.depends_on is not None else tuple(cls.inputs)
-            entry.digests[output] = digest(b"out", entry.type_digest, output.encode(),
+            entry.digests[output] = digest(b"out", entry.type_digest, fps, output.encode(),
                                            *(p.encode() + input_digests[p] for p in depends))
             entry.varies[output] = bool(node_varies or any(input_varies[p] for p in depends))
         entry.passthrough = None
@@ -822,6 +852,14 @@ class Graph:
             if name == plug:
                 return payload
         return None
+
+
+def _handed_out(value):
+    """A value as the engine hands it to callers: arrays and frozen values are read-only already;
+    lists and dicts are copied, so editing one never changes what its hash stands for."""
+    if isinstance(value, (list, dict)):
+        return copy.deepcopy(value)
+    return value
 
 
 _default_digests: dict[tuple, bytes] = {}

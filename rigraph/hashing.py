@@ -71,7 +71,8 @@ def _feed(hasher, value, depth):
                 _feed(hasher, item, depth + 1)
             return
         array = np.ascontiguousarray(value)
-        header = f"{array.dtype.str}{array.shape}".encode()
+        kind = array.dtype.descr if array.dtype.fields else array.dtype.str  # field names of a record array
+        header = f"{kind}{array.shape}".encode()
         update(b"a%d:" % len(header) + header)
         update(array.view(np.uint8).data if array.size else b"")
     elif isinstance(value, (list, tuple)):
@@ -86,7 +87,7 @@ def _feed(hasher, value, depth):
             _feed(hasher, key, depth + 1)
             _feed(hasher, item, depth + 1)
     elif isinstance(value, Animated):
-        update(b"A")
+        update(b"Ai" if value.integer else b"Af")
         _feed(hasher, value.interpolation, depth + 1)
         _feed(hasher, value.frames, depth + 1)
         _feed(hasher, value.values, depth + 1)
@@ -161,24 +162,61 @@ def file_digest(path: str) -> bytes:
     return result
 
 
+#: suffix -> function(path) -> the other files a file of that kind reads (a .gltf's buffers, a
+#: USD layer's sublayers and references), registered by the node library.
+_companions: dict = {}
+
+
+def register_file_dependencies(suffixes, find) -> None:
+    """Make the hash of a file plug naming a ``suffixes`` file cover the files ``find(path)``
+    lists too (paths; missing ones are hashed as missing), so editing one of them misses."""
+    for suffix in ([suffixes] if isinstance(suffixes, str) else suffixes):
+        _companions[suffix.lower()] = find
+
+
+def file_and_companions(path: str) -> list[str]:
+    """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`)."""
+    found, queue = [], [os.fspath(path)]
+    while queue and len(found) < 10_000:
+        current = queue.pop(0)
+        if current in found:
+            continue
+        found.append(current)
+        find = _companions.get(os.path.splitext(current)[1].lower())
+        if find is not None and os.path.isfile(current):
+            try:
+                queue.extend(os.fspath(p) for p in find(current))
+            except Exception:  # an unreadable file: its reader reports it; its bytes are hashed
+                pass
+    return found
+
+
 _code_digests: dict[str, bytes] = {}
 
 
 def code_digest(cls) -> bytes:
-    """The digest of the source files of the top-level package that defines ``cls`` (computed
-    once per process). Classes defined outside a file (a notebook) get the digest of their
-    qualified name only."""
-    package = cls.__module__.split(".", 1)[0]
+    """The digest of the source files of the top-level package that defines ``cls``, and of
+    rigraph's own (computed once per process). A class defined outside a file (a notebook,
+    ``python -c``) gets a digest of this process alone, so its results are never read back by
+    another process."""
+    return digest(_package_digest(cls.__module__.split(".", 1)[0]), _package_digest("rigraph"))
+
+
+_PROCESS = os.urandom(16)
+
+
+def _package_digest(package: str) -> bytes:
     known = _code_digests.get(package)
     if known is not None:
         return known
     module = sys.modules.get(package)
-    files, root = [], None
     location = getattr(module, "__file__", None)
-    if location:
-        location = Path(location)
-        root = location.parent
-        files = sorted(root.rglob("*.py")) if location.name == "__init__.py" else [location]
+    if not location:
+        result = _code_digests[package] = digest(b"no-source", package.encode(), _PROCESS)
+        return result
+    location = Path(location)
+    root = location.parent
+    files = sorted(root.rglob("*.py")) if location.name == "__init__.py" else [location]
     hasher = hashlib.blake2b(digest_size=DIGEST_SIZE)
     hasher.update(package.encode())
     for path in files:

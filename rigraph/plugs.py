@@ -240,5 +240,12 @@ class _FilePathTag:
 FilePath = Annotated[str, _FilePathTag()]
 
 
+def is_integer_type(tp) -> bool:
+    """Whether a plug holds whole numbers (so its keyframes give whole numbers too)."""
+    if typing.get_origin(tp) is Annotated:
+        return is_integer_type(typing.get_args(tp)[0])
+    return tp is int
+
+
 def is_file_path(tp) -> bool:
     return typing.get_origin(tp) is Annotated and any(isinstance(m, _FilePathTag) for m in tp.__metadata__)

@@ -17,8 +17,10 @@ _composites: dict[str, object] = {}
 _loaded_entry_points: set[str] = set()
 
 
-def register_node(type_name: str, version: int = 1):
-    """Class decorator: make a :class:`Node` subclass available to rig files as ``type_name``."""
+def register_node(type_name: str, version: int | None = None):
+    """Class decorator: make a :class:`Node` subclass available to rig files as ``type_name``.
+    ``version`` (part of every cache key of the type) defaults to the class's own ``version``
+    attribute, else 1."""
 
     def decorate(cls):
         if not (isinstance(cls, type) and issubclass(cls, Node)):
@@ -31,7 +33,7 @@ def register_node(type_name: str, version: int = 1):
                 f"name (plugins usually prefix theirs)"
             )
         cls.type_name = type_name
-        cls.version = int(version)
+        cls.version = int(version if version is not None else getattr(cls, "version", 1))
         _types[type_name] = cls
         return cls
 

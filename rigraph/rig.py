@@ -13,6 +13,7 @@ import yaml
 from .animation import Animated, is_animation_spec
 from .errors import GraphError, RigFileError
 from .graph import Graph, split_plug
+from .hashing import value_digest
 from .node import unknown_name_message
 from .plugs import is_file_path
 from .rigfile import Built, build_rig, read_rig_file
@@ -171,8 +172,54 @@ class Rig:
                                                              for p, message in problems))
             prepared.append((plug, graph_value))
         with self.graph.batch():
+            before = {plug: (self.graph.set_values(split_plug(plug)[0]).get(split_plug(plug)[1], _UNSET))
+                      for plug, _ in prepared}
             for plug, graph_value in prepared:
                 self.graph.set(plug, graph_value)
+            problems = self._inspect_after_edit({split_plug(plug)[0] for plug, _ in prepared})
+            if problems:  # as loading would refuse it: put the old values back
+                for plug, value in before.items():
+                    if value is _UNSET:
+                        self.graph.unset(plug)
+                    else:
+                        self.graph.set(plug, value)
+                self._inspect_after_edit({split_plug(plug)[0] for plug, _ in prepared})
+                raise GraphError(f"{target}: " + "; ".join(
+                    message if node == split_plug(prepared[0][0])[0] else f"{node}.{plug}: {message}"
+                    for node, plug, message in problems))
+
+    def warnings_for(self, frames) -> list:
+        """The warnings loading would give if the rig's frames were ``frames`` (start, end): the
+        clips that range leaves, say."""
+        from .errors import Problem
+        from .rigfile import inspect_nodes
+        from .yamlio import dotted, line_of
+
+        built = self._built
+        saved = built.inspection
+        built.inspection = dict(saved, frames=tuple(frames))
+        facts = dict(built.facts)
+        try:
+            _, found = inspect_nodes(self.graph, built, self.graph.topological_order())
+        finally:
+            built.inspection, built.facts = saved, facts
+        warnings = []
+        for node, plug, message in found:
+            path = tuple(built.node_paths.get(node, ()))
+            warnings.append(Problem(built.filename, line_of(built.lines, path), dotted(path), message))
+        return warnings
+
+    def _inspect_after_edit(self, edited: set) -> list:
+        """Run the nodes' inspect hooks (the checks that open files, see Node.inspect) on the
+        edited nodes and everything downstream of them, as loading does."""
+        from .rigfile import inspect_nodes
+
+        affected = set(edited)
+        for name in edited:
+            affected |= self.graph.downstream(name)
+        order = [name for name in self.graph.topological_order() if name in affected]
+        problems, _ = inspect_nodes(self.graph, self._built, order)
+        return problems
 
     def get(self, target: str):
         """The value set on a param (keyframes as an Animated), or its default."""
@@ -266,7 +313,8 @@ class Rig:
 
         Raises :class:`~rigraph.errors.GraphError` for a graph edit that a rig file cannot
         hold (a connection into a resculptor's inner node, say), naming it."""
-        return _Document(self, Path(folder) if folder is not None else Path(self._built.base)).build()
+        with self.graph._lock.reading():  # no edit from another thread while it is read
+            return _Document(self, Path(folder) if folder is not None else Path(self._built.base)).build()
 
     def save(self, path) -> None:
         """Write a rig file that loads back to the same graph (file paths re-relativized).
@@ -316,6 +364,14 @@ class Rig:
         return f"<Rig {self.name!r}: {len(self.graph.node_names)} nodes, outputs {list(self.outputs)}>"
 
 
+_UNSET = object()
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _walk(document, path, create: bool = False):
     for part in path:
         if create and isinstance(document, dict) and part not in document:
@@ -343,6 +399,7 @@ class _Document:
 
     def build(self) -> dict:
         graph, built = self.graph, self.built
+        self._check_structure()
         written: set[tuple] = set()
         for name in graph.node_names:
             if name not in built.node_paths:
@@ -368,6 +425,40 @@ class _Document:
                 del self.document["nodes"][name]
         return self.document
 
+    def _check_structure(self):
+        """Refuse what the graph holds that a rig file would lose or read differently."""
+        graph, built = self.graph, self.built
+        for stack, info in built.stacks.items():
+            for entry in info["entries"]:
+                members = built.groups.get(entry, [entry])
+                missing = [member for member in members if member not in graph]
+                if missing:
+                    raise GraphError(f"stack entry {entry!r} of {stack!r} was removed from the graph ({missing[0]}), "
+                                     f"which a rig file cannot hold; remove it from the rig file instead")
+        current = set(graph.connections())
+        for source, target in built.wired - current:
+            name, plug = split_plug(target)
+            if name in graph and (name in self.inner or (plug == "mesh" and built.node_paths.get(name, ("",))[0] == "stacks")):
+                raise GraphError(f"the connection {source} -> {target}, made by the rig file's stack or composite "
+                                 f"entry, was changed in the graph, which a rig file cannot hold; edit the rig "
+                                 f"file instead")
+        for alias, plugs in built.aliases.items():
+            if len(plugs) < 2 or alias.endswith(".out"):
+                continue
+            values = {plug: graph.value(plug) for plug in plugs if split_plug(plug)[0] in graph}
+            try:
+                digests = {value_digest(value) for value in values.values()}
+            except TypeError:
+                digests = {id(value) for value in values.values()}
+            if len(digests) > 1:
+                shown = ", ".join(f"{plug} = {_short(value)}" for plug, value in values.items())
+                raise GraphError(f"{alias} is one param of the rig file, but the graph's nodes that hold it differ "
+                                 f"({shown}); set it with Rig.set({alias!r}, value) so they agree")
+        for name in graph.node_names:
+            if name not in built.node_paths and (name in built.stacks or name in built.groups):
+                raise GraphError(f"node {name!r} was added with the name of a stack or stack entry of the rig "
+                                 f"file; rig files have one namespace: give it another name")
+
     def _home(self, name, plug):
         target = f"{name}.{plug}"
         home = self.built.homes.get(target)
@@ -382,6 +473,9 @@ class _Document:
         declaration = type(self.graph.node(name)).inputs[plug]
         if is_file_path(declaration.tp) and isinstance(value, str) and value:
             return os.path.relpath(value, self.folder)
+        if not declaration.settable:
+            raise GraphError(f"{name}.{plug} holds a {type(value).__name__} set through the graph, which a rig "
+                             f"file cannot hold; connect it from a node instead")
         return _plain(value)
 
     def _source_names(self) -> dict:

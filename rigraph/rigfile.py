@@ -173,6 +173,46 @@ class Built:
         self.spelled: dict[str, str] = {}  # graph input plug -> the source as the file wrote it
         self.wired: set = set()  # every connection the file made, (source, target) graph plugs
         self.warnings: list[Problem] = []  # what loading found worth saying that is not an error
+        self.facts: dict = {}  # (node, output) -> what inspection says of it without computing
+        self.inspection: dict = {"fps": 24.0, "frames": None}  # the rig's fps and frames, for inspect
+
+
+def inspect_nodes(graph: Graph, built: Built, names, excluded=frozenset()):
+    """Run the ``inspect`` hooks of ``names`` (in graph order) with the facts their sources
+    reported (kept in ``built.facts``, which this updates); a node in ``excluded``, or
+    downstream of one or of a node with problems, is not asked. Returns ``(problems,
+    warnings)``, each a list of ``(node, plug, message)``."""
+    rig = built.inspection
+    first_frame = float(rig["frames"][0]) if rig.get("frames") else 1.0
+    facts = built.facts
+    skipped: set[str] = set(excluded)
+    problems, warnings = [], []
+    for name in names:
+        sources = {plug: graph.source(f"{name}.{plug}") for plug in type(graph.node(name)).inputs}
+        sources = {plug: source for plug, source in sources.items() if source}
+        for key in [key for key in facts if key[0] == name]:
+            del facts[key]
+        if name in skipped or any(split_plug(source)[0] in skipped for source in sources.values()):
+            skipped.add(name)
+            continue
+        cls = type(graph.node(name))
+        upstream = {plug: facts[split_plug(source)] for plug, source in sources.items() if split_plug(source) in facts}
+        try:
+            found = cls.inspect(graph.inspection_inputs(name, first_frame), upstream, rig)
+        except ValueError as error:
+            problems.append((name, "", str(error)))
+            skipped.add(name)
+            continue
+        if found is None:
+            continue
+        for output, output_facts in (found.facts or {}).items():
+            if output_facts:
+                facts[(name, output)] = output_facts
+        problems += [(name, plug, message) for plug, message in found.problems]
+        if found.problems:
+            skipped.add(name)
+        warnings += [(name, plug, message) for plug, message in found.warnings]
+    return problems, warnings
 
 
 class _Builder:
@@ -268,39 +308,14 @@ class _Builder:
             path = dotted_paths.get(name)
             return path is not None and any(p == path or p.startswith((path + ".", path + "[")) for p in reported)
 
-        rig = {"fps": spec.fps, "frames": tuple(spec.frames) if spec.frames else None}
-        first_frame = float(spec.frames[0]) if spec.frames else 1.0
-        facts: dict[tuple[str, str], dict] = {}
-        skipped: set[str] = set()
-        for name in graph.topological_order():
-            sources = {plug: graph.source(f"{name}.{plug}") for plug in type(graph.node(name)).inputs}
-            sources = {plug: source for plug, source in sources.items() if source}
-            if name in self.failed or has_problems(name) or any(
-                    split_plug(source)[0] in skipped for source in sources.values()):
-                skipped.add(name)
-                continue
-            cls = type(graph.node(name))
-            upstream = {plug: facts[split_plug(source)] for plug, source in sources.items()
-                        if split_plug(source) in facts}
-            node_path = built.node_paths.get(name, ())
-            try:
-                found = cls.inspect(graph.inspection_inputs(name, first_frame), upstream, rig)
-            except ValueError as error:
-                self.problem(node_path, str(error))
-                skipped.add(name)
-                continue
-            if found is None:
-                continue
-            for output, output_facts in (found.facts or {}).items():
-                if output_facts:
-                    facts[(name, output)] = output_facts
-            for plug, message in found.problems:
-                self.problem(self.plug_path(built, name, plug), message)
-            if found.problems:
-                skipped.add(name)
-            for plug, message in found.warnings:
-                path = self.plug_path(built, name, plug)
-                built.warnings.append(Problem(self.filename, line_of(self.lines, path), dotted(path), message))
+        built.inspection = {"fps": spec.fps, "frames": tuple(spec.frames) if spec.frames else None}
+        excluded = {name for name in graph.node_names if name in self.failed or has_problems(name)}
+        problems, warnings = inspect_nodes(graph, built, graph.topological_order(), excluded)
+        for name, plug, message in problems:
+            self.problem(self.plug_path(built, name, plug), message)
+        for name, plug, message in warnings:
+            path = self.plug_path(built, name, plug)
+            built.warnings.append(Problem(self.filename, line_of(self.lines, path), dotted(path), message))
 
     def plug_path(self, built: Built, name: str, plug: str) -> tuple:
         """Where in the file a node's plug is written (its param or input), or the node."""

@@ -69,7 +69,7 @@ class TestAccumulate(Node):
 
     stateful = True
     x = In(float, default=0.0, doc="Value added each frame.")
-    start_frame = In(float, default=1.0, doc="Frame where the sum starts at x.")
+    start_frame = In(float, default=1.0, animatable=False, doc="Frame where the sum starts at x.")
     out = Out(float, doc="The running sum.")
 
     def compute(self, i, previous):

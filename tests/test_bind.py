@@ -153,16 +153,20 @@ def test_bind_node_outputs_and_reuses_the_mesh_solver(monkeypatch):
     assert len(built) == 2
 
 
-def test_bind_node_warns_when_nothing_is_in_reach():
+def test_apply_warns_when_nothing_is_in_reach_even_when_the_bind_comes_from_a_cache():
     from rigraph.values import Mesh
-    from nodes.resculpt_nodes import ResculptorBind
+    from nodes.resculpt_nodes import ResculptorApply, ResculptorBind
     from tests.helpers import run_node
 
     points, faces = grid(5, 5, 0.1)
-    with pytest.warns(UserWarning, match="resculptor_bind: no vertex.*passes the mesh through"):
-        out = run_node(ResculptorBind, reference=Mesh(points, faces, name="patch"),
-                       curve=line_curve([5, 5, 5], [6, 5, 5]), falloff_distance=0.1, volume_distance=0.1)
+    mesh = Mesh(points, faces, name="patch")
+    curve = line_curve([5, 5, 5], [6, 5, 5])
+    out = run_node(ResculptorBind, reference=mesh, curve=curve, falloff_distance=0.1, volume_distance=0.1)
     assert out["binding"].active_count == 0
+    with pytest.warns(UserWarning, match="no vertex of mesh 'patch'.*passes the mesh through"):
+        moved = run_node(ResculptorApply, mesh=mesh, binding=out["binding"], kinematic_curve=curve,
+                         resculpted_curve=curve)
+    assert moved["out"] is mesh
 
 
 def test_bind_node_refuses_bad_params_by_plug():

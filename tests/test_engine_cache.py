@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from hypothesis import strategies as st
 import rigraph
 import tests.engine_nodes  # noqa: F401  (registers the test node types)
 from rigraph import Animated, Graph, GraphError, Mesh
-from rigraph.cache import DiskCache, MemoryCache
+from rigraph.cache import ENTRY_OVERHEAD, DiskCache, MemoryCache
 from rigraph.graph import CHECKPOINT_EVERY
 from rigraph.node import Node
 from rigraph.plugs import In, Out
@@ -221,10 +222,48 @@ def test_a_file_plug_hashes_the_files_bytes(tmp_path):
     graph = Graph()
     graph.add_node("read", "test_file", {"path": str(path)})
     assert graph.pull("read.out") == 2.5
+    os.utime(path, ns=(1_000_000_000, 1_000_000_000))
+    path.write_text("3.5")  # the same size: only the bytes tell
+    assert graph.pull("read.out") == 3.5
     path.write_text("7.25")
     assert graph.pull("read.out") == 7.25
     path.write_text("2.5")
-    assert graph.pull("read.out") == 2.5 and graph.compute_counts()["read"] == 2  # 2.5 was still cached
+    assert graph.pull("read.out") == 2.5 and graph.compute_counts()["read"] == 3  # 2.5 was still cached
+
+
+def test_a_gltf_s_external_buffer_is_part_of_its_hash(tmp_path):
+    from .test_hostile_files import write_gltf
+
+    gltf = write_gltf(tmp_path)
+    graph = Graph()
+    graph.add_node("body", "gltf_mesh", {"path": str(gltf)})
+    before = graph.output_hash("body.mesh")
+    first = graph.pull("body.mesh").points.copy()
+    data = bytearray((tmp_path / "strip.bin").read_bytes())
+    data[0:4] = np.float32(10.0).tobytes()  # the first vertex's x
+    (tmp_path / "strip.bin").write_bytes(bytes(data))
+    assert graph.output_hash("body.mesh") != before
+    assert graph.pull("body.mesh").points[0, 0] == 10.0 != first[0, 0]
+
+
+def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):
+    from tests.engine_nodes import TestFile
+
+    path = tmp_path / "number.txt"
+    path.write_text("1.0")
+    original = TestFile.compute
+
+    def saved_meanwhile(self, i):
+        path.write_text("2.0")  # an editor saves the file after its hash was taken, before it is read
+        return original(self, i)
+
+    monkeypatch.setattr(TestFile, "compute", saved_meanwhile)
+    graph = Graph()
+    graph.add_node("read", "test_file", {"path": str(path)})
+    assert graph.pull("read.out") == 2.0
+    monkeypatch.setattr(TestFile, "compute", original)
+    path.write_text("1.0")  # back to the bytes the first hash was taken of: 2.0 must not come back
+    assert graph.pull("read.out") == 1.0
 
 
 def test_two_node_types_of_one_name_from_different_modules_are_refused():
@@ -299,6 +338,44 @@ def test_threads_evaluating_while_another_edits_agree_with_a_fresh_graph():
         assert np.array_equal(ours[0].points, theirs[0].points) and ours[1] == theirs[1]
 
 
+def test_no_pull_sees_half_a_batch():
+    """A batch sets two plugs that must agree (a + b == 0); pulls from other threads check that
+    they do. Without the locks this fails within a few hundred batches."""
+    graph = Graph()
+    for name in ("a", "b", "diff"):
+        graph.add_node(name, "test_add")
+    graph.connect("a.out", "diff.a")
+    graph.connect("b.out", "diff.b")
+    errors, stop = [], threading.Event()
+
+    def reader():
+        frame = 0
+        while not stop.is_set():
+            frame += 1
+            total = graph.pull("diff.out", frame)
+            if total != 0.0:
+                errors.append(f"half a batch seen: a + b = {total}")
+                return
+
+    def editor():
+        for k in range(1, 1500):
+            with graph.batch():
+                graph.set("a.a", float(k))
+                time.sleep(0.0001)  # let other threads run mid-batch: they must wait
+                graph.set("b.a", float(-k))
+
+    readers = [threading.Thread(target=reader) for _ in range(3)]
+    for thread in readers:
+        thread.start()
+    writer = threading.Thread(target=editor)
+    writer.start()
+    writer.join()
+    stop.set()
+    for thread in readers:
+        thread.join()
+    assert not errors, errors
+
+
 def test_a_compute_cannot_edit_its_own_graph():
     graph = Graph()
 
@@ -323,10 +400,10 @@ def test_a_compute_cannot_edit_its_own_graph():
 
 
 def test_memory_cache_keeps_within_its_budget_least_recently_used_first():
-    cache = MemoryCache(1000)
+    cache = MemoryCache(1000 + 3 * ENTRY_OVERHEAD)  # room for three entries of 300 bytes
     for k in range(5):
         cache.put(k, np.zeros(10), nbytes=300)
-    assert len(cache) == 3 and cache.nbytes <= 1000 and 0 not in cache and 4 in cache
+    assert len(cache) == 3 and cache.nbytes <= cache.budget and 0 not in cache and 4 in cache
     cache.get(2)  # recently used: stays
     cache.put(5, np.zeros(10), nbytes=300)
     assert 2 in cache and 3 not in cache

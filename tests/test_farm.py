@@ -164,6 +164,10 @@ def test_usd_parts_merge_by_value_over_time(tmp_path):
     same in every part stays one; defaults that differ become samples at their chunks' frames."""
     from pxr import Sdf
 
+    from rigraph.registry import load_plugins
+
+    load_plugins()  # the node library registers the USD assembler
+
     chunks = [[1.0, 2.0], [3.0, 4.0], [5.0]]
     values = {"same": [7.0, 7.0, 7.0], "differs": [1.0, 2.0, 2.0], "sampled": [None, None, None]}
     parts = []
@@ -304,8 +308,7 @@ def test_a_compute_error_on_a_worker_stops_with_the_serial_message_and_writes_no
         assert capsys.readouterr().err == serial
         assert serial.startswith("rigraph run: boom.out at frame 5: no good from frame 5 on\n")
         assert f"the node is defined at {rig}:" in serial
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fails.yaml", "farm", "serial"]
-    assert list((tmp_path / "farm").iterdir()) == [] and list((tmp_path / "serial").iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fails.yaml"]  # not even the folders it made
 
 
 def test_workers_from_the_command_line_several_rigs_and_a_summed_profile(tmp_path, capsys):

@@ -1,0 +1,57 @@
+"""The files a character file reads besides itself, so that their bytes are part of its hash.
+
+A file plug's hash covers the file it names (``rigraph.hashing.file_digest``); a ``.gltf`` also
+reads its external buffers and images, and a USD layer its sublayers, references and payloads.
+The node library registers these finders with ``rigraph.hashing.register_file_dependencies``:
+editing a ``.bin`` beside a ``.gltf`` then misses the caches as editing the ``.gltf`` does.
+Each finder reads only what names the other files (the JSON, the layer's composition arcs) and
+never fails: a file it cannot read is hashed as it is, and its reader reports the problem.
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+import urllib.parse
+from pathlib import Path
+
+#: Files larger than this are not opened to look for the files they name (their bytes are
+#: still hashed): JSON of that size is not a character file.
+_MAX_JSON = 64 << 20
+
+
+def gltf_dependencies(path) -> list[str]:
+    """The external buffers and images a .gltf or .glb names by relative or absolute path."""
+    path = Path(path)
+    if path.stat().st_size > _MAX_JSON * 4:
+        return []
+    data = path.read_bytes()
+    if data[:4] == b"glTF":
+        if len(data) < 20:
+            return []
+        length, kind = struct.unpack_from("<II", data, 12)
+        if kind != 0x4E4F534A:
+            return []
+        text = data[20:20 + length]
+    else:
+        text = data
+    if len(text) > _MAX_JSON:
+        return []
+    document = json.loads(text)
+    found = []
+    for group in ("buffers", "images"):
+        for item in document.get(group) or []:
+            uri = item.get("uri") if isinstance(item, dict) else None
+            if isinstance(uri, str) and uri and not uri.startswith("data:") and ":" not in uri.split("/")[0]:
+                found.append(str(path.parent / urllib.parse.unquote(uri)))
+    return found
+
+
+def usd_dependencies(path) -> list[str]:
+    """The layers and assets a USD layer's sublayers, references and payloads name."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(os.fspath(path))
+    if layer is None:
+        return []
+    return [layer.ComputeAbsolutePath(asset) for asset in layer.GetCompositionAssetDependencies() if asset]
