@@ -83,6 +83,10 @@ class Assembler:
     parts behind (the caller removes the staging folder).
     """
 
+    #: Whether a serial run should write this format in chunks too (it holds frames in memory
+    #: until commit, as USD does); a format that writes each frame as it comes does not need to.
+    chunked_serially = False
+
     def part(self, staging: Path, path: Path, index: int) -> Path:
         raise NotImplementedError
 
@@ -137,7 +141,67 @@ def open_writer(path, frames: Sequence[float], fps: float, rig=None, **options) 
     if unknown:
         raise ValueError(f"cannot write {str(path)!r} with {', '.join(unknown)}: the {Path(path).suffix} writer takes "
                          f"{', '.join(writer_options(path)) or 'no options'}")
-    return factory(Path(path), frames=[float(f) for f in frames], fps=float(fps), rig=rig, **options)
+    frames = [float(f) for f in frames]
+    assembler = _assemblers.get(Path(path).suffix.lower())
+    if assembler is not None and assembler.chunked_serially and len(frames) > CHUNK_FRAMES and not options:
+        return ChunkedWriter(factory, assembler, Path(path), frames, float(fps), rig)
+    return factory(Path(path), frames=frames, fps=float(fps), rig=rig, **options)
+
+
+#: A serial run of a format that holds its frames until commit (USD) writes a part every this
+#: many frames, so memory holds one chunk while frames are computed.
+CHUNK_FRAMES = 32
+
+
+class ChunkedWriter(OutputWriter):
+    """A format's own writer, opened on a part for every ``CHUNK_FRAMES`` frames (the run's
+    frames each time, as the farm does), the parts assembled into the output at commit."""
+
+    def __init__(self, factory, assembler: "Assembler", path: Path, frames, fps, rig):
+        self.factory, self.assembler, self.path = factory, assembler, path
+        self.frames, self.fps, self.rig = frames, fps, rig
+        self.staging = None
+        self.parts: list[Path] = []
+        self.chunks: list[list[float]] = []
+        self.current = None
+
+    def write(self, frame, outputs):
+        if self.current is None:
+            if self.staging is None:
+                self.staging = staging_folder(self.path)
+            part = self.assembler.part(self.staging, self.path, len(self.parts))
+            self.current = self.factory(part, frames=self.frames, fps=self.fps, rig=self.rig)
+            self.parts.append(part)
+            self.chunks.append([])
+        self.current.write(frame, outputs)
+        self.chunks[-1].append(float(frame))
+        if len(self.chunks[-1]) == CHUNK_FRAMES:
+            self.current.commit()
+            self.current = None
+
+    def commit(self):
+        try:
+            if self.current is not None:
+                self.current.commit()
+                self.current = None
+            if not self.parts:
+                raise ValueError("no frame was evaluated: nothing to write")
+            self.assembler.assemble(self.path, self.parts, self.chunks, self.fps)
+        finally:
+            self._clean()
+
+    def abort(self):
+        if self.current is not None:
+            self.current.abort()
+            self.current = None
+        self._clean()
+
+    def _clean(self):
+        if self.staging is not None:
+            import shutil
+
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
 
 
 def write_outputs(path, frames: Sequence[float], fps: float, outputs: Mapping[str, Sequence[object]],

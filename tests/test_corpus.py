@@ -443,12 +443,14 @@ def test_a_killed_run_leaves_nothing_and_the_next_run_cleans_up(tmp_path, suffix
     deadline = time.time() + 60
     while time.time() < deadline and process.poll() is None:  # kill it while frames are being written
         temporaries = [p for p in out.iterdir() if ".rigraph-" in p.name]
-        if temporaries or suffix == "usda" and time.time() > deadline - 55:
+        written = [p for p in temporaries if p.is_file() or any(p.iterdir())]  # a frame, or a USD part
+        if written:
             break
         time.sleep(0.05)
+    assert written, "the run wrote nothing before it was killed"
     process.send_signal(signal.SIGKILL)
     process.wait()
-    if suffix == "usda":  # what usd-core leaves when killed while exporting: its own temporary
+    if suffix == "usda":  # and what usd-core leaves when killed while exporting: its own temporary
         (out / f".slow.rigraph-{_dead_pid()}-0a1b2c3d.aJMRv9").write_bytes(b"\0" * 1024)
     assert {p.name: p.read_bytes() for p in out.iterdir() if ".rigraph-" not in p.name} == earlier
     again = run_rigraph("run", rig, "--frames", "1-2", "--out", target)

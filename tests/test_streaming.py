@@ -55,3 +55,23 @@ def test_a_long_run_holds_no_more_than_its_frame_cache(tmp_path):
     written = peak_bytes(rig, 300, tmp_path / "o" / "s.####.obj")
     assert written - short < RUN_FRAME_CACHE_BYTES + 40 * frame_bytes
     assert len(list((tmp_path / "o").glob("s.*.obj"))) == 300
+
+
+def test_usd_is_written_in_chunks_that_assemble_to_the_one_file_a_single_writer_writes(tmp_path, monkeypatch):
+    import rigraph
+    import rigraph.formats as formats
+    from rigraph.formats import open_writer
+
+    rig = rigraph.load(ROOT / "rigs" / "layered.yaml")
+
+    def write(path, chunk):
+        monkeypatch.setattr(formats, "CHUNK_FRAMES", chunk)
+        frames = list(range(1, 15))
+        with open_writer(path, frames, rig.fps, rig) as writer:
+            for frame in frames:
+                writer.write(frame, rig.evaluate(frame))
+        return path.read_bytes()
+
+    whole = write(tmp_path / "whole.usda", 1000)
+    assert write(tmp_path / "chunked.usda", 4) == whole  # parts of 4, 4, 4 and 2 frames
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chunked.usda", "whole.usda"]  # no staging left

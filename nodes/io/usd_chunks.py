@@ -28,7 +28,11 @@ from rigraph.formats import Assembler, atomic_path
 
 
 class UsdAssembler(Assembler):
-    """Parts are binary layers (exact values, fast to read) whatever the output's format."""
+    """Parts are binary layers (exact values, fast to read) whatever the output's format. A
+    serial run writes USD in parts too (``rigraph.formats.ChunkedWriter``), so it holds one
+    chunk of frames, not the clip, until the end."""
+
+    chunked_serially = True
 
     def part(self, staging, path, index):
         return Path(staging) / f"part.{index:05d}.usdc"
