@@ -22,6 +22,7 @@ from rigraph.values import Mesh
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor, checked_curve, checked_reference, curve_footprint
+from nodes.algo.compiled import copy_points
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.algo.topology import weld_surface
 from nodes.values import Curve
@@ -87,10 +88,11 @@ def _rest_data(i, mesh: Mesh, where: str):
         raise ValueError(f"{where}: reference: {error}") from None
 
 
-#: From this many active vertices the apply runs on numba's threads. Measured on this project's
-#: two-core machine: 456k active vertices 8.4 ms serial, 6.0 ms threaded; at 46k no gain beyond the
-#: noise (the wake-up of the second thread costs as much as it gives).
-THREADED_ACTIVE = 200_000
+#: From this many active vertices the apply runs on numba's threads (and copies its input on them,
+#: where it does not work in place). Measured on this project's two-core machine with TBB's threads
+#: (nodes/algo/compiled.py): three applies of 46k active vertices each, 1.9 ms serial, 1.2 ms
+#: threaded; a TBB worker wakes in about 20 us, which an apply of 16k vertices (0.1 ms) repays.
+THREADED_ACTIVE = 16_384
 
 
 def weight_primvar_stem(node_name: str) -> str:
@@ -135,11 +137,11 @@ class ResculptorApply(Deformer):
                 f"the curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
                 f"falloff.", stacklevel=2)
             return {"out": mesh}
+        threaded = binding.active_count >= THREADED_ACTIVE
         points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
-                                  where=f"resculptor apply (mesh {mesh.name!r})",
-                                  threaded=binding.active_count >= THREADED_ACTIVE,
-                                  working=lambda: working_points(i))
+                                  where=f"resculptor apply (mesh {mesh.name!r})", threaded=threaded,
+                                  working=lambda: working_points(i, copy=lambda p: copy_points(p, threaded)))
         primvars = dict(mesh.primvars)
         stem = weight_primvar_stem(self.name)
         primvars[f"{stem}_weight"] = binding.weights

@@ -978,7 +978,7 @@ class Graph:
         return None
 
 
-def working_points(inputs: Inputs, plug: str = "mesh") -> np.ndarray:
+def working_points(inputs: Inputs, plug: str = "mesh", copy=None) -> np.ndarray:
     """A writeable #V by 3 float64 array holding the points of mesh input ``plug``, for a
     deformer that moves some of them and leaves the rest (its result's points, handed over
     with :func:`~rigraph.values.frozen`).
@@ -986,9 +986,10 @@ def working_points(inputs: Inputs, plug: str = "mesh") -> np.ndarray:
     It is the input's own memory, with no copy, when the node type names the plug in its class
     attribute ``works_in_place`` and the engine found that nobody else holds or will read that
     mesh (an intermediate mesh of a stack that only this deformer reads; see
-    ``Graph._grant``); otherwise a fresh copy. Either way the input mesh must not be read
-    after writing, and the node must not combine it with its result (``applies_envelope``
-    true). Call it once per compute.
+    ``Graph._grant``); otherwise a fresh copy, made by ``copy`` (called with the points; it
+    must return a writeable C-ordered float64 array) or by numpy. Either way the input mesh
+    must not be read after writing, and the node must not combine it with its result
+    (``applies_envelope`` true). Call it once per compute.
     """
     mesh = inputs[plug]
     engine = getattr(inputs, "_engine", None)
@@ -997,6 +998,8 @@ def working_points(inputs: Inputs, plug: str = "mesh") -> np.ndarray:
         granted.flags.writeable = True
         engine[0].buffers_reused += 1
         return granted
+    if copy is not None:
+        return copy(mesh.points)
     return np.array(mesh.points, dtype=np.float64, order="C")
 
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from nodes.algo import curve as curves
 from nodes.algo.bind import TASK, ResculptorBinding
-from nodes.algo.compiled import (cubic_coefficients, gather_rows, horner_cubic, horner_quadratic, scatter_rows,
+from nodes.algo.compiled import (copy_points, cubic_coefficients, gather_rows, horner_cubic, horner_quadratic, scatter_rows,
                                  serial_and_threaded, use_threads)
 from nodes.values import Curve
 
@@ -122,7 +122,7 @@ def apply_resculptor(binding: ResculptorBinding, input_points, kinematic_curve: 
         u_prime = binding.active_u
         volume_factor = 0.0
     vin = np.ascontiguousarray(input_points, dtype=np.float64)
-    out = vin.copy() if working is None else working()
+    out = copy_points(vin, use_threads(len(vin), threaded)) if working is None else working()
     if out.shape != vin.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
         raise ValueError(f"{where}: the working array must be a writeable contiguous #V by 3 float64 array like the "
                          f"input points {vin.shape}, got {out.dtype} {out.shape}")

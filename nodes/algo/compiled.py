@@ -6,19 +6,58 @@ A per-frame kernel is written once as a plain function whose outer loop is ``num
 build), under two names so each gets its own on-disk cache file. Callers pick the threaded
 build for big meshes only (:func:`use_threads`).
 
-numba's threads are OpenMP's (libgomp), whose idle workers spin for a while after every
-parallel loop before they sleep. A frame runs many short loops, and on a shared two-core
-machine the spinning worker takes the core the next loop's main thread needs: measured on this
-project's machine, a threaded 100k-vertex LBS took 8 to 12 ms a frame with the default spin
-and 0.8 to 1.1 ms with none (serial: 0.8 to 1.0 ms). So unless the environment sets
-``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY``, the workers sleep at once (``GOMP_SPINCOUNT=0``, set
-in the process's environment when the node library is imported: it holds for numba's threads if
-they start after that, for other OpenMP libraries of the process and for its subprocesses).
+numba's threads come from Intel TBB (the ``tbb`` package; UsdSkel's threads are TBB's too)
+where it is installed, else from OpenMP (libgomp). The choice matters on a two-core machine
+that other work shares, which is where TDs play rigs. Measured on this project's machine, on
+the 100k-vertex production limb (``benchmarks/bench_frame.py``):
+
+- **Idle machine.** Waking a sleeping worker costs about 20 us with TBB and 80 to 150 us with
+  OpenMP. A frame runs a few parallel loops a few hundred microseconds apart, so with TBB
+  running the resculptor applies on both cores cut the frame from 3.8 to 3.1 ms. OpenMP cut it
+  only from 4.3 to 4.0 ms.
+- **Busy machine.** Here a loop must not wait for a worker the scheduler has not run yet. A
+  TBB loop's calling thread takes every task no worker has taken: with a busy loop on the other
+  core, the threaded frame took what the serial one did (4.6 ms). OpenMP's static schedule
+  hands the worker its half regardless. Its workers also spin after a loop (about a
+  millisecond by default), and a spinning worker holds the core the next loop's main thread
+  needs: frames took 8 to 17 ms, and 5 to 17 ms with no spin at all.
+
+The ``tbb`` wheel puts ``libtbb.so.12`` in the environment's ``lib`` folder, where a
+virtual environment's loader does not look (numba issue 6108). So it is loaded here by its
+path before numba starts its threads, unless ``NUMBA_THREADING_LAYER`` names a layer. With
+OpenMP (no TBB), the workers sleep as soon as a loop ends (``GOMP_SPINCOUNT=0``), unless
+``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` is set. This is set in the process's environment
+when the node library is imported. It holds for numba's threads if they start after that, for
+the process's other OpenMP libraries and for its subprocesses.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import types
+from importlib import metadata
+
+
+def _load_tbb() -> str | None:
+    """Load the ``tbb`` package's ``libtbb.so.12`` (global symbols, so numba's TBB pool links
+    against it); its path, or None where the package or the library is not there."""
+    try:
+        files = metadata.files("tbb") or ()
+    except metadata.PackageNotFoundError:
+        return None
+    for file in files:
+        if file.name == "libtbb.so.12":
+            path = str(file.locate())
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                return None
+            return path
+    return None
+
+
+#: The path of the TBB library numba's threads run on, or None (OpenMP, or the layer the user chose).
+TBB_LIBRARY = _load_tbb() if "NUMBA_THREADING_LAYER" not in os.environ else None
 
 if "GOMP_SPINCOUNT" not in os.environ and "OMP_WAIT_POLICY" not in os.environ:
     # (a GOMP_SPINCOUNT would override the user's OMP_WAIT_POLICY, so either one leaves it alone)
@@ -50,6 +89,35 @@ def use_threads(count: int, threaded: bool | None = None) -> bool:
     """Whether to run the threaded build on ``count`` items: only when ``threaded`` is true, the
     work is big enough to share (4096 items) and numba has more than one thread."""
     return bool(threaded) and count >= 4096 and numba.get_num_threads() > 1
+
+
+#: Rows per task of :func:`copy_points`'s threaded build (a task of 128 KiB of float64 rows).
+COPY_ROWS = 1 << 14
+
+
+def _copy_body(points, out):
+    rows = points.shape[0]
+    for task in numba.prange((rows + COPY_ROWS - 1) // COPY_ROWS):
+        for v in range(task * COPY_ROWS, min(rows, (task + 1) * COPY_ROWS)):
+            out[v, 0] = points[v, 0]
+            out[v, 1] = points[v, 1]
+            out[v, 2] = points[v, 2]
+
+
+_copy_kernels = serial_and_threaded(_copy_body, "_copy_points")
+
+
+def copy_points(points, threaded: bool = False) -> np.ndarray:
+    """A writeable C-ordered float64 copy of #V by 3 ``points``; with ``threaded``, written on
+    numba's threads from 2 tasks up (a deformer's first copy of a 100k-vertex mesh: memory
+    bound, and one core alone does not reach the machine's bandwidth)."""
+    points = np.asarray(points)
+    if (not threaded or points.ndim != 2 or points.shape[1] != 3 or points.dtype != np.float64
+            or len(points) < 2 * COPY_ROWS or numba.get_num_threads() < 2):
+        return np.array(points, dtype=np.float64, order="C")
+    out = np.empty(points.shape)
+    _copy_kernels[True](points, out)
+    return out
 
 
 def cubic_coefficients(curve) -> np.ndarray:
