@@ -90,7 +90,8 @@ def _rest_data(i, mesh: Mesh, where: str):
 
 #: From this many active vertices the apply runs on numba's threads (and copies its input on them,
 #: where it does not work in place). Measured on this project's two-core machine with TBB's threads
-#: (nodes/algo/compiled.py): three applies of 46k active vertices each, 1.9 ms serial, 1.2 ms
+#: (nodes/algo/compiled.py): three applies of 46k active vertices each (the first copying its
+#: input), 2.3 ms serial, 1.6 ms
 #: threaded; a TBB worker wakes in about 20 us, which an apply of 16k vertices (0.1 ms) repays.
 THREADED_ACTIVE = 16_384
 
