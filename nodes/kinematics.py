@@ -19,7 +19,7 @@ from rigraph.values import Mesh, frozen
 
 from .algo.keyframes import hierarchy_levels, world_matrices
 from .algo.offset_curve import OffsetCurveBinding, bind_offset_curve
-from .algo.skinning import (influence_layout, skin_points_dqs, skin_points_lbs,
+from .algo.skinning import (influence_layout, ordered_points, skin_points_dqs, skin_points_lbs,
                             skin_points_offset_curve, skinning_matrices)
 from .algo.transforms import euler_to_quat, quat_to_matrix
 from .io.gltf import load_gltf, morph_targets, morph_weights, surface_mesh
@@ -438,6 +438,10 @@ class Skin(Deformer):
             # The binding's influences grouped by joints for the kernels: bind-time work.
             layout = i.memo("influence_layout", lambda: influence_layout(binding.indices, binding.weights),
                             "binding")
+            # and a bind mesh's points in the layout's order (cheap, so not kept on disk); a mesh
+            # that changes every frame is gathered by the kernels instead
+            ordered = None if i.varies("mesh") else i.memo(
+                "ordered_points", lambda: ordered_points(mesh.points, layout), "binding", "mesh", persist=False)
             points = skin(mesh.points, matrices, binding.indices, binding.weights, parallel=parallel,
-                          layout=layout)
+                          layout=layout, ordered=ordered)
         return {"out": mesh.with_points(frozen(points))}

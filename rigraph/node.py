@@ -61,6 +61,18 @@ class Inputs(dict):
         graph, entry, context = engine
         return graph._memo(entry, context, name, build, plugs, persist, shared)
 
+    def varies(self, plug: str) -> bool:
+        """Whether input ``plug`` may change from frame to frame (it is connected to an output
+        that does, or keyframed), so bind-time data derived from it would be rebuilt every
+        frame. True outside an engine (a node called directly), where nothing says otherwise."""
+        engine = getattr(self, "_engine", None)
+        if engine is None:
+            return True
+        varies = engine[1].input_varies
+        if plug not in varies:
+            raise AttributeError(f"{engine[1].node.name} has no input plug {plug!r}")
+        return varies[plug]
+
 
 @dataclass
 class Inspection:

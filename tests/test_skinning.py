@@ -5,7 +5,7 @@ import pytest
 
 from nodes.algo import skinning
 from nodes.algo.skinning import (CHUNK, SkinningError, compact_influences, dual_quaternion_joints,
-                                 dual_quaternion_joints_reference, influence_layout, skin_points_dqs,
+                                 dual_quaternion_joints_reference, influence_layout, ordered_points, skin_points_dqs,
                                  skin_points_dqs_reference, skin_points_lbs, skin_points_lbs_reference, skinning_matrices)
 from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
 
@@ -213,6 +213,41 @@ def test_grouped_kernels_match_the_reference_whatever_the_vertex_order(method, i
     assert np.array_equal(fast(points, matrices, indices, weights, parallel=True, layout=layout), ours)
 
 
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("influences, stretch, grouped_min", [(4, False, 1), (4, True, 1), (8, True, 1),
+                                                              (4, False, skinning.GROUPED_MIN), (3, True, 10 ** 9)])
+def test_ordered_bind_points_give_the_gathered_results_bit_for_bit(method, influences, stretch, grouped_min, threaded):
+    """The kernels' contiguous loads of :func:`ordered_points` against their gathers, on the
+    one-pass path (4 slots), the per-slot path (3 or 8 slots, stretch) and with single vertices."""
+    fast, reference, _ = METHODS[method]
+    points, matrices, indices, weights = random_rig(vertices=2500, joints=7, influences=influences, stretch=stretch)
+    layout = influence_layout(indices, weights, grouped_min=grouped_min)
+    ordered = ordered_points(points, layout)
+    assert ordered.shape == (3, layout.chunks[-1]) and not ordered.flags.writeable
+    assert np.array_equal(ordered.T, points[layout.order[:layout.chunks[-1]]])
+    gathered = fast(points, matrices, indices, weights, layout=layout)
+    for parallel in (False, True):
+        assert np.array_equal(fast(points, matrices, indices, weights, parallel=parallel, layout=layout,
+                                   ordered=ordered), gathered)
+    assert np.abs(gathered - reference(points, matrices, indices, weights)).max() < 1e-12
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_ordered_points_of_other_points_or_of_another_layout_are_refused(method):
+    fast = METHODS[method][0]
+    points, matrices, indices, weights = random_rig(vertices=600, joints=5, stretch=False)
+    layout = influence_layout(indices, weights, grouped_min=1)
+    ordered = ordered_points(points, layout)
+    with pytest.raises(SkinningError, match="other points"):
+        fast(points + 1e-9, matrices, indices, weights, layout=layout, ordered=ordered)
+    with pytest.raises(SkinningError, match="3 by 600"):
+        fast(points, matrices, indices, weights, layout=layout, ordered=ordered[:, :-1].copy())
+    with pytest.raises(SkinningError, match="3 by 600"):
+        fast(points, matrices, indices, weights, layout=layout, ordered=ordered.astype(np.float32))
+    with pytest.raises(SkinningError, match="vertices"):
+        ordered_points(points[:-1], layout)
+
+
 def joint_sets(case, vertices, joints, influences):
     """#V by N joint indices drawn from few sets (large groups), from a set per vertex (tiny
     groups), or half and half."""
@@ -345,6 +380,59 @@ outputs: {mesh: body.out}
     assert caught.value.message.count("skin") == 0
 
 
+def test_the_skin_node_loads_a_bind_mesh_in_order_and_gathers_a_mesh_that_changes(monkeypatch):
+    """Graph behaviour: the ordered bind points are bind-time data of a skin whose mesh does not
+    vary (made once, for every frame); a skin below another deformer gathers its moving input."""
+    import rigraph
+    import nodes.kinematics as kinematics
+
+    seen = []
+    real = kinematics.skin_points_dqs
+
+    def recording(points, *args, ordered=None, **kwargs):
+        seen.append(None if ordered is None else id(ordered))
+        return real(points, *args, ordered=ordered, **kwargs)
+
+    monkeypatch.setattr(kinematics, "skin_points_dqs", recording)
+    rig = rigraph.loads("""
+rigraph: 1
+name: twice
+nodes:
+  arm: {type: arm_character, params: {rings: 10, segments: 8}}
+  anim:
+    type: pose
+    inputs: {skeleton: arm.skeleton}
+    params: {keyframes: {elbow: {rotate: [[1, [0, 0, 0]], [10, [0, 0, 60]]]}}}
+stacks:
+  body:
+    mesh: arm.mesh
+    deformers:
+      - first: {type: skin, inputs: {binding: arm.binding, pose: anim.pose}, params: {method: dual_quaternion}}
+      - again: {type: skin, inputs: {binding: arm.binding, pose: anim.pose}, params: {method: dual_quaternion}}
+outputs: {mesh: body.out}
+""", persistent=False)
+    for frame in (2, 3, 4):
+        rig.evaluate(frame)
+    assert rig.compute_counts()["first"] == rig.compute_counts()["again"] == 3
+    firsts, agains = seen[0::2], seen[1::2]
+    assert None not in firsts and len(set(firsts)) == 1  # one array, made once
+    assert agains == [None] * 3
+    bind = rig.pull("arm.mesh")
+    binding = rig.pull("arm.binding")
+    pose = rig.pull("anim.pose", 4)
+    matrices = skinning_matrices(pose.matrices, binding.joint_nodes, binding.inverse_bind)
+    once = skin_points_dqs_reference(bind.points, matrices, binding.indices, binding.weights)
+    assert np.allclose(rig.pull("first.out", 4).points, once, atol=1e-12)
+    assert np.allclose(rig.pull("again.out", 4).points,
+                       skin_points_dqs_reference(once, matrices, binding.indices, binding.weights), atol=1e-12)
+
+
+def test_inputs_say_which_plugs_vary():
+    from rigraph.node import Inputs
+
+    assert Inputs(mesh=None).varies("mesh")  # outside an engine nothing says otherwise
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_one_pass_kernels_give_the_per_joint_passes_bit_for_bit(method, threaded):
     """Four influences a vertex (the common case) run in one pass holding the blend in registers;
@@ -364,7 +452,7 @@ def test_one_pass_kernels_give_the_per_joint_passes_bit_for_bit(method, threaded
     for task, group in enumerate(layout.chunk_group):
         start, count = layout.chunks[task], layout.chunks[task + 1] - layout.chunks[task]
         buffer = np.empty((14, CHUNK))
-        S._gather(points, layout.order, start, count, buffer, 3, 11)
+        S._gather(points, S._NOT_ORDERED, layout.order, start, count, buffer, 3, 11)
         pivot = dq[layout.pivots[group]]
         for k in range(layout.widths[group]):
             joint = layout.joints[group, k]
@@ -381,3 +469,6 @@ def test_one_pass_kernels_give_the_per_joint_passes_bit_for_bit(method, threaded
     fast = METHODS[method][0]
     assert np.array_equal(fast(points, matrices, indices, weights, layout=layout), expected)
     assert np.array_equal(fast(points, matrices, indices, weights, parallel=True, layout=layout), expected)
+    ordered = ordered_points(points, layout)
+    assert np.array_equal(fast(points, matrices, indices, weights, parallel=True, layout=layout, ordered=ordered),
+                          expected)

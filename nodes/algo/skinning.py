@@ -230,10 +230,24 @@ def _checked_layout(points, matrices, indices, weights, layout) -> InfluenceLayo
 # ---------------------------------------------------------------------------------------------
 
 @numba.njit(error_model="numpy", inline="always", cache=True)
-def _gather(points, order, start, count, buffer, first, stop):
-    """Rows 0, 1, 2 of ``buffer`` <- the x, y, z of vertices ``order[start:start + count]``;
-    rows ``first`` to ``stop - 1`` <- 0 (the sums)."""
-    gather_rows(points, order, start, count, buffer)
+def _load(points, ordered, order, start, count, buffer):
+    """Rows 0, 1, 2 of ``buffer`` <- the x, y, z of vertices ``order[start:start + count]``: from
+    ``ordered`` (3 by #V - #S, :func:`ordered_points`), contiguous, or gathered from ``points``
+    where ``ordered`` is empty (3 by 0)."""
+    if ordered.shape[1] == 0:
+        gather_rows(points, order, start, count, buffer)
+        return
+    x, y, z = ordered[0], ordered[1], ordered[2]
+    for i in range(count):
+        buffer[0, i] = x[start + i]
+        buffer[1, i] = y[start + i]
+        buffer[2, i] = z[start + i]
+
+
+@numba.njit(error_model="numpy", inline="always", cache=True)
+def _gather(points, ordered, order, start, count, buffer, first, stop):
+    """:func:`_load`, and rows ``first`` to ``stop - 1`` of ``buffer`` <- 0 (the sums)."""
+    _load(points, ordered, order, start, count, buffer)
     for row in range(first, stop):
         for i in range(count):
             buffer[row, i] = 0.0
@@ -292,7 +306,7 @@ def _lbs_four(buffer, count, weights, start, m):
         x[i], y[i], z[i] = sx, sy, sz
 
 
-def _lbs_body(points, rows, order, chunks, chunk_group, joints, widths, weights, out):
+def _lbs_body(points, ordered, rows, order, chunks, chunk_group, joints, widths, weights, out):
     slots = weights.shape[0]
     for task in numba.prange(chunk_group.shape[0]):
         start = chunks[task]
@@ -300,13 +314,13 @@ def _lbs_body(points, rows, order, chunks, chunk_group, joints, widths, weights,
         group = chunk_group[task]
         buffer = np.empty((6, count))
         if slots == 4:  # one pass (the common case); a slot past the group's joints adds nothing
-            gather_rows(points, order, start, count, buffer)
+            _load(points, ordered, order, start, count, buffer)
             matrices = np.zeros((4, 12))
             for k in range(widths[group]):
                 matrices[k] = rows[joints[group, k]]
             _lbs_four(buffer, count, weights, start, matrices)
         else:
-            _gather(points, order, start, count, buffer, 3, 6)
+            _gather(points, ordered, order, start, count, buffer, 3, 6)
             for k in range(widths[group]):
                 _lbs_slot(buffer, weights[k, start:start + count], count, rows[joints[group, k]])
         scatter_rows(buffer, order, start, count, out, 3)
@@ -329,12 +343,16 @@ def _lbs_single_body(points, rows, order, first, joints, weights, out):
         out[v, 2] = z
 
 
-def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False, layout=None) -> np.ndarray:
+def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False, layout=None,
+                    ordered=None) -> np.ndarray:
     """Linear blend skinning: ``p' = Σ_k w_k M_{i_k} p``.
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
     ``weights``: #V by N (any integer type; float64 or float32). ``layout``: their
     :func:`influence_layout`, made once at bind time (made here when not given).
+    ``ordered``: :func:`ordered_points` of these very ``points`` and ``layout``, made once where
+    the points do not change between calls (a bind mesh), so each task loads its points
+    contiguously instead of gathering them (the result is the same bit for bit).
     Returns #V by 3 skinned points (world space). ``parallel``: use every numba thread (from 4096
     vertices up; it pays on an idle multi-core machine, but under CPU contention numba's OpenMP
     workers can stall a frame by a scheduler quantum, so it is off by default).
@@ -342,16 +360,50 @@ def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False,
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
     layout = _checked_layout(points, matrices, indices, weights, layout)
+    ordered = _checked_ordered(points, layout, ordered)
     out = np.empty_like(points)
     rows = np.ascontiguousarray(matrices[:, :3, :].reshape(-1, 12))
     grouped, single = _parts(layout, parallel)
     if grouped is not None:
-        _lbs_kernels[grouped](points, rows, layout.order, layout.chunks, layout.chunk_group, layout.joints,
+        _lbs_kernels[grouped](points, ordered, rows, layout.order, layout.chunks, layout.chunk_group, layout.joints,
                               layout.widths, layout.weights, out)
     if single is not None:
         _lbs_single_kernels[single](points, rows, layout.order, layout.chunks[-1], layout.single_joints,
                                     layout.single_weights, out)
     return out
+
+
+def ordered_points(points, layout: InfluenceLayout) -> np.ndarray:
+    """Bind-time: the grouped vertices' #V by 3 ``points`` in ``layout``'s order, as a read-only
+    3 by #V - #S array of x, y and z rows (``points[layout.order[:#V - #S]].T``), for the
+    ``ordered`` argument of :func:`skin_points_lbs` and :func:`skin_points_dqs`."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape != (layout.vertex_count, 3):
+        raise SkinningError(f"the influence layout is for {layout.vertex_count} vertices, the points are "
+                            f"{points.shape}: make it from the same binding")
+    return readonly(np.ascontiguousarray(points[layout.order[:layout.chunks[-1]]].T))
+
+
+_NOT_ORDERED = readonly(np.zeros((3, 0)))
+
+
+def _checked_ordered(points, layout, ordered) -> np.ndarray:
+    """``ordered`` checked against ``layout`` and ``points`` (its shape, and the points of the
+    first and last grouped vertex, bit for bit), or an empty 3 by 0 array (gather instead)."""
+    if ordered is None:
+        return _NOT_ORDERED
+    grouped = int(layout.chunks[-1])
+    if (not isinstance(ordered, np.ndarray) or ordered.shape != (3, grouped) or ordered.dtype != np.float64
+            or not ordered.flags.c_contiguous):
+        raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
+                            f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
+                            f"{getattr(ordered, 'shape', '')}")
+    first, last = (int(layout.order[0]), int(layout.order[grouped - 1])) if grouped else (0, 0)
+    if grouped and (ordered[:, 0].tobytes() != points[first].tobytes()
+                    or ordered[:, -1].tobytes() != points[last].tobytes()):
+        raise SkinningError("the ordered points were made from other points than these: make them with "
+                            "ordered_points(points, layout) of the points you skin")
+    return ordered
 
 
 def _parts(layout, parallel):
@@ -608,7 +660,8 @@ def _dqs_four(buffer, count, weights, start, q):
         ox[i], oy[i], oz[i] = _dq_moved(r0, r1, r2, r3, d0, d1, d2, d3, px[i], py[i], pz[i])
 
 
-def _dqs_body(points, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights, out):
+def _dqs_body(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights,
+              out):
     slots = weights.shape[0]
     for task in numba.prange(chunk_group.shape[0]):
         start = chunks[task]
@@ -625,11 +678,11 @@ def _dqs_body(points, dq, stretch, has_stretch, order, chunks, chunk_group, join
         if not has_stretch and slots == 4:
             # one pass (the common case: four joints a vertex, no scale); a slot past the group's
             # joints has a zero weight and a zero quaternion: it adds nothing
-            gather_rows(points, order, start, count, buffer)
+            _load(points, ordered, order, start, count, buffer)
             _dqs_four(buffer, count, weights, start, signed)
             scatter_rows(buffer, order, start, count, out, 3)
             continue
-        _gather(points, order, start, count, buffer, 3, 14 if has_stretch else 11)
+        _gather(points, ordered, order, start, count, buffer, 3, 14 if has_stretch else 11)
         for k in range(widths[group]):
             _dqs_slot(buffer, weights[k, start:start + count], count, signed[k], stretch[joints[group, k]],
                       has_stretch)
@@ -671,24 +724,26 @@ _lbs_single_kernels = serial_and_threaded(_lbs_single_body, "_lbs_single", fastm
 _dqs_single_kernels = serial_and_threaded(_dqs_single_body, "_dqs_single", fastmath=_CONTRACT)
 
 
-def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False, layout=None) -> np.ndarray:
+def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False, layout=None,
+                    ordered=None) -> np.ndarray:
     """Dual quaternion skinning with UsdSkel's choices (see the module docstring).
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
-    ``weights``, ``layout`` and ``parallel`` as :func:`skin_points_lbs`.
+    ``weights``, ``layout``, ``ordered`` and ``parallel`` as :func:`skin_points_lbs`.
     Returns #V by 3 skinned points (world space).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
     layout = _checked_layout(points, matrices, indices, weights, layout)
+    ordered = _checked_ordered(points, layout, ordered)
     real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
     packed = np.ascontiguousarray(np.concatenate([real, dual], axis=1))
     out = np.empty_like(points)
     stretch = np.ascontiguousarray(stretch)
     grouped, single = _parts(layout, parallel)
     if grouped is not None:
-        _dqs_kernels[grouped](points, packed, stretch, has_stretch, layout.order, layout.chunks, layout.chunk_group,
-                              layout.joints, layout.widths, layout.pivots, layout.weights, out)
+        _dqs_kernels[grouped](points, ordered, packed, stretch, has_stretch, layout.order, layout.chunks,
+                              layout.chunk_group, layout.joints, layout.widths, layout.pivots, layout.weights, out)
     if single is not None:
         _dqs_single_kernels[single](points, packed, stretch, has_stretch, layout.order, layout.chunks[-1],
                                     layout.single_joints, layout.single_pivots, layout.single_weights, out)
