@@ -26,10 +26,12 @@ How evaluation works (Gaffer's model):
   its input mesh's hash and value: it is not computed at all.
 - **Working buffers.** A node type that names a mesh input in ``works_in_place`` (the resculptor
   apply) may write its result into that mesh's memory (:func:`working_points`) when the mesh is
-  an intermediate of the pull that only it still reads, made by such a node too: a run of
-  in-place deformers in a stack passes one buffer along instead of copying the mesh at each
-  step (the first one copies). Such an intermediate then leaves the cache: pulled again, it is
-  recomputed, and an edit inside the run recomputes the run from its start. See ``_grant``.
+  an intermediate of the pull that no one else holds: a run of in-place deformers in a stack
+  passes one buffer along, from the skin's output down, instead of copying the mesh at each
+  step. The other readers of such a mesh that the pull needs (the wraps below, reading it at
+  their curves) are computed before the deformer that writes into it. Such an intermediate then
+  leaves the cache: pulled again, it is recomputed, and an edit inside the run recomputes the
+  run from the skin. See ``_grant``.
 - **Stateful nodes** receive their own state at the previous frame. States are kept every
   ``CHECKPOINT_EVERY`` frames from the start frame plus the most recent one, keyed by the node's
   hash (an edit upstream starts them afresh); a missing state is re-simulated from the nearest
@@ -227,6 +229,7 @@ class Graph:
         self._structure_stale = True
         self._lock = _ReadWriteLock()
         self._consumers: dict[tuple[str, str], list[tuple[_Entry, str]]] = {}
+        self._ancestors: dict[str, frozenset] = {}  # node -> the nodes upstream of it (per structure)
         self._grants: dict[int, np.ndarray] = {}  # id(inputs) -> the points its compute may write into
         self.refreshes = 0
         self.buffers_reused = 0  # statistics: computes that wrote into their input's memory
@@ -582,37 +585,52 @@ class Graph:
         (:func:`working_points`), else None. Only where no one else holds them or will read them:
 
         - the mesh is a per-frame output that this pull computed (not read from the cache) on
-          the way to what it was asked for (not itself asked for), of a node that works in
-          place too (not a pass-through deformer, not stateful): a run of such deformers passes
-          one buffer along, and the first copies its input, so the mesh below the run (the
-          skin's) stays cached and an edit inside the run recomputes the run from its start;
-        - every other input connected from that output belongs to a node this pull has already
-          computed at this frame (the wraps of a stack read the mesh before the apply below them
-          runs), and none passes meshes through;
+          the way to what it was asked for (not itself asked for), of a node that is neither
+          stateful nor a pass-through deformer (a skin, or an in-place deformer above: a run of
+          them passes one buffer along, from the skin's output down);
+        - every other node reading that output has already been computed at this frame by this
+          pull, or is computed now, before this compute, because the pull needs it anyway (it is
+          upstream of what was asked for, not downstream of this node, and not stateful: the
+          wraps of a stack read the mesh at their curve before the applies move it), or is not
+          needed by this pull at all; none passes meshes through;
         - the points own their memory (no view) and nothing holds them but the mesh, and the
           mesh nothing but this compute's inputs, this pull and the cache.
 
         The mesh then leaves the cache and the pull (a later pull recomputes it): a value handed
-        out never changes afterwards.
+        out never changes afterwards, and an edit inside the run recomputes it from the skin.
         """
         source = entry.sources.get(plug)
         if source is None or not _COUNTED or (issubclass(entry.cls, Deformer) and not entry.cls.applies_envelope):
             return None  # Deformer.compute would blend the result with the input it overwrote
         producer = self._entries[source[0]]
-        if (getattr(producer.cls, "works_in_place", None) is None or producer.passthrough is not None
-                or producer.cls.stateful or not producer.varies[source[1]]):
+        if producer.passthrough is not None or producer.cls.stateful or not producer.varies[source[1]]:
             return None
         key = (producer.digests[source[1]], context.frame)
         fresh, value = memo.get(_FRESH), inputs.get(plug)
-        if (fresh is None or key not in fresh or memo.get(key) is not value
-                or (producer, source[1]) in memo.get(_TARGETS, ())):
+        targets = memo.get(_TARGETS, ())
+        if fresh is None or key not in fresh or memo.get(key) is not value or (producer, source[1]) in targets:
             return None
+        needed = None
         for consumer, consumer_plug in self._consumers.get(source, ()):
             if consumer is entry:
                 if consumer_plug != plug:
                     return None
-            elif consumer.passthrough is not None or not all(
-                    (consumer.digests[o], context.frame) in memo for o in consumer.output_names if consumer.varies[o]):
+                continue
+            if consumer.passthrough is not None:
+                return None
+            pending = [o for o in consumer.output_names
+                       if consumer.varies[o] and (consumer.digests[o], context.frame) not in memo]
+            if not pending:
+                continue
+            if needed is None:
+                needed = self._needed(targets)
+            if consumer.node.name not in needed:
+                continue  # this pull never reads it; pulled later, it recomputes the mesh
+            if consumer.cls.stateful or entry.node.name in self._upstream(consumer.node.name):
+                return None
+            for output in pending:
+                self._value(consumer, output, context, memo)
+            if memo.get(key) is not value:
                 return None
         points = getattr(value, "points", None)
         if (type(points) is not np.ndarray or points.base is not None or not points.flags.owndata
@@ -633,6 +651,20 @@ class Graph:
                 self.cache.put(key, value, nbytes=stored[1] - ENTRY_OVERHEAD, transient=True)
             return None
         return points
+
+    def _upstream(self, name: str) -> frozenset:
+        """The names of the nodes ``name`` reads from, directly or not (kept per structure)."""
+        found = self._ancestors.get(name)
+        if found is None:
+            found = self._ancestors[name] = frozenset(nx.ancestors(self._dag, name))
+        return found
+
+    def _needed(self, targets) -> frozenset:
+        """The names of the nodes a pull of ``targets`` ((entry, output) pairs) may compute."""
+        names = {entry.node.name for entry, _ in targets}
+        for name in list(names):
+            names |= self._upstream(name)
+        return frozenset(names)
 
     def _check_outputs(self, entry: _Entry, output: str, frame: float, outputs) -> None:
         name = entry.node.name
@@ -890,6 +922,7 @@ class Graph:
             self._order = list(nx.topological_sort(self._dag))
             affected = set(self._entries)
             self._consumers = {}
+            self._ancestors = {}
             for consumer in self._entries.values():
                 for plug, source in consumer.sources.items():
                     self._consumers.setdefault(source, []).append((consumer, plug))

@@ -556,7 +556,9 @@ def test_a_fit_binds_nothing_again():
     target, _ = bump_target(rig, "bulge", FRAME, height=0.02, width=0.08)
     rigraph.fit(rig, "bulge", target, FRAME, "bump")
     counts = rig.compute_counts()
-    assert counts["bulge/bind"] == 1 and counts["bulge/wrap_bind"] == 1 and counts["skin"] == 1
+    # (the skin twice: the first evaluation's output became the stack's working buffer, and the fit
+    # asks for the apply's input mesh at its frame)
+    assert counts["bulge/bind"] == 1 and counts["bulge/wrap_bind"] == 1 and counts["skin"] == 2
     # adding a method rebuilds the graph; it shares the rig's cache, so the binds are not redone
     rig = tube(PLAIN)
     rig.evaluate(FRAME)

@@ -174,8 +174,9 @@ def copied_run(monkeypatch):
 def test_a_run_of_resculptors_in_one_buffer_gives_the_copies_results_bit_for_bit(monkeypatch):
     rig = rigraph.loads(RUN, persistent=False)
     ours = {frame: rig.evaluate(frame)["mesh"].points for frame in range(1, 13)}
-    # first copies the skin (slide's wrap reads it later), second and slide write into first's buffer
-    assert rig.graph.buffers_reused == 2 * 12
+    # first writes into the skin's output once slide's wrap, which reads it too, has run; second
+    # and slide write into that buffer
+    assert rig.graph.buffers_reused == 3 * 12
     reference = copied_run(monkeypatch)
     for frame, points in ours.items():
         assert np.array_equal(points, reference.evaluate(frame)["mesh"].points), frame
@@ -263,7 +264,9 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
     LEAKED.clear()
     out = graph.pull("second.out", 3.0)
     first, second = LEAKED
-    assert graph.buffers_reused == 0  # wave is no in-place deformer; first's result is held by LEAKED
+    # first writes into wave's output (no one else reads it); first's result is held by LEAKED,
+    # so second gets a copy of it
+    assert graph.buffers_reused == 1
     assert np.array_equal(first[:, 2], np.full(16, 4.0)) and np.array_equal(out.points[:, 2], np.full(16, 5.0))
     assert second is out.points and not np.shares_memory(first, second)
     counts = graph.compute_counts()
@@ -273,7 +276,7 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
     graph.add_node("third", "test_leaky_lift")
     graph.connect("second.out", "tidy.mesh")
     graph.connect("tidy.out", "third.mesh")
-    assert graph.pull("third.out", 3.0).points[0, 2] == 7.0 and graph.buffers_reused == 1
+    assert graph.pull("third.out", 3.0).points[0, 2] == 7.0 and graph.buffers_reused == 2
 
 
 def test_intermediates_bigger_than_their_pool_never_push_out_the_frames_asked_for():
@@ -298,3 +301,117 @@ def test_intermediates_bigger_than_their_pool_never_push_out_the_frames_asked_fo
     graph.set("lift3.envelope", 0.5)  # an edit of the last deformer at the last frame finds its input
     graph.pull("lift3.out", 20.0)
     assert graph.compute_counts()["lift2"] == counts["lift2"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Who else reads the mesh a deformer is about to write into (Graph._grant)
+
+def _register_readers():
+    from rigraph import Deformer, In, Mesh, Node, Out, register_node, working_points
+    from rigraph.values import frozen
+
+    @register_node("test_in_place_lift")
+    class InPlaceLift(Deformer):
+        """Moves every point up by 1, in its input's memory where the engine allows."""
+
+        applies_envelope = True
+        works_in_place = "mesh"
+
+        def deform(self, i):
+            points = working_points(i)
+            points[:, 2] += 1.0
+            return {"out": Mesh(frozen(points), i.mesh.faces)}
+
+    @register_node("test_first_z")
+    class FirstZ(Node):
+        """The z of a mesh's first point (a reader of the mesh, as a wrap is)."""
+
+        mesh = In(Mesh, doc="The mesh.")
+        out = Out(float, doc="Its first point's z.")
+
+        def compute(self, i):
+            return {"out": float(i.mesh.points[0, 2])}
+
+    @register_node("test_z_difference")
+    class ZDifference(Node):
+        """z of a's first point minus b's."""
+
+        a = In(Mesh, doc="The first mesh.")
+        b = In(Mesh, doc="The second mesh.")
+        out = Out(float, doc="The difference.")
+
+        def compute(self, i):
+            return {"out": float(i.a.points[0, 2] - i.b.points[0, 2])}
+
+    @register_node("test_z_trail")
+    class ZTrail(Node):
+        """The running sum over frames of a mesh's first z (a stateful reader)."""
+
+        stateful = True
+        mesh = In(Mesh, doc="The mesh.")
+        out = Out(float, doc="The sum.")
+
+        def compute(self, i, previous):
+            total = (0.0 if previous is None else previous) + float(i.mesh.points[0, 2])
+            return {"out": total}, total
+
+
+_register_readers()
+
+
+def lifted_wave():
+    """grid -> wave (z = frame, a new mesh every frame) -> lift (+1, in place)."""
+    graph = Graph()
+    graph.add_node("grid", "test_grid", {"size": 4})
+    graph.add_node("clock", "test_clock")
+    graph.add_node("wave", "test_lift")
+    graph.connect("grid.mesh", "wave.mesh")
+    graph.connect("clock.out", "wave.amount")
+    graph.add_node("lift", "test_in_place_lift")
+    graph.connect("wave.out", "lift.mesh")
+    return graph
+
+
+def test_a_reader_the_pull_needs_runs_before_the_deformer_writes_into_its_mesh():
+    graph = lifted_wave()
+    graph.add_node("reader", "test_first_z")
+    graph.connect("wave.out", "reader.mesh")
+    graph.add_node("top", "test_lift")  # lifted again by what the reader read: it needs both
+    graph.connect("lift.out", "top.mesh")
+    graph.connect("reader.out", "top.amount")
+    for frame in (3.0, 4.0):
+        # wave z = frame; lift + 1; top + the reader's z of the wave, read before lift wrote into it
+        assert graph.pull("top.out", frame).points[0, 2] == 2 * frame + 1
+    counts = graph.compute_counts()
+    # and the wave once a frame: the reader did not find it gone (which would recompute it)
+    assert graph.buffers_reused == 2 and counts["reader"] == 2 and counts["wave"] == 2
+
+
+def test_a_reader_the_pull_does_not_need_neither_runs_nor_blocks_the_buffer():
+    graph = lifted_wave()
+    graph.add_node("reader", "test_first_z")
+    graph.connect("wave.out", "reader.mesh")
+    assert graph.pull("lift.out", 3.0).points[0, 2] == 4.0
+    counts = graph.compute_counts()
+    assert graph.buffers_reused == 1 and counts["reader"] == 0 and counts["wave"] == 1
+    assert graph.pull("reader.out", 3.0) == 3.0  # the wave's mesh went on: computed again, intact
+    assert graph.compute_counts()["wave"] == 2
+
+
+def test_a_reader_below_the_deformer_or_with_state_gets_the_mesh_intact():
+    graph = lifted_wave()
+    graph.add_node("both", "test_z_difference")  # reads lift's output first, then the wave's
+    graph.connect("lift.out", "both.a")
+    graph.connect("wave.out", "both.b")
+    assert graph.pull("both.out", 3.0) == 1.0  # no recursion into lift, no lifted wave
+    assert graph.buffers_reused == 0
+    graph = lifted_wave()
+    graph.add_node("trail", "test_z_trail")
+    graph.connect("wave.out", "trail.mesh")
+    graph.add_node("top", "test_lift")
+    graph.connect("lift.out", "top.mesh")
+    graph.connect("trail.out", "top.amount")
+    for frame in (1.0, 2.0, 3.0):
+        expected = frame + 1 + sum(range(1, int(frame) + 1))  # the trail of the wave's z
+        assert graph.pull("top.out", frame).points[0, 2] == expected
+    assert graph.buffers_reused == 0  # a stateful reader is not run ahead of its turn

@@ -72,18 +72,21 @@ def test_bind_is_cached_across_frames_and_redone_only_for_bind_params():
     assert counts["first/apply"] == 3 and counts["skin"] == 3
     # second binds the same curve to the same mesh with the same params: one hash, one compute
     assert counts["second/bind"] == 0 and counts["second/wrap_bind"] == 0
+    # each frame's skin output became the run's working buffer (first/apply wrote into it once
+    # the wraps had read it), so an edit inside the run recomputes the run from the skin
+    assert rig.graph.buffers_reused == 2 * 3
     rig.set("first.falloff_distance", 0.25)  # reaches first/bind only
     rig.evaluate(9)
     counts = rig.compute_counts()
-    assert counts["first/bind"] == 2 and counts["first/wrap_bind"] == 1 and counts["skin"] == 3
+    assert counts["first/bind"] == 2 and counts["first/wrap_bind"] == 1 and counts["skin"] == 4
     assert counts["first/apply"] == 4 and counts["second/apply"] == 4 and counts["second/bind"] == 0
     rig.set("second.envelope", 0.5)
     rig.evaluate(9)
     counts = rig.compute_counts()
-    # second/apply moved first's mesh in place (nothing else reads it), so first/apply runs again,
-    # on the cached skin: the run of in-place deformers recomputes from its start, nothing below it
+    # the skin and the run again, on the cached binds and wraps' bind data: nothing else
     assert counts["first/apply"] == 5 and counts["second/apply"] == 5 and counts["second/bind"] == 0
-    assert counts["skin"] == 3 and counts["first/bind"] == 2 and rig.graph.buffers_reused == 5
+    assert counts["skin"] == 5 and counts["first/bind"] == 2 and counts["first/wrap_bind"] == 1
+    assert rig.graph.buffers_reused == 2 * 5
 
 
 def test_zero_envelope_passes_the_input_mesh_through_bit_for_bit():
