@@ -118,11 +118,17 @@ ENTRIES = {"tube": ("core", "ridge", "slide"), "limb": ("bulge", "ridge", "slide
 
 
 def copy_bandwidth() -> float:
-    """Bytes moved (read plus written) per second by copying 64 MiB, the best of five."""
-    source = np.ones(8 << 20)
+    """Bytes moved (read plus written) per second by copying 64 MiB, the best of five, on one
+    core (numpy) or on numba's threads (:func:`nodes.algo.compiled.copy_points`), whichever is
+    faster: the frame's kernels run on the threads too."""
+    from nodes.algo.compiled import copy_points
+
+    source = np.ones((8 << 20) // 3 * 3).reshape(-1, 3)
     target = np.empty_like(source)
-    best = min(_seconds(lambda: np.copyto(target, source)) for _ in range(5))
-    return 2 * source.nbytes / best
+    serial = min(_seconds(lambda: np.copyto(target, source)) for _ in range(5))
+    copy_points(source, threaded=True)  # compiled, the threads started
+    threaded = min(_seconds(lambda: copy_points(source, threaded=True)) for _ in range(5))
+    return 2 * source.nbytes / min(serial, threaded)
 
 
 def _seconds(function) -> float:
@@ -179,8 +185,8 @@ MILLION_CACHE = {"cache_bytes": 4 << 30, "frame_cache_bytes": 256 << 20}
 def memory_floor_bytes(rig, skin: str, entries, frame: float) -> int:
     """The bytes one frame must touch, each once: the skin reads the bind points and its
     influences (an index and the non-zero weights per vertex) and writes its output; each
-    resculptor apply reads its input and writes its output, and reads its active vertices'
-    bind data (index, parameter, two weights, bind speed)."""
+    resculptor apply, working in that buffer, reads and writes its active vertices' points and
+    reads their bind data (index, parameter, two weights, bind speed)."""
     vertices = rig.pull(f"{skin}.out", frame).vertex_count
     point = 24 * vertices
     binding = rig.pull(rig.graph.source(f"{skin}.binding"))
@@ -188,7 +194,7 @@ def memory_floor_bytes(rig, skin: str, entries, frame: float) -> int:
     total = 2 * point + influences
     for entry in entries:
         active = rig.pull(f"{entry}/bind.binding").active_count
-        total += 2 * point + active * (4 + 4 * 8)
+        total += active * (2 * 24 + 4 + 4 * 8)
     return total
 
 
@@ -228,7 +234,7 @@ def per_node_ms(rig, before, counts_before) -> dict:
 
 def in_place_line(rig, reused_before: int, frames: int) -> str:
     """How many deformers a frame wrote into their input's memory instead of copying it (the
-    engine's working buffers: every resculptor apply of a run but the first)."""
+    engine's working buffers: every resculptor apply of the run, the first in the skin's output)."""
     return f"in-place applies per frame {(rig.graph.buffers_reused - reused_before) / frames:.1f}"
 
 
@@ -266,7 +272,8 @@ def bench_scene(label, rig, skin, entries, warm, timed, bandwidth, goals):
     floor = 1e3 * memory_floor_bytes(rig, skin, entries, float(timed[0])) / bandwidth
     median = 1e3 * float(np.median(ours))
     print(f"  frame (steady playback, {len(timed)} frames): median {median:.2f} ms, min {1e3 * ours.min():.2f}, "
-          f"max {1e3 * ours.max():.2f} (goal <= {goals['frame']} ms); first frames (the cache filling) "
+          f"90th percentile {1e3 * np.percentile(ours, 90):.2f}, max {1e3 * ours.max():.2f} (goal <= {goals['frame']} "
+          f"ms); first frames (the cache filling) "
           f"{1e3 * float(np.median(early)):.2f} ms; {in_place_line(rig, reused, len(timed))}")
     print(f"  memory floor {floor:.2f} ms (frame / floor = {median / floor:.1f}x); UsdSkel.SkinPoints DQS "
           f"alone {peer:.2f} ms (frame / UsdSkel skinning = {median / peer:.2f}x)")
@@ -279,7 +286,8 @@ def bench_scene(label, rig, skin, entries, warm, timed, bandwidth, goals):
 def main(million=True):
     quiet_blas_threads()  # as the CLI does (see README)
     bandwidth = copy_bandwidth()
-    print(f"copy bandwidth of this machine: {bandwidth / 1e9:.1f} GB/s (read plus written)")
+    print(f"copy bandwidth of this machine: {bandwidth / 1e9:.1f} GB/s (read plus written, the better of one core "
+          f"and numba's threads)")
     bench_scene("issue 4's tube (DQS, 4 joints, 3 resculptors)", rigraph.loads(TUBE, persistent=False), "skin",
                 ENTRIES["tube"], np.arange(1, 60), np.arange(60, 120), bandwidth, {"frame": 6, "bind": 1.5, "rebind": 1.5})
     with tempfile.TemporaryDirectory() as folder:

@@ -12,15 +12,15 @@ that other work shares, which is where TDs play rigs. Measured on this project's
 the 100k-vertex production limb (``benchmarks/bench_frame.py``):
 
 - **Idle machine.** Waking a sleeping worker costs about 20 us with TBB and 80 to 150 us with
-  OpenMP. A frame runs a few parallel loops a few hundred microseconds apart, so with TBB
-  running the resculptor applies on both cores cut the frame from 3.8 to 3.1 ms. OpenMP cut it
-  only from 4.3 to 4.0 ms.
-- **Busy machine.** Here a loop must not wait for a worker the scheduler has not run yet. A
-  TBB loop's calling thread takes every task no worker has taken: with a busy loop on the other
-  core, the threaded frame took what the serial one did (4.6 ms). OpenMP's static schedule
-  hands the worker its half regardless. Its workers also spin after a loop (about a
-  millisecond by default), and a spinning worker holds the core the next loop's main thread
-  needs: frames took 8 to 17 ms, and 5 to 17 ms with no spin at all.
+  OpenMP. A frame runs a few parallel loops a few hundred microseconds apart. With TBB, running
+  the resculptor applies on both cores cut the frame from 3.8 to 3.1 ms (frames of two rigs
+  alternating in one process). With OpenMP it cut the frame only from 4.3 to 4.0 ms.
+- **Busy machine** (a busy loop on the other core). Here a loop must not wait for a worker the
+  scheduler has not run yet. A TBB loop's calling thread takes every task no worker has taken,
+  so the threaded frame took what the serial one did (4.6 ms). OpenMP's static schedule hands
+  the worker its half regardless: 6.5 ms with sleeping workers, with frames up to 17 ms. With
+  workers spinning after each loop (``GOMP_SPINCOUNT=100000``) it took 15 ms, because a
+  spinning worker holds the core the next loop's main thread needs.
 
 The ``tbb`` wheel puts ``libtbb.so.12`` in the environment's ``lib`` folder, where a
 virtual environment's loader does not look (numba issue 6108). So it is loaded here by its
