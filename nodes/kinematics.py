@@ -438,10 +438,15 @@ class Skin(Deformer):
             # The binding's influences grouped by joints for the kernels: bind-time work.
             layout = i.memo("influence_layout", lambda: influence_layout(binding.indices, binding.weights),
                             "binding")
-            # and a bind mesh's points in the layout's order (cheap, so not kept on disk); a mesh
-            # that changes every frame is gathered by the kernels instead
-            ordered = None if i.varies("mesh") else i.memo(
-                "ordered_points", lambda: ordered_points(mesh.points, layout), "binding", "mesh", persist=False)
+            # and a bind mesh's points in the layout's order (cheap, so not kept on disk), used
+            # with the very points they were taken from; a mesh that changes every frame is
+            # gathered by the kernels instead
+            ordered = None
+            if not (i.varies("mesh") or i.varies("binding")):
+                source, ordered = i.memo("ordered_points", lambda: (mesh.points, ordered_points(mesh.points, layout)),
+                                         "binding", "mesh", persist=False)
+                if source is not mesh.points:  # the same content read again: gather this time
+                    ordered = None
             points = skin(mesh.points, matrices, binding.indices, binding.weights, parallel=parallel,
                           layout=layout, ordered=ordered)
         return {"out": mesh.with_points(frozen(points))}

@@ -22,7 +22,7 @@ from rigraph.values import Mesh
 
 from nodes.algo.apply import apply_resculptor
 from nodes.algo.bind import ResculptorBinding, bind_resculptor, checked_curve, checked_reference, curve_footprint
-from nodes.algo.compiled import copy_points
+from nodes.algo.compiled import cheap_threads, copy_points
 from nodes.algo.geodesic import GeodesicSolver
 from nodes.algo.topology import weld_surface
 from nodes.values import Curve
@@ -89,11 +89,19 @@ def _rest_data(i, mesh: Mesh, where: str):
 
 
 #: From this many active vertices the apply runs on numba's threads (and copies its input on them,
-#: where it does not work in place). Measured on this project's two-core machine with TBB's threads
-#: (nodes/algo/compiled.py): three applies of 46k active vertices each (the first copying its
-#: input), 2.3 ms serial, 1.6 ms
-#: threaded; a TBB worker wakes in about 20 us, which an apply of 16k vertices (0.1 ms) repays.
+#: where it does not work in place), when they are TBB's (nodes/algo/compiled.py). Measured on this
+#: project's two-core machine: three applies of 46k active vertices each (the first copying its
+#: input), 2.3 ms serial, 1.6 ms threaded; a TBB worker wakes in about 20 us, which an apply of 16k
+#: vertices (0.1 ms) repays.
 THREADED_ACTIVE = 16_384
+#: The same on OpenMP's threads, whose workers wake in 80 to 150 us and which wait for a worker
+#: the scheduler has not run: 456k active vertices 8.4 ms serial, 6.0 ms threaded; at 46k no gain.
+THREADED_ACTIVE_OPENMP = 200_000
+
+
+def threaded_apply(active_count: int) -> bool:
+    """Whether an apply of ``active_count`` active vertices runs on numba's threads."""
+    return active_count >= (THREADED_ACTIVE if cheap_threads() else THREADED_ACTIVE_OPENMP)
 
 
 def weight_primvar_stem(node_name: str) -> str:
@@ -138,7 +146,7 @@ class ResculptorApply(Deformer):
                 f"the curve; the resculptor passes the mesh through. Move the curve onto the mesh or raise the "
                 f"falloff.", stacklevel=2)
             return {"out": mesh}
-        threaded = binding.active_count >= THREADED_ACTIVE
+        threaded = threaded_apply(binding.active_count)
         points = apply_resculptor(binding, mesh.points, i.kinematic_curve, i.resculpted_curve,
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
                                   where=f"resculptor apply (mesh {mesh.name!r})", threaded=threaded,

@@ -76,6 +76,14 @@ _CONSTANT, _ANIMATED, _CONNECTED = 0, 1, 2
 _TARGETS = object()
 #: The key of a pull's memo under which it keeps the keys of the per-frame values it computed.
 _FRESH = object()
+#: The key of a pull's memo under which it keeps the names of the nodes it will resolve (made by
+#: the first grant that asks, see ``Graph._resolved``).
+_RESOLVED = object()
+#: The key of a pull's memo under which it keeps the entries whose grant is computing other
+#: readers of their mesh (a reader among them is never run ahead: it is already under way).
+_GRANTING = object()
+
+
 def _counts_a_local_once() -> bool:
     """Whether ``sys.getrefcount`` of an object held by one local reads 2 (the local and the
     call's argument), as :meth:`Graph._grant`'s counts assume: from CPython 3.14 a local may be
@@ -589,10 +597,10 @@ class Graph:
           stateful nor a pass-through deformer (a skin, or an in-place deformer above: a run of
           them passes one buffer along, from the skin's output down);
         - every other node reading that output has already been computed at this frame by this
-          pull, or is computed now, before this compute, because the pull needs it anyway (it is
-          upstream of what was asked for, not downstream of this node, and not stateful: the
+          pull, or is computed now, before this compute, because the pull will compute it anyway
+          (``_resolved``; not downstream of this node, not stateful, not itself granting: the
           wraps of a stack read the mesh at their curve before the applies move it), or is not
-          needed by this pull at all; none passes meshes through;
+          computed by this pull at all; none passes meshes through;
         - the points own their memory (no view) and nothing holds them but the mesh, and the
           mesh nothing but this compute's inputs, this pull and the cache.
 
@@ -610,7 +618,7 @@ class Graph:
         targets = memo.get(_TARGETS, ())
         if fresh is None or key not in fresh or memo.get(key) is not value or (producer, source[1]) in targets:
             return None
-        needed = None
+        early = []
         for consumer, consumer_plug in self._consumers.get(source, ()):
             if consumer is entry:
                 if consumer_plug != plug:
@@ -622,14 +630,21 @@ class Graph:
                        if consumer.varies[o] and (consumer.digests[o], context.frame) not in memo]
             if not pending:
                 continue
-            if needed is None:
-                needed = self._needed(targets)
-            if consumer.node.name not in needed:
+            if consumer.node.name not in self._resolved(targets, context, memo):
                 continue  # this pull never reads it; pulled later, it recomputes the mesh
-            if consumer.cls.stateful or entry.node.name in self._upstream(consumer.node.name):
+            if (consumer.cls.stateful or consumer in memo.get(_GRANTING, ())
+                    or entry.node.name in self._upstream(consumer.node.name)):
                 return None
-            for output in pending:
-                self._value(consumer, output, context, memo)
+            early.append((consumer, pending))
+        if early:
+            granting = memo.setdefault(_GRANTING, set())
+            granting.add(entry)
+            try:
+                for consumer, pending in early:
+                    for output in pending:
+                        self._value(consumer, output, context, memo)
+            finally:
+                granting.discard(entry)
             if memo.get(key) is not value:
                 return None
         points = getattr(value, "points", None)
@@ -659,12 +674,31 @@ class Graph:
             found = self._ancestors[name] = frozenset(nx.ancestors(self._dag, name))
         return found
 
-    def _needed(self, targets) -> frozenset:
-        """The names of the nodes a pull of ``targets`` ((entry, output) pairs) may compute."""
-        names = {entry.node.name for entry, _ in targets}
-        for name in list(names):
-            names |= self._upstream(name)
-        return frozenset(names)
+    def _resolved(self, targets, context: Context, memo: dict) -> frozenset:
+        """The names of the nodes this pull of ``targets`` ((entry, output) pairs) will compute
+        at ``context`` as things stand: from the targets up through their connected inputs,
+        past values already in the pull or the cache, and only through the mesh of a deformer
+        that passes through at this frame. Made once per pull (the first grant that asks)."""
+        found = memo.get(_RESOLVED)
+        if found is not None:
+            return found
+        names, todo = set(), [entry for entry, _ in targets]
+        while todo:
+            entry = todo.pop()
+            if entry.node.name in names:
+                continue
+            names.add(entry.node.name)
+            through_mesh = entry.passthrough is not None and (
+                entry.passthrough == "always" or self._passes_through(entry, context, memo))
+            for plug, kind, payload in entry.recipe:
+                if kind != _CONNECTED or (through_mesh and plug != "mesh"):
+                    continue
+                upstream, output = payload
+                key = (upstream.digests[output], context.frame if upstream.varies[output] else None)
+                if key not in memo and key not in self.cache:
+                    todo.append(upstream)
+        found = memo[_RESOLVED] = frozenset(names)
+        return found
 
     def _check_outputs(self, entry: _Entry, output: str, frame: float, outputs) -> None:
         name = entry.node.name

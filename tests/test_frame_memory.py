@@ -312,14 +312,15 @@ def _register_readers():
 
     @register_node("test_in_place_lift")
     class InPlaceLift(Deformer):
-        """Moves every point up by 1, in its input's memory where the engine allows."""
+        """Moves every point up by ``amount``, in its input's memory where the engine allows."""
 
         applies_envelope = True
         works_in_place = "mesh"
+        amount = In(float, default=1.0, doc="Distance along +z.")
 
         def deform(self, i):
             points = working_points(i)
-            points[:, 2] += 1.0
+            points[:, 2] += i.amount
             return {"out": Mesh(frozen(points), i.mesh.faces)}
 
     @register_node("test_first_z")
@@ -415,3 +416,67 @@ def test_a_reader_below_the_deformer_or_with_state_gets_the_mesh_intact():
         expected = frame + 1 + sum(range(1, int(frame) + 1))  # the trail of the wave's z
         assert graph.pull("top.out", frame).points[0, 2] == expected
     assert graph.buffers_reused == 0  # a stateful reader is not run ahead of its turn
+
+
+def test_two_in_place_deformers_reading_one_mesh_share_it_without_running_each_other_forever():
+    graph = lifted_wave()
+    graph.add_node("other", "test_in_place_lift", {"amount": 2.0})
+    graph.connect("wave.out", "other.mesh")
+    one, two = graph.pull_many(["lift.out", "other.out"], 3.0)
+    assert one.points[0, 2] == 4.0 and two.points[0, 2] == 5.0 and not np.shares_memory(one.points, two.points)
+    assert graph.compute_counts()["wave"] == 1
+    graph.add_node("both", "test_z_difference")
+    graph.connect("lift.out", "both.a")
+    graph.connect("other.out", "both.b")
+    assert graph.pull("both.out", 4.0) == -1.0
+    # one of them wrote into the wave's mesh, the other ran first and copied it
+    assert graph.buffers_reused == 1 + 1 and graph.compute_counts()["wave"] == 2
+
+
+def test_two_stacks_on_one_skin_each_get_the_skinned_mesh():
+    from tests.test_resculptor_rig import TUBE
+
+    text = TUBE.replace("outputs: {mesh: body.out}", """  variant:
+    mesh: skin.out
+    deformers:
+      - third:
+          type: resculptor
+          inputs: {curve: side.out}
+          methods: [{type: curve_sculpt, params: {offsets: [[0, 0, 0], [0, 0.05, 0], [0, 0.05, 0], [0, 0, 0]]}}]
+          params: {falloff_distance: 0.3, volume_distance: 0.2}
+outputs: {mesh: body.out, variant: variant.out}""")
+    assert "variant.out" in text
+    rig = rigraph.loads(text, persistent=False)
+    both = rig.evaluate(12)
+    copied = rigraph.loads(text, persistent=False)
+    copied.graph._grant = lambda *args: None  # every deformer copies
+    reference = copied.evaluate(12)
+    for name in ("mesh", "variant"):
+        assert np.array_equal(both[name].points, reference[name].points), name
+    assert rig.compute_counts()["skin"] == 1 and rig.graph.buffers_reused >= 1
+
+
+def test_a_reader_that_only_feeds_a_deformer_passing_through_is_never_run():
+    from rigraph import Node, Out, register_node
+
+    @register_node("test_broken_reader")
+    class BrokenReader(Node):
+        """Fails on any mesh (a reader that is why its deformer was disabled)."""
+
+        mesh = rigraph.In(rigraph.Mesh, doc="The mesh.")
+        out = Out(float, doc="Never made.")
+
+        def compute(self, i):
+            raise ValueError("cannot read this mesh")
+
+    graph = lifted_wave()
+    graph.add_node("reader", "test_broken_reader")
+    graph.connect("wave.out", "reader.mesh")
+    graph.add_node("off", "test_lift", {"enabled": False})
+    graph.connect("lift.out", "off.mesh")
+    graph.connect("reader.out", "off.amount")
+    assert graph.pull("off.out", 3.0).points[0, 2] == 4.0
+    assert graph.compute_counts()["reader"] == 0 and graph.buffers_reused == 1
+    graph.set("off.envelope", 0.0)
+    graph.set("off.enabled", True)
+    assert graph.pull("off.out", 4.0).points[0, 2] == 5.0 and graph.compute_counts()["reader"] == 0

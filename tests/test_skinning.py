@@ -425,12 +425,66 @@ outputs: {mesh: body.out}
     assert np.allclose(rig.pull("first.out", 4).points, once, atol=1e-12)
     assert np.allclose(rig.pull("again.out", 4).points,
                        skin_points_dqs_reference(once, matrices, binding.indices, binding.weights), atol=1e-12)
+    # the bind mesh read again (its cache entry gone, the ordered points' still there): same
+    # content, another array, so this frame gathers
+    graph = rig.graph
+    key = (graph._entries["arm"].digests["mesh"], None)
+    graph.cache._pools[0].pop(key)
+    seen.clear()
+    again = rig.pull("first.out", 5)
+    assert seen == [None] and rig.pull("arm.mesh").points is not bind.points
+    pose = rig.pull("anim.pose", 5)
+    matrices = skinning_matrices(pose.matrices, binding.joint_nodes, binding.inverse_bind)
+    assert np.allclose(again.points, skin_points_dqs_reference(bind.points, matrices, binding.indices,
+                                                               binding.weights), atol=1e-12)
 
 
 def test_inputs_say_which_plugs_vary():
+    import tests.engine_nodes  # noqa: F401
+    from rigraph import Animated, Graph, In, Mesh, Node, Out, register_node
     from rigraph.node import Inputs
 
     assert Inputs(mesh=None).varies("mesh")  # outside an engine nothing says otherwise
+    seen = {}
+
+    @register_node("test_says_what_varies")
+    class SaysWhatVaries(Node):
+        """Records ``i.varies`` of each of its plugs."""
+
+        mesh = In(Mesh, doc="A mesh.")
+        amount = In(float, default=0.0, doc="A number.")
+        out = Out(float, doc="0.")
+
+        def compute(self, i):
+            seen.update({plug: i.varies(plug) for plug in ("mesh", "amount")})
+            with pytest.raises(AttributeError, match="no input plug 'nothing'"):
+                i.varies("nothing")
+            return {"out": 0.0}
+
+    graph = Graph()
+    graph.add_node("grid", "test_grid")
+    graph.add_node("clock", "test_clock")
+    graph.add_node("says", "test_says_what_varies")
+    graph.connect("grid.mesh", "says.mesh")
+    graph.pull("says.out", 1.0)
+    assert seen == {"mesh": False, "amount": False}
+    graph.connect("clock.out", "says.amount")
+    graph.pull("says.out", 2.0)
+    assert seen == {"mesh": False, "amount": True}
+    graph.disconnect("says.amount")
+    graph.set("says.amount", Animated([[1, 0.0], [10, 1.0]]))
+    graph.pull("says.out", 3.0)
+    assert seen == {"mesh": False, "amount": True}
+
+
+def test_ordered_points_differing_at_an_interior_vertex_are_refused():
+    points, matrices, indices, weights = random_rig(vertices=5000, joints=5, stretch=False)
+    layout = influence_layout(indices, weights, grouped_min=1)
+    sampled = np.unique(np.linspace(0, len(points) - 1, skinning.ORDERED_CHECKS).astype(int))
+    ordered = ordered_points(points, layout).copy()
+    ordered[:, sampled[len(sampled) // 2]] += 1e-12  # neither the first nor the last grouped vertex
+    with pytest.raises(SkinningError, match="other points"):
+        skin_points_lbs(points, matrices, indices, weights, layout=layout, ordered=ordered)
 
 
 @pytest.mark.parametrize("method", METHODS)

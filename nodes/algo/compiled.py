@@ -22,13 +22,17 @@ the 100k-vertex production limb (``benchmarks/bench_frame.py``):
   workers spinning after each loop (``GOMP_SPINCOUNT=100000``) it took 15 ms, because a
   spinning worker holds the core the next loop's main thread needs.
 
-The ``tbb`` wheel puts ``libtbb.so.12`` in the environment's ``lib`` folder, where a
-virtual environment's loader does not look (numba issue 6108). So it is loaded here by its
-path before numba starts its threads, unless ``NUMBA_THREADING_LAYER`` names a layer. With
-OpenMP (no TBB), the workers sleep as soon as a loop ends (``GOMP_SPINCOUNT=0``), unless
-``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` is set. This is set in the process's environment
-when the node library is imported. It holds for numba's threads if they start after that, for
-the process's other OpenMP libraries and for its subprocesses.
+The ``tbb`` wheel puts its library (``libtbb.so.12`` on Linux) in the environment's ``lib``
+folder, where a virtual environment's loader does not look (numba issue 6108). So it is loaded
+here by its path, with its symbols kept to itself (a library that links it by name, numba's TBB
+pool, finds it loaded; usd-core's own TBB keeps binding to itself), before numba starts its
+threads. numba then picks TBB first unless ``NUMBA_THREADING_LAYER`` names another layer. Where
+threads are not TBB's (no ``tbb`` package, another layer chosen, threads started before the node
+library was imported), :func:`cheap_threads` is false and callers keep to their OpenMP-era
+thresholds. With OpenMP, the workers sleep as soon as a loop ends (``GOMP_SPINCOUNT=0``, unless
+``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` is set; set in the process's environment when the
+node library is imported, it holds for numba's threads if they start after that, for the
+process's other OpenMP libraries and for its subprocesses).
 """
 from __future__ import annotations
 
@@ -38,26 +42,30 @@ import types
 from importlib import metadata
 
 
+#: The file of the ``tbb`` package's library, per platform.
+_TBB_FILES = ("libtbb.so.12", "libtbb.12.dylib", "tbb12.dll")
+
+
 def _load_tbb() -> str | None:
-    """Load the ``tbb`` package's ``libtbb.so.12`` (global symbols, so numba's TBB pool links
-    against it); its path, or None where the package or the library is not there."""
+    """Load the ``tbb`` package's library; its path, or None where the package or the library
+    is not there."""
     try:
         files = metadata.files("tbb") or ()
     except metadata.PackageNotFoundError:
         return None
     for file in files:
-        if file.name == "libtbb.so.12":
+        if file.name in _TBB_FILES:
             path = str(file.locate())
             try:
-                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+                ctypes.CDLL(path)
             except OSError:
                 return None
             return path
     return None
 
 
-#: The path of the TBB library numba's threads run on, or None (OpenMP, or the layer the user chose).
-TBB_LIBRARY = _load_tbb() if "NUMBA_THREADING_LAYER" not in os.environ else None
+#: The path of the TBB library loaded for numba's threads, or None.
+TBB_LIBRARY = _load_tbb()
 
 if "GOMP_SPINCOUNT" not in os.environ and "OMP_WAIT_POLICY" not in os.environ:
     # (a GOMP_SPINCOUNT would override the user's OMP_WAIT_POLICY, so either one leaves it alone)
@@ -83,6 +91,28 @@ def serial_and_threaded(body, name: str, fastmath=False) -> dict:
         kernels[threaded] = numba.njit(parallel=threaded, fastmath=fastmath, error_model="numpy",
                                        cache=True)(function)
     return kernels
+
+
+_layer: list = []
+
+
+def threading_layer() -> str:
+    """The threading layer numba's threads run on (``"tbb"``, ``"omp"`` or ``"workqueue"``),
+    starting them if they have not started yet."""
+    if not _layer:
+        try:
+            _layer.append(numba.threading_layer())
+        except ValueError:  # not started: a threaded loop starts them
+            _copy_kernels[True](np.zeros((1, 3)), np.empty((1, 3)))
+            _layer.append(numba.threading_layer())
+    return _layer[0]
+
+
+def cheap_threads() -> bool:
+    """Whether a parallel loop pays from a few thousand items: the threads are TBB's, whose
+    workers wake in about 20 us and whose calling thread takes the tasks a descheduled worker
+    has not (module docstring); and there are two or more."""
+    return numba.get_num_threads() > 1 and threading_layer() == "tbb"
 
 
 def use_threads(count: int, threaded: bool | None = None) -> bool:

@@ -387,9 +387,15 @@ def ordered_points(points, layout: InfluenceLayout) -> np.ndarray:
 _NOT_ORDERED = readonly(np.zeros((3, 0)))
 
 
+#: How many grouped vertices (evenly spread, the first and last among them) :func:`_checked_ordered`
+#: compares bit for bit: a sanity check against ordered points of another mesh, not a proof.
+ORDERED_CHECKS = 64
+
+
 def _checked_ordered(points, layout, ordered) -> np.ndarray:
-    """``ordered`` checked against ``layout`` and ``points`` (its shape, and the points of the
-    first and last grouped vertex, bit for bit), or an empty 3 by 0 array (gather instead)."""
+    """``ordered`` checked against ``layout`` and ``points`` (its shape, and the points of
+    :data:`ORDERED_CHECKS` grouped vertices, bit for bit), or an empty 3 by 0 array (gather
+    instead)."""
     if ordered is None:
         return _NOT_ORDERED
     grouped = int(layout.chunks[-1])
@@ -398,9 +404,8 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
         raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
                             f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
                             f"{getattr(ordered, 'shape', '')}")
-    first, last = (int(layout.order[0]), int(layout.order[grouped - 1])) if grouped else (0, 0)
-    if grouped and (ordered[:, 0].tobytes() != points[first].tobytes()
-                    or ordered[:, -1].tobytes() != points[last].tobytes()):
+    sample = np.unique(np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64))
+    if grouped and ordered[:, sample].T.tobytes() != points[layout.order[sample]].tobytes():
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
     return ordered
