@@ -230,6 +230,17 @@ def test_threads_playing_a_run_of_in_place_deformers_agree_with_copies(monkeypat
 LEAKED = []
 
 
+def waving_grid():
+    """grid -> wave: a 4 by 4 grid lifted to z = frame (a new mesh every frame)."""
+    graph = Graph()
+    graph.add_node("grid", "test_grid", {"size": 4})
+    graph.add_node("clock", "test_clock")
+    graph.add_node("wave", "test_lift")
+    graph.connect("grid.mesh", "wave.mesh")
+    graph.connect("clock.out", "wave.amount")
+    return graph
+
+
 def test_a_mesh_someone_else_holds_is_never_written_into():
     """The engine checks who holds a mesh before it lets a deformer write into it: a producer that
     keeps its own reference to its output (here a test node that leaks it) gets a copy made."""
@@ -251,12 +262,7 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
                 LEAKED.append(frozen(points))
             return {"out": Mesh(frozen(points), i.mesh.faces)}
 
-    graph = Graph()
-    graph.add_node("grid", "test_grid", {"size": 4})
-    graph.add_node("clock", "test_clock")
-    graph.add_node("wave", "test_lift")
-    graph.connect("grid.mesh", "wave.mesh")
-    graph.connect("clock.out", "wave.amount")
+    graph = waving_grid()
     graph.add_node("first", "test_leaky_lift")
     graph.add_node("second", "test_leaky_lift")
     graph.connect("wave.out", "first.mesh")
@@ -361,13 +367,8 @@ _register_readers()
 
 
 def lifted_wave():
-    """grid -> wave (z = frame, a new mesh every frame) -> lift (+1, in place)."""
-    graph = Graph()
-    graph.add_node("grid", "test_grid", {"size": 4})
-    graph.add_node("clock", "test_clock")
-    graph.add_node("wave", "test_lift")
-    graph.connect("grid.mesh", "wave.mesh")
-    graph.connect("clock.out", "wave.amount")
+    """:func:`waving_grid` -> lift (+1, in place)."""
+    graph = waving_grid()
     graph.add_node("lift", "test_in_place_lift")
     graph.connect("wave.out", "lift.mesh")
     return graph
