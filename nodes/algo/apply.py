@@ -36,8 +36,8 @@ import numpy as np
 
 from nodes.algo import curve as curves
 from nodes.algo.bind import TASK, ResculptorBinding
-from nodes.algo.compiled import (copy_points, cubic_coefficients, gather_rows, horner_cubic, horner_quadratic, scatter_rows,
-                                 serial_and_threaded, use_threads)
+from nodes.algo.compiled import (BLOCK, copy_points, cubic_coefficients, gather_rows, horner_cubic,
+                                 horner_quadratic, scatter_rows, serial_and_threaded, use_threads)
 from nodes.values import Curve
 
 PARAMETERIZATIONS = ("parametric", "arclength")
@@ -244,21 +244,23 @@ def _arclength_task(buffer, count, span, spans, u, u_prime, weights, volume_weig
 def _apply_body(vin, out, active, tasks, task_span, u, weights, volume_weights, bind_speed, u_prime, kinematic,
                 resculpted, slopes, arclength, volume_factor, envelope, volume_gain):
     spans = kinematic.shape[0]
-    for task in numba.prange(task_span.shape[0]):
-        start = tasks[task]
-        stop = tasks[task + 1]
-        count = stop - start
-        buffer = np.empty((3, TASK))
-        gather_rows(vin, active, start, count, buffer)
-        if arclength:
-            _arclength_task(buffer, count, task_span[task], spans, u[start:stop], u_prime[start:stop],
-                            weights[start:stop], volume_weights[start:stop], kinematic, resculpted, slopes,
-                            volume_factor, envelope, volume_gain)
-        else:
-            _parametric_task(buffer, count, task_span[task], spans, u[start:stop], weights[start:stop],
-                             volume_weights[start:stop], bind_speed[start:stop], kinematic, resculpted, slopes,
-                             envelope, volume_gain)
-        scatter_rows(buffer, active, start, count, out)
+    count_of_tasks = task_span.shape[0]
+    for block in numba.prange((count_of_tasks + BLOCK - 1) // BLOCK):
+        buffer = np.empty((3, TASK))  # once a block of tasks (nodes.algo.compiled.BLOCK)
+        for task in range(block * BLOCK, min(count_of_tasks, (block + 1) * BLOCK)):
+            start = tasks[task]
+            stop = tasks[task + 1]
+            count = stop - start
+            gather_rows(vin, active, start, count, buffer)
+            if arclength:
+                _arclength_task(buffer, count, task_span[task], spans, u[start:stop], u_prime[start:stop],
+                                weights[start:stop], volume_weights[start:stop], kinematic, resculpted, slopes,
+                                volume_factor, envelope, volume_gain)
+            else:
+                _parametric_task(buffer, count, task_span[task], spans, u[start:stop], weights[start:stop],
+                                 volume_weights[start:stop], bind_speed[start:stop], kinematic, resculpted, slopes,
+                                 envelope, volume_gain)
+            scatter_rows(buffer, active, start, count, out)
 
 
 _apply_kernels = serial_and_threaded(_apply_body, "_apply")

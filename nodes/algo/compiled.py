@@ -75,6 +75,11 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+#: Tasks a kernel's thread takes at a time, their scratch buffers allocated once: at one
+#: allocation a task (a few hundred a frame), a 100k-vertex LBS took 13% longer.
+BLOCK = 8
+
+
 def serial_and_threaded(body, name: str, fastmath=False) -> dict:
     """``{False: serial, True: threaded}`` compiled copies of ``body``.
 

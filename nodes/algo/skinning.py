@@ -33,7 +33,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .compiled import gather_rows, scatter_rows, serial_and_threaded, use_threads
+from .compiled import BLOCK, gather_rows, scatter_rows, serial_and_threaded, use_threads
 from .transforms import dual_quat_from_rt, matrix_to_quat, polar_decompose, quat_multiply, quat_conjugate
 
 
@@ -308,22 +308,25 @@ def _lbs_four(buffer, count, weights, start, m):
 
 def _lbs_body(points, ordered, rows, order, chunks, chunk_group, joints, widths, weights, out):
     slots = weights.shape[0]
-    for task in numba.prange(chunk_group.shape[0]):
-        start = chunks[task]
-        count = chunks[task + 1] - start
-        group = chunk_group[task]
-        buffer = np.empty((6, count))
-        if slots == 4:  # one pass (the common case); a slot past the group's joints adds nothing
-            _load(points, ordered, order, start, count, buffer)
-            matrices = np.zeros((4, 12))
-            for k in range(widths[group]):
-                matrices[k] = rows[joints[group, k]]
-            _lbs_four(buffer, count, weights, start, matrices)
-        else:
-            _gather(points, ordered, order, start, count, buffer, 3, 6)
-            for k in range(widths[group]):
-                _lbs_slot(buffer, weights[k, start:start + count], count, rows[joints[group, k]])
-        scatter_rows(buffer, order, start, count, out, 3)
+    tasks = chunk_group.shape[0]
+    for block in numba.prange((tasks + BLOCK - 1) // BLOCK):
+        buffer = np.empty((6, CHUNK))
+        matrices = np.empty((4, 12))
+        for task in range(block * BLOCK, min(tasks, (block + 1) * BLOCK)):
+            start = chunks[task]
+            count = chunks[task + 1] - start
+            group = chunk_group[task]
+            if slots == 4:  # one pass (the common case); a slot past the group's joints adds nothing
+                _load(points, ordered, order, start, count, buffer)
+                matrices[:] = 0.0
+                for k in range(widths[group]):
+                    matrices[k] = rows[joints[group, k]]
+                _lbs_four(buffer, count, weights, start, matrices)
+            else:
+                _gather(points, ordered, order, start, count, buffer, 3, 6)
+                for k in range(widths[group]):
+                    _lbs_slot(buffer, weights[k, start:start + count], count, rows[joints[group, k]])
+            scatter_rows(buffer, order, start, count, out, 3)
 
 
 def _lbs_single_body(points, rows, order, first, joints, weights, out):
@@ -668,30 +671,42 @@ def _dqs_four(buffer, count, weights, start, q):
 def _dqs_body(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights,
               out):
     slots = weights.shape[0]
-    for task in numba.prange(chunk_group.shape[0]):
-        start = chunks[task]
-        count = chunks[task + 1] - start
-        group = chunk_group[task]
-        buffer = np.empty((14, count))
-        a = dq[pivots[group]]
-        signed = np.zeros((slots, 8))  # each joint's dual quaternion in the pivot's hemisphere
-        for k in range(widths[group]):
-            j = joints[group, k]
-            sign = -1.0 if dq[j, 0] * a[0] + dq[j, 1] * a[1] + dq[j, 2] * a[2] + dq[j, 3] * a[3] < 0.0 else 1.0
-            for e in range(8):
-                signed[k, e] = sign * dq[j, e]
-        if not has_stretch and slots == 4:
-            # one pass (the common case: four joints a vertex, no scale); a slot past the group's
-            # joints has a zero weight and a zero quaternion: it adds nothing
-            _load(points, ordered, order, start, count, buffer)
-            _dqs_four(buffer, count, weights, start, signed)
-            scatter_rows(buffer, order, start, count, out, 3)
-            continue
-        _gather(points, ordered, order, start, count, buffer, 3, 14 if has_stretch else 11)
-        for k in range(widths[group]):
-            _dqs_slot(buffer, weights[k, start:start + count], count, signed[k], stretch[joints[group, k]],
-                      has_stretch)
-        _dqs_finish(buffer, count, has_stretch, order, start, out)
+    tasks = chunk_group.shape[0]
+    for block in numba.prange((tasks + BLOCK - 1) // BLOCK):
+        buffer = np.empty((14, CHUNK))
+        signed = np.empty((slots, 8))  # each joint's dual quaternion in the pivot's hemisphere
+        for task in range(block * BLOCK, min(tasks, (block + 1) * BLOCK)):
+            _dqs_task(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots,
+                      weights, out, task, buffer, signed)
+
+
+@numba.njit(fastmath=_CONTRACT, error_model="numpy", cache=True)
+def _dqs_task(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights,
+              out, task, buffer, signed):
+    """One task of :func:`_dqs_body`, in the block's ``buffer`` (14 by CHUNK) and ``signed``."""
+    slots = weights.shape[0]
+    start = chunks[task]
+    count = chunks[task + 1] - start
+    group = chunk_group[task]
+    a = dq[pivots[group]]
+    signed[:] = 0.0
+    for k in range(widths[group]):
+        j = joints[group, k]
+        sign = -1.0 if dq[j, 0] * a[0] + dq[j, 1] * a[1] + dq[j, 2] * a[2] + dq[j, 3] * a[3] < 0.0 else 1.0
+        for e in range(8):
+            signed[k, e] = sign * dq[j, e]
+    if not has_stretch and slots == 4:
+        # one pass (the common case: four joints a vertex, no scale); a slot past the group's
+        # joints has a zero weight and a zero quaternion: it adds nothing
+        _load(points, ordered, order, start, count, buffer)
+        _dqs_four(buffer, count, weights, start, signed)
+        scatter_rows(buffer, order, start, count, out, 3)
+        return
+    _gather(points, ordered, order, start, count, buffer, 3, 14 if has_stretch else 11)
+    for k in range(widths[group]):
+        _dqs_slot(buffer, weights[k, start:start + count], count, signed[k], stretch[joints[group, k]],
+                  has_stretch)
+    _dqs_finish(buffer, count, has_stretch, order, start, out)
 
 
 def _dqs_single_body(points, dq, stretch, has_stretch, order, first, joints, pivots, weights, out):
