@@ -443,9 +443,12 @@ class Skin(Deformer):
             # gathered by the kernels instead
             ordered = None
             if not (i.varies("mesh") or i.varies("binding")):
-                source, ordered = i.memo("ordered_points", lambda: (mesh.points, ordered_points(mesh.points, layout)),
+                # named after the array too, so the same content read again gets its own entry
+                # (an id can be reused once an array is gone: hence the identity check)
+                source, ordered = i.memo(f"ordered_points {id(mesh.points)}",
+                                         lambda: (mesh.points, ordered_points(mesh.points, layout)),
                                          "binding", "mesh", persist=False)
-                if source is not mesh.points:  # the same content read again: gather this time
+                if source is not mesh.points:
                     ordered = None
             points = skin(mesh.points, matrices, binding.indices, binding.weights, parallel=parallel,
                           layout=layout, ordered=ordered)

@@ -101,7 +101,8 @@ THREADED_ACTIVE_OPENMP = 200_000
 
 def threaded_apply(active_count: int) -> bool:
     """Whether an apply of ``active_count`` active vertices runs on numba's threads."""
-    return active_count >= (THREADED_ACTIVE if cheap_threads() else THREADED_ACTIVE_OPENMP)
+    # the count first: a small apply never starts numba's threads (nor fails on a layer it lacks)
+    return active_count >= THREADED_ACTIVE_OPENMP or (active_count >= THREADED_ACTIVE and cheap_threads())
 
 
 def weight_primvar_stem(node_name: str) -> str:

@@ -682,16 +682,20 @@ class Graph:
         found = memo.get(_RESOLVED)
         if found is not None:
             return found
-        names, todo = set(), [entry for entry, _ in targets]
+        names, todo = set(), [entry for entry, output in targets
+                              if (entry.digests[output], context.frame if entry.varies[output] else None) not in memo]
         while todo:
             entry = todo.pop()
             if entry.node.name in names:
                 continue
             names.add(entry.node.name)
-            through_mesh = entry.passthrough is not None and (
-                entry.passthrough == "always" or self._passes_through(entry, context, memo))
+            through = entry.passthrough is not None and (
+                entry.passthrough == "always" or self._passes_through_known(entry, context, memo))
+            # a switch not known yet (None) is computed when the pull gets there: follow the mesh
+            # and the switches then, and compute nothing here
+            follow = () if through is False else ("mesh",) if through is True else ("mesh", "enabled", "envelope")
             for plug, kind, payload in entry.recipe:
-                if kind != _CONNECTED or (through_mesh and plug != "mesh"):
+                if kind != _CONNECTED or (follow and plug not in follow):
                     continue
                 upstream, output = payload
                 key = (upstream.digests[output], context.frame if upstream.varies[output] else None)
@@ -699,6 +703,32 @@ class Graph:
                     todo.append(upstream)
         found = memo[_RESOLVED] = frozenset(names)
         return found
+
+    def _passes_through_known(self, entry: _Entry, context: Context, memo: dict):
+        """Whether a deformer passes through at ``context`` as far as can be told without
+        computing anything (a walk that computed its switches could come back to the grant that
+        asked: an envelope read from the deformed mesh): True or False from constants,
+        keyframes and values the pull or the cache holds, None where a switch is not known."""
+        values = {}
+        for plug, kind, payload in entry.recipe:
+            if plug not in ("enabled", "envelope"):
+                continue
+            if kind == _CONSTANT:
+                values[plug] = payload
+            elif kind == _CONNECTED:
+                upstream, output = payload
+                if upstream.passthrough is not None and output == "out":
+                    return None  # held under its input's key
+                key = (upstream.digests[output], context.frame if upstream.varies[output] else None)
+                value = memo.get(key, MISSING)
+                if value is MISSING:
+                    value = self.cache.get(key)
+                if value is MISSING:
+                    return None
+                values[plug] = value
+            else:
+                values[plug] = payload(context.frame)
+        return not values.get("enabled", True) or values.get("envelope", 1.0) == 0.0
 
     def _check_outputs(self, entry: _Entry, output: str, frame: float, outputs) -> None:
         name = entry.node.name

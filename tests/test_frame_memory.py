@@ -172,11 +172,17 @@ def copied_run(monkeypatch):
 
 
 def test_a_run_of_resculptors_in_one_buffer_gives_the_copies_results_bit_for_bit(monkeypatch):
+    import gc
+
     rig = rigraph.loads(RUN, persistent=False)
-    ours = {frame: rig.evaluate(frame)["mesh"].points for frame in range(1, 13)}
+    ours = {1: rig.evaluate(1)["mesh"].points}
+    # (numba compiling on a cold cache leaves garbage holding frame 1's meshes: those copy)
+    gc.collect()
+    reused = rig.graph.buffers_reused
+    ours.update({frame: rig.evaluate(frame)["mesh"].points for frame in range(2, 13)})
     # first writes into the skin's output once slide's wrap, which reads it too, has run; second
     # and slide write into that buffer
-    assert rig.graph.buffers_reused == 3 * 12
+    assert rig.graph.buffers_reused - reused == 3 * 11
     reference = copied_run(monkeypatch)
     for frame, points in ours.items():
         assert np.array_equal(points, reference.evaluate(frame)["mesh"].points), frame
@@ -457,7 +463,7 @@ outputs: {mesh: body.out, variant: variant.out}""")
     assert rig.compute_counts()["skin"] == 1 and rig.graph.buffers_reused >= 1
 
 
-def test_a_reader_that_only_feeds_a_deformer_passing_through_is_never_run():
+def _register_broken_reader():
     from rigraph import Node, Out, register_node
 
     @register_node("test_broken_reader")
@@ -470,6 +476,11 @@ def test_a_reader_that_only_feeds_a_deformer_passing_through_is_never_run():
         def compute(self, i):
             raise ValueError("cannot read this mesh")
 
+
+_register_broken_reader()
+
+
+def test_a_reader_that_only_feeds_a_deformer_passing_through_is_never_run():
     graph = lifted_wave()
     graph.add_node("reader", "test_broken_reader")
     graph.connect("wave.out", "reader.mesh")
@@ -481,3 +492,43 @@ def test_a_reader_that_only_feeds_a_deformer_passing_through_is_never_run():
     graph.set("off.envelope", 0.0)
     graph.set("off.enabled", True)
     assert graph.pull("off.out", 4.0).points[0, 2] == 5.0 and graph.compute_counts()["reader"] == 0
+
+
+def test_an_envelope_read_from_the_deformed_mesh_is_not_computed_while_looking_for_readers():
+    """A corrective whose envelope reads the in-place deformer's own output: finding the mesh's
+    readers must not compute that envelope (it would need the deformer, whose grant is asking)."""
+    graph = lifted_wave()
+    graph.add_node("probe", "test_first_z")
+    graph.connect("lift.out", "probe.mesh")
+    graph.add_node("fix", "test_lift", {"amount": 1.0})
+    graph.connect("lift.out", "fix.mesh")
+    graph.connect("probe.out", "fix.envelope")
+    graph.add_node("other", "test_first_z")  # another reader of the wave's mesh
+    graph.connect("wave.out", "other.mesh")
+    # wave z = 3, lift + 1, fix + 1 scaled by the envelope 4 (the lifted z)
+    assert graph.pull("fix.out", 3.0).points[0, 2] == 8.0
+    assert graph.compute_counts()["other"] == 0 and graph.buffers_reused == 1
+
+
+def test_a_reader_behind_a_deformer_keyed_or_driven_to_zero_envelope_is_never_run():
+    """Passing through decided per frame: an envelope keyed to 0, or driven to 0 by a node that
+    reads the deformed mesh (not known when the grant looks for readers: it is not computed
+    there, and the reader behind it is not run ahead)."""
+    from rigraph import Animated
+
+    for driven in (False, True):
+        graph = lifted_wave()
+        graph.add_node("reader", "test_broken_reader")
+        graph.connect("wave.out", "reader.mesh")
+        graph.add_node("off", "test_lift")
+        graph.connect("lift.out", "off.mesh")
+        graph.connect("reader.out", "off.amount")
+        if driven:
+            graph.add_node("probe", "test_z_difference")  # 0: the lifted mesh minus itself
+            graph.connect("lift.out", "probe.a")
+            graph.connect("lift.out", "probe.b")
+            graph.connect("probe.out", "off.envelope")
+        else:
+            graph.set("off.envelope", Animated([[1, 0.0], [10, 0.0]]))
+        assert graph.pull("off.out", 3.0).points[0, 2] == 4.0, driven
+        assert graph.compute_counts()["reader"] == 0 and graph.buffers_reused == 1, driven

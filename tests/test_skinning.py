@@ -248,6 +248,27 @@ def test_ordered_points_of_other_points_or_of_another_layout_are_refused(method)
         ordered_points(points[:-1], layout)
 
 
+def test_a_bad_joint_spoils_only_the_vertices_it_weighs(threaded):
+    """Tasks of a block share their scratch (the joints' rows): a two-joint group after a
+    four-joint group with a NaN joint must not read that joint's rows. (LBS only: DQS's polar
+    decomposition refuses a NaN matrix before any kernel runs.)"""
+    fast = skin_points_lbs
+    count = 600
+    points = RNG.normal(size=(count, 3))
+    matrices = np.tile(np.eye(4), (6, 1, 1))
+    matrices[:, :3, 3] = RNG.normal(size=(6, 3))
+    matrices[5, 0, 0] = np.nan  # joint 5
+    indices, weights = np.zeros((count, 4), np.int64), np.zeros((count, 4))
+    indices[:300], weights[:300] = [0, 1, 2, 5], 0.25  # four joints, one of them the bad one
+    indices[300:], weights[300:, :2] = [3, 4, 3, 4], 0.5  # two joints: slots 2 and 3 empty
+    layout = influence_layout(indices, weights, grouped_min=1)
+    assert len(layout.chunk_group) >= 2 and sorted(layout.widths.tolist()) == [2, 4]
+    with np.errstate(invalid="ignore"):
+        for parallel in (False, True):
+            out = fast(points, matrices, indices, weights, layout=layout, parallel=parallel)
+            assert np.isfinite(out[300:]).all() and np.isnan(out[:300]).any(axis=1).all()
+
+
 def joint_sets(case, vertices, joints, influences):
     """#V by N joint indices drawn from few sets (large groups), from a set per vertex (tiny
     groups), or half and half."""
@@ -426,13 +447,15 @@ outputs: {mesh: body.out}
     assert np.allclose(rig.pull("again.out", 4).points,
                        skin_points_dqs_reference(once, matrices, binding.indices, binding.weights), atol=1e-12)
     # the bind mesh read again (its cache entry gone, the ordered points' still there): same
-    # content, another array, so this frame gathers
+    # content, another array, which gets ordered points of its own
     graph = rig.graph
     key = (graph._entries["arm"].digests["mesh"], None)
     graph.cache._pools[0].pop(key)
     seen.clear()
     again = rig.pull("first.out", 5)
-    assert seen == [None] and rig.pull("arm.mesh").points is not bind.points
+    rig.pull("first.out", 6)
+    assert None not in seen and len(set(seen)) == 1 and seen[0] != firsts[0]
+    assert rig.pull("arm.mesh").points is not bind.points
     pose = rig.pull("anim.pose", 5)
     matrices = skinning_matrices(pose.matrices, binding.joint_nodes, binding.inverse_bind)
     assert np.allclose(again.points, skin_points_dqs_reference(bind.points, matrices, binding.indices,

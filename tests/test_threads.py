@@ -84,3 +84,17 @@ def test_working_points_makes_its_copy_with_the_copy_it_is_given():
     assert made == [mesh.points] and np.array_equal(result, np.zeros((4, 3)))
     default = working_points(inputs)
     assert np.array_equal(default, mesh.points) and not np.shares_memory(default, mesh.points)
+
+
+@pytest.mark.skipif(compiled.TBB_LIBRARY is None, reason="the tbb package is not installed here")
+def test_tbb_keeps_its_symbols_to_itself():
+    """Loaded with local symbols: usd-core's bundled TBB goes on binding to its own."""
+    script = textwrap.dedent("""
+        import ctypes, numpy as np
+        import nodes
+        from nodes.algo.compiled import COPY_ROWS, copy_points
+        copy_points(np.zeros((4 * COPY_ROWS, 3)), threaded=True)
+        print(hasattr(ctypes.CDLL(None), "TBB_runtime_interface_version"))
+    """)
+    assert subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                          env={"PATH": "/usr/bin:/bin"}).stdout.split()[-1] == "False"

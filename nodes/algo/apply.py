@@ -36,8 +36,8 @@ import numpy as np
 
 from nodes.algo import curve as curves
 from nodes.algo.bind import TASK, ResculptorBinding
-from nodes.algo.compiled import (BLOCK, copy_points, cubic_coefficients, gather_rows, horner_cubic,
-                                 horner_quadratic, scatter_rows, serial_and_threaded, use_threads)
+from nodes.algo.compiled import (copy_points, cubic_coefficients, gather_rows, horner_cubic, horner_quadratic,
+                                 scatter_rows, serial_and_threaded, task_block, use_threads)
 from nodes.values import Curve
 
 PARAMETERIZATIONS = ("parametric", "arclength")
@@ -126,11 +126,12 @@ def apply_resculptor(binding: ResculptorBinding, input_points, kinematic_curve: 
     if out.shape != vin.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
         raise ValueError(f"{where}: the working array must be a writeable contiguous #V by 3 float64 array like the "
                          f"input points {vin.shape}, got {out.dtype} {out.shape}")
-    _apply_kernels[use_threads(binding.active_count, threaded)](
+    threads = use_threads(binding.active_count, threaded)
+    _apply_kernels[threads](
         vin, out, binding.active, binding.tasks, binding.task_span, binding.active_u, binding.active_weights,
         binding.active_volume_weights, binding.bind_speed, np.ascontiguousarray(u_prime, dtype=np.float64),
         kinematic, resculpted, slopes, arclength, float(volume_factor), float(envelope),
-        float(envelope * volume_envelope))
+        float(envelope * volume_envelope), TASK, task_block(len(binding.task_span), threads))
     out.flags.writeable = False
     return out
 
@@ -242,12 +243,14 @@ def _arclength_task(buffer, count, span, spans, u, u_prime, weights, volume_weig
 
 
 def _apply_body(vin, out, active, tasks, task_span, u, weights, volume_weights, bind_speed, u_prime, kinematic,
-                resculpted, slopes, arclength, volume_factor, envelope, volume_gain):
+                resculpted, slopes, arclength, volume_factor, envelope, volume_gain, width, per_block):
     spans = kinematic.shape[0]
     count_of_tasks = task_span.shape[0]
-    for block in numba.prange((count_of_tasks + BLOCK - 1) // BLOCK):
-        buffer = np.empty((3, TASK))  # once a block of tasks (nodes.algo.compiled.BLOCK)
-        for task in range(block * BLOCK, min(count_of_tasks, (block + 1) * BLOCK)):
+    for block in numba.prange((count_of_tasks + per_block - 1) // per_block):
+        # once a block of tasks (nodes.algo.compiled.task_block); ``width``: the bind's task size,
+        # an argument, as numba's cache would keep a constant of another file
+        buffer = np.empty((3, width))
+        for task in range(block * per_block, min(count_of_tasks, (block + 1) * per_block)):
             start = tasks[task]
             stop = tasks[task + 1]
             count = stop - start

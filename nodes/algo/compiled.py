@@ -80,6 +80,14 @@ import numpy as np  # noqa: E402
 BLOCK = 8
 
 
+def task_block(tasks: int, threaded: bool) -> int:
+    """Tasks per block for a kernel of ``tasks`` tasks: :data:`BLOCK`, or fewer on threads where
+    that would leave under four blocks a thread (a small mesh's few tasks still shared)."""
+    if not threaded:
+        return BLOCK
+    return max(1, min(BLOCK, tasks // (4 * numba.get_num_threads())))
+
+
 def serial_and_threaded(body, name: str, fastmath=False) -> dict:
     """``{False: serial, True: threaded}`` compiled copies of ``body``.
 
@@ -105,11 +113,8 @@ def threading_layer() -> str:
     """The threading layer numba's threads run on (``"tbb"``, ``"omp"`` or ``"workqueue"``),
     starting them if they have not started yet."""
     if not _layer:
-        try:
-            _layer.append(numba.threading_layer())
-        except ValueError:  # not started: a threaded loop starts them
-            _copy_kernels[True](np.zeros((1, 3)), np.empty((1, 3)))
-            _layer.append(numba.threading_layer())
+        numba.get_num_threads()  # starts them, without running a parallel loop
+        _layer.append(numba.threading_layer())
     return _layer[0]
 
 

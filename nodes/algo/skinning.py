@@ -33,7 +33,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .compiled import BLOCK, gather_rows, scatter_rows, serial_and_threaded, use_threads
+from .compiled import gather_rows, scatter_rows, serial_and_threaded, task_block, use_threads
 from .transforms import dual_quat_from_rt, matrix_to_quat, polar_decompose, quat_multiply, quat_conjugate
 
 
@@ -306,13 +306,13 @@ def _lbs_four(buffer, count, weights, start, m):
         x[i], y[i], z[i] = sx, sy, sz
 
 
-def _lbs_body(points, ordered, rows, order, chunks, chunk_group, joints, widths, weights, out):
+def _lbs_body(points, ordered, rows, order, chunks, chunk_group, joints, widths, weights, out, per_block):
     slots = weights.shape[0]
     tasks = chunk_group.shape[0]
-    for block in numba.prange((tasks + BLOCK - 1) // BLOCK):
+    for block in numba.prange((tasks + per_block - 1) // per_block):
         buffer = np.empty((6, CHUNK))
         matrices = np.empty((4, 12))
-        for task in range(block * BLOCK, min(tasks, (block + 1) * BLOCK)):
+        for task in range(block * per_block, min(tasks, (block + 1) * per_block)):
             start = chunks[task]
             count = chunks[task + 1] - start
             group = chunk_group[task]
@@ -369,7 +369,7 @@ def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False,
     grouped, single = _parts(layout, parallel)
     if grouped is not None:
         _lbs_kernels[grouped](points, ordered, rows, layout.order, layout.chunks, layout.chunk_group, layout.joints,
-                              layout.widths, layout.weights, out)
+                              layout.widths, layout.weights, out, task_block(len(layout.chunk_group), grouped))
     if single is not None:
         _lbs_single_kernels[single](points, rows, layout.order, layout.chunks[-1], layout.single_joints,
                                     layout.single_weights, out)
@@ -669,13 +669,13 @@ def _dqs_four(buffer, count, weights, start, q):
 
 
 def _dqs_body(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots, weights,
-              out):
+              out, per_block):
     slots = weights.shape[0]
     tasks = chunk_group.shape[0]
-    for block in numba.prange((tasks + BLOCK - 1) // BLOCK):
+    for block in numba.prange((tasks + per_block - 1) // per_block):
         buffer = np.empty((14, CHUNK))
         signed = np.empty((slots, 8))  # each joint's dual quaternion in the pivot's hemisphere
-        for task in range(block * BLOCK, min(tasks, (block + 1) * BLOCK)):
+        for task in range(block * per_block, min(tasks, (block + 1) * per_block)):
             _dqs_task(points, ordered, dq, stretch, has_stretch, order, chunks, chunk_group, joints, widths, pivots,
                       weights, out, task, buffer, signed)
 
@@ -763,7 +763,8 @@ def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False,
     grouped, single = _parts(layout, parallel)
     if grouped is not None:
         _dqs_kernels[grouped](points, ordered, packed, stretch, has_stretch, layout.order, layout.chunks,
-                              layout.chunk_group, layout.joints, layout.widths, layout.pivots, layout.weights, out)
+                              layout.chunk_group, layout.joints, layout.widths, layout.pivots, layout.weights, out,
+                              task_block(len(layout.chunk_group), grouped))
     if single is not None:
         _dqs_single_kernels[single](points, packed, stretch, has_stretch, layout.order, layout.chunks[-1],
                                     layout.single_joints, layout.single_pivots, layout.single_weights, out)
