@@ -18,7 +18,9 @@ measured here, so the distance to the limit shows.
 Frames are timed in steady playback: after enough frames to fill the engine's per-frame cache,
 so each new frame's outputs take the memory of frames the cache let go (while it fills, each
 new output takes memory the process never touched, a page fault per 4 KiB: those first frames
-are printed too). Run: ``python benchmarks/bench_frame.py [--no-million]``.
+are printed too). The limb then plays 1,000 more new frames in a row, for the tail the goal's
+"never above 4 ms" is about. Run: ``python benchmarks/bench_frame.py [--no-million] [--serial]``
+(``--serial``: the skin and the resculptor applies on one thread, to compare with).
 """
 import os
 
@@ -281,6 +283,12 @@ def bench_scene(label, rig, skin, entries, warm, timed, bandwidth, goals):
                                          if t >= 0.01))
     if "anim" in nodes and "animation" in goals:
         print(f"  gltf_animation ({LIMB_JOINTS} channels): {nodes['anim']:.3f} ms (goal <= {goals['animation']} ms)")
+    if "tail" in goals:
+        # "never above": a long run of new frames (tenths of a frame, so each is new), for the tail
+        long = time_frames(rig, timed[0] + 0.1 * np.arange(1, goals["tail"] + 1)) * 1e3
+        print(f"  {len(long)} frames in a row: median {np.median(long):.2f} ms, 99th percentile "
+              f"{np.percentile(long, 99):.2f}, max {long.max():.2f}; above {goals['frame'] + 1} ms: "
+              f"{int(np.sum(long > goals['frame'] + 1))} frames (goal: none)")
 
 
 def main(million=True):
@@ -293,7 +301,7 @@ def main(million=True):
     with tempfile.TemporaryDirectory() as folder:
         bench_scene("issue 12's limb (glTF, 60 animated joints, DQS, 3 geodesic resculptors)",
                     limb_rig(folder, 780, 128), "skin", ENTRIES["limb"], np.arange(1, 60), np.arange(60, 96),
-                    bandwidth, {"frame": 3, "bind": 0.5, "rebind": 0.2, "animation": 0.1})
+                    bandwidth, {"frame": 3, "bind": 0.5, "rebind": 0.2, "animation": 0.1, "tail": 1000})
         if million:
             print(f"the limb refined: cache {MILLION_CACHE['cache_bytes'] >> 30} GiB, per-frame values "
                   f"{MILLION_CACHE['frame_cache_bytes'] >> 20} MiB of it")
@@ -302,5 +310,16 @@ def main(million=True):
     print(f"peak memory: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
+def serial_applies() -> None:
+    """The resculptor applies and the skin on one thread (``--serial``), to compare with."""
+    import nodes.kinematics
+    import nodes.resculpt_nodes
+
+    nodes.resculpt_nodes.THREADED_ACTIVE = nodes.resculpt_nodes.THREADED_ACTIVE_OPENMP = 1 << 62
+    nodes.kinematics.PARALLEL_VERTICES = 1 << 62
+
+
 if __name__ == "__main__":
+    if "--serial" in sys.argv:
+        serial_applies()
     main(million="--no-million" not in sys.argv)
