@@ -84,6 +84,11 @@ _RESOLVED = object()
 _GRANTING = object()
 
 
+def _key_of(entry, output: str, frame: float) -> tuple:
+    """The cache key of ``entry``'s ``output`` at ``frame``: its hash, and the frame where it varies."""
+    return entry.digests[output], frame if entry.varies[output] else None
+
+
 def _counts_a_local_once() -> bool:
     """Whether ``sys.getrefcount`` of an object held by one local reads 2 (the local and the
     call's argument), as :meth:`Graph._grant`'s counts assume: from CPython 3.14 a local may be
@@ -493,7 +498,7 @@ class Graph:
         if passthrough is not None and output == "out":
             if passthrough == "always" or self._passes_through(entry, context, memo):
                 return self._input_value(entry, "mesh", context, memo)
-        key = (entry.digests[output], context.frame if entry.varies[output] else None)
+        key = (entry.digests[output], context.frame if entry.varies[output] else None)  # _key_of, inline: hot
         value = memo.get(key, MISSING)
         if value is not MISSING:
             return value
@@ -683,7 +688,7 @@ class Graph:
         if found is not None:
             return found
         names, todo = set(), [entry for entry, output in targets
-                              if (entry.digests[output], context.frame if entry.varies[output] else None) not in memo]
+                              if _key_of(entry, output, context.frame) not in memo]
         while todo:
             entry = todo.pop()
             if entry.node.name in names:
@@ -698,7 +703,7 @@ class Graph:
                 if kind != _CONNECTED or (follow and plug not in follow):
                     continue
                 upstream, output = payload
-                key = (upstream.digests[output], context.frame if upstream.varies[output] else None)
+                key = _key_of(upstream, output, context.frame)
                 if key not in memo and key not in self.cache:
                     todo.append(upstream)
         found = memo[_RESOLVED] = frozenset(names)
@@ -719,7 +724,7 @@ class Graph:
                 upstream, output = payload
                 if upstream.passthrough is not None and output == "out":
                     return None  # held under its input's key
-                key = (upstream.digests[output], context.frame if upstream.varies[output] else None)
+                key = _key_of(upstream, output, context.frame)
                 value = memo.get(key, MISSING)
                 if value is MISSING:
                     value = self.cache.get(key)

@@ -407,7 +407,7 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
         raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
                             f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
                             f"{getattr(ordered, 'shape', '')}")
-    sample = np.unique(np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64))
+    sample = np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64)  # distinct
     if grouped and ordered[:, sample].T.tobytes() != points[layout.order[sample]].tobytes():
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
