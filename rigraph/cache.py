@@ -75,6 +75,9 @@ def value_nbytes(value, depth: int = 0) -> int:
         return 64
     if isinstance(value, np.ndarray):
         return value.nbytes + 112
+    estimate = getattr(type(value), "_estimated_nbytes", None)  # the core's meshes and curves: fast
+    if estimate is not None:
+        return estimate(value, value_nbytes)
     if depth > 4 or value is None or isinstance(value, (bool, int, float, str, bytes)):
         return 64 if not isinstance(value, (str, bytes)) else 64 + len(value)
     if isinstance(value, (list, tuple)):

@@ -105,12 +105,27 @@ class Mesh:
 
     def with_points(self, points) -> "Mesh":
         """The same mesh (faces, primvars, name) with new #V by 3 ``points``."""
-        points = np.asarray(points, dtype=np.float64)
+        points = readonly(points, np.float64)
         if points.shape != self.points.shape:
             raise ValueError(
                 f"mesh {self.name!r}: new points have shape {points.shape}, expected {self.points.shape}"
             )
-        return Mesh(points, self.faces, self.primvars, self.name, self.metadata)
+        # Every deformer makes one a frame: the other fields were checked and frozen when this
+        # mesh was made, so they are shared as they are (with their size, once estimated).
+        mesh = object.__new__(Mesh)
+        mesh.__dict__.update(self.__dict__)
+        mesh.__dict__["points"] = points
+        return mesh
+
+    def _estimated_nbytes(self, value_nbytes) -> int:
+        """The cache's estimate of this mesh's memory: the points' bytes plus the rest's, which
+        meshes made by :meth:`with_points` share and estimate once."""
+        rest = self.__dict__.get("_nbytes_but_points")
+        if rest is None:
+            rest = 64 + sum(value_nbytes(getattr(self, name), 1) for name in self.__dataclass_fields__
+                            if name != "points")
+            self.__dict__["_nbytes_but_points"] = rest
+        return rest + self.points.nbytes + 112
 
     def with_primvars(self, **primvars) -> "Mesh":
         """The same mesh with ``primvars`` added (or replaced)."""
@@ -163,10 +178,16 @@ class Curve:
 
     def with_points(self, points) -> "Curve":
         """The same kind of curve with new #P by 3 control ``points``."""
-        points = np.asarray(points, dtype=np.float64)
+        points = readonly(points, np.float64)
         if points.shape != self.points.shape:
             raise ValueError(f"new curve points have shape {points.shape}, expected {self.points.shape}")
-        return Curve(points, self.degree)
+        curve = object.__new__(Curve)  # the degree and count were checked when this curve was made
+        curve.__dict__.update(points=points, degree=self.degree)
+        return curve
+
+    def _estimated_nbytes(self, value_nbytes) -> int:
+        """The cache's estimate of this curve's memory (its points, its degree)."""
+        return 64 + self.points.nbytes + 112 + 64
 
     def __repr__(self):
         return f"Curve(degree {self.degree}, {len(self.points)} points)"

@@ -536,3 +536,34 @@ def test_a_value_that_cannot_be_hashed_by_content_says_what_it_is():
         value_digest([1.0, Opaque()])
     assert value_digest({"b": [1, 2.0], "a": "x"}) == value_digest({"a": "x", "b": [1, 2.0]})
     assert value_digest(1) != value_digest(1.0) and value_digest([1]) != value_digest((1,))
+
+
+def _generic_nbytes(value):
+    """value_nbytes as it estimates a dataclass without a fast path of its own."""
+    from rigraph.cache import value_nbytes
+
+    return 64 + sum(value_nbytes(getattr(value, name), 1) for name in type(value).__dataclass_fields__)
+
+
+def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are_estimated_alike():
+    from rigraph.cache import value_nbytes
+    from rigraph.values import Curve
+
+    mesh = Mesh(np.random.default_rng(0).random((50, 3)), np.zeros((20, 3), np.int64),
+                {"weights": np.ones(50), "st": np.zeros((50, 2))}, "body", {"up_axis": "Y"})
+    mine = np.ones((50, 3))
+    moved = mesh.with_points(mine)
+    mine[0, 0] = 7.0  # the caller's array stays the caller's: the mesh took a read-only copy
+    assert moved.points[0, 0] == 1.0 and not moved.points.flags.writeable
+    assert moved.faces is mesh.faces and moved.primvars is mesh.primvars and moved.metadata is mesh.metadata
+    assert moved.name == "body" and moved.vertex_count == 50
+    for value in (mesh, moved, moved.with_points(np.zeros((50, 3), np.float32))):
+        assert value_nbytes(value) == _generic_nbytes(value)
+    with pytest.raises(ValueError, match="new points have shape"):
+        mesh.with_points(np.zeros((49, 3)))
+    curve = Curve(np.zeros((5, 3)), 3)
+    bent = curve.with_points(np.ones((5, 3)))
+    assert bent.degree == 3 and not bent.points.flags.writeable and np.all(bent.points == 1.0)
+    assert value_nbytes(bent) == _generic_nbytes(bent) == value_nbytes(curve)
+    with pytest.raises(ValueError, match="new curve points have shape"):
+        curve.with_points(np.zeros((4, 3)))

@@ -18,7 +18,7 @@ import numpy as np
 
 from rigraph.values import readonly
 
-from .sampling import curve_samples_matrix
+from .sampling import curve_samples_matrix, curve_steps_matrix
 
 SAMPLES = 512
 
@@ -41,17 +41,24 @@ def arclength_fractions(points, degree: int, samples: int = SAMPLES) -> np.ndarr
         steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
         total = steps.sum()
         return np.concatenate([[0.0], np.cumsum(steps) / total]) if total > 0.0 else None
-    curve_points = curve_samples_matrix(len(points), degree, samples) @ points
-    steps = np.linalg.norm(np.diff(curve_points, axis=0), axis=1)
+    chords = curve_steps_matrix(len(points), degree, samples) @ points   # #S-1 by 3: per frame, so no temporaries
+    steps = np.sqrt(np.einsum("ij,ij->i", chords, chords))
     total = steps.sum()
     if not total > 0.0:
         return None
-    return _fitted(np.concatenate([[0.0], np.cumsum(steps) / total]), len(points), degree, samples)
+    s = np.empty(samples)
+    s[0] = 0.0
+    np.cumsum(steps, out=s[1:])
+    s /= total
+    return _fitted(s, len(points), degree, samples)
 
 
 def _fitted(s, count, degree, samples):
     interior, last = _fit(count, degree, samples)
-    return np.concatenate([[0.0], interior @ (s - last), [1.0]])
+    fractions = np.empty(count)
+    fractions[0], fractions[-1] = 0.0, 1.0
+    fractions[1:-1] = interior @ (s - last)
+    return fractions
 
 
 def linearize_points(points, degree: int, amount: float = 1.0, samples: int = SAMPLES) -> np.ndarray:

@@ -27,6 +27,7 @@ joints' data in registers and vectorizes over the group's vertices; the vertices
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numba
 import numpy as np
@@ -407,11 +408,17 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
         raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
                             f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
                             f"{getattr(ordered, 'shape', '')}")
-    sample = np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64)  # distinct
+    sample = _ordered_sample(grouped)
     if grouped and ordered[:, sample].T.tobytes() != points[layout.order[sample]].tobytes():
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
     return ordered
+
+
+@lru_cache(maxsize=64)
+def _ordered_sample(grouped: int) -> np.ndarray:
+    """The distinct positions :func:`_checked_ordered` compares among ``grouped`` vertices."""
+    return readonly(np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64))
 
 
 def _parts(layout, parallel):
