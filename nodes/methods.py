@@ -21,6 +21,7 @@ import numpy as np
 from rigraph.node import Node
 from rigraph.plugs import In, Out
 from rigraph.registry import register_node
+from rigraph.values import frozen
 
 from nodes.algo.curve_offsets import offsets_to_world
 from nodes.algo.dynamics import dynamics_rest, dynamics_step
@@ -140,7 +141,7 @@ class CurveLinearize(Node):
     def compute(self, i):
         if i.amount == 0.0:
             return {"out": i.curve}
-        return {"out": i.curve.with_points(linearize_points(i.curve.points, i.curve.degree, i.amount))}
+        return {"out": i.curve.with_points(frozen(linearize_points(i.curve.points, i.curve.degree, i.amount)))}
 
 
 # ----------------------------------------------------------------------------------------------

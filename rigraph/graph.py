@@ -974,8 +974,17 @@ class Graph:
                 self._refresh()
 
     def _changed_files(self) -> list[_Entry]:
-        return [entry for entry in self._file_entries()
-                if any(file_signature(path) != signature for path, signature in entry.files)]
+        seen: dict = {}  # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)
+        changed = []
+        for entry in self._file_entries():
+            for path, signature in entry.files:
+                now = seen.get(path, MISSING)
+                if now is MISSING:
+                    now = seen[path] = file_signature(path)
+                if now != signature:
+                    changed.append(entry)
+                    break
+        return changed
 
     def _needs_refresh(self) -> bool:
         return bool(self._stale or self._structure_stale or self._changed_files())

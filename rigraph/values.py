@@ -113,8 +113,10 @@ class Mesh:
         # Every deformer makes one a frame: the other fields were checked and frozen when this
         # mesh was made, so they are shared as they are (with their size, once estimated).
         mesh = object.__new__(Mesh)
-        mesh.__dict__.update(self.__dict__)
-        mesh.__dict__["points"] = points
+        state, mine = mesh.__dict__, self.__dict__
+        state.update(points=points, faces=self.faces, primvars=self.primvars, name=self.name, metadata=self.metadata)
+        if "_nbytes_but_points" in mine:
+            state["_nbytes_but_points"] = mine["_nbytes_but_points"]
         return mesh
 
     def _estimated_nbytes(self, value_nbytes) -> int:

@@ -559,11 +559,26 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
     assert moved.name == "body" and moved.vertex_count == 50
     for value in (mesh, moved, moved.with_points(np.zeros((50, 3), np.float32))):
         assert value_nbytes(value) == _generic_nbytes(value)
+    for given in (np.zeros((50, 3), np.float32), np.zeros((50, 3), np.int32), np.zeros((50, 3), ">f8")):
+        converted = mesh.with_points(given)
+        assert converted.points.dtype == np.float64 and converted.points.dtype.isnative
+        assert not converted.points.flags.writeable
+    base = np.zeros((50, 3))
+    view = base[:]
+    view.flags.writeable = False
+    shared = mesh.with_points(view)
+    base[1, 1] = 5.0  # a read-only view of an array someone still writes is copied too
+    assert shared.points[1, 1] == 0.0 and base.flags.writeable
     with pytest.raises(ValueError, match="new points have shape"):
         mesh.with_points(np.zeros((49, 3)))
     curve = Curve(np.zeros((5, 3)), 3)
     bent = curve.with_points(np.ones((5, 3)))
     assert bent.degree == 3 and not bent.points.flags.writeable and np.all(bent.points == 1.0)
     assert value_nbytes(bent) == _generic_nbytes(bent) == value_nbytes(curve)
+    theirs = np.full((5, 3), 2.0)
+    taken = curve.with_points(theirs)
+    theirs[0, 0] = 9.0
+    assert taken.points[0, 0] == 2.0 and theirs.flags.writeable and not taken.points.flags.writeable
+    assert curve.with_points(np.ones((5, 3), np.float32)).points.dtype == np.float64
     with pytest.raises(ValueError, match="new curve points have shape"):
         curve.with_points(np.zeros((4, 3)))

@@ -339,7 +339,6 @@ def test_linearize_leaves_a_straight_curve_where_it_is():
     assert np.allclose(linearize_points(straight.points, 1), straight.points, atol=1e-14)
 
 
-
 @pytest.mark.parametrize("count", [4, 6, 11])
 def test_linearize_fractions_are_the_fit_of_the_sampled_curves_chord_lengths(count):
     """The per-frame fractions (chords from the steps matrix, one einsum) against the plain
@@ -349,15 +348,17 @@ def test_linearize_fractions_are_the_fit_of_the_sampled_curves_chord_lengths(cou
 
     rng = np.random.default_rng(count)
     for _ in range(5):
-        points = np.cumsum(rng.normal(size=(count, 3)), axis=0)
+        points = np.cumsum(rng.normal(size=(count, 3)), axis=0) + rng.normal(scale=1e3, size=3)
         sampled = curve_samples_matrix(count, 3, SAMPLES) @ points
         lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(sampled, axis=0), axis=1))])
         interior, last = _fit(count, 3, SAMPLES)
         expected = np.concatenate([[0.0], interior @ (lengths / lengths[-1] - last), [1.0]])
         fractions = arclength_fractions(points, 3)
         assert fractions.shape == (count,)
-        assert np.allclose(fractions, expected, rtol=0, atol=1e-13)
+        assert np.allclose(fractions, expected, rtol=0, atol=1e-11)
+        assert np.allclose(arclength_fractions(points - points[0], 3), expected, rtol=0, atol=1e-11)
     assert arclength_fractions(np.zeros((count, 3)), 3) is None
+
 
 # ---------------------------------------------------------------------------------------------- simplify
 

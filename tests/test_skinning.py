@@ -549,3 +549,39 @@ def test_one_pass_kernels_give_the_per_joint_passes_bit_for_bit(method, threaded
     ordered = ordered_points(points, layout)
     assert np.array_equal(fast(points, matrices, indices, weights, parallel=True, layout=layout, ordered=ordered),
                           expected)
+
+
+def test_skinning_matrices_are_the_products_of_the_joints_world_and_inverse_bind_matrices():
+    from nodes.algo.skinning import skinning_matrices_reference
+
+    rng = np.random.default_rng(4)
+    world = rng.normal(size=(9, 4, 4))
+    joint_nodes = np.array([3, 0, 8, 3, 5], np.int32)
+    inverse_bind = rng.normal(size=(5, 4, 4))
+    matrices = skinning_matrices(world, joint_nodes, inverse_bind)
+    assert matrices.shape == (5, 4, 4)
+    assert np.allclose(matrices, skinning_matrices_reference(world, joint_nodes, inverse_bind), rtol=1e-14, atol=1e-14)
+    by_hand = sum(world[3][:, k:k + 1] * inverse_bind[0][k:k + 1, :] for k in range(4))  # summed over k in order
+    assert np.array_equal(matrices[0], by_hand)
+    assert skinning_matrices(world, [], np.zeros((0, 4, 4))).shape == (0, 4, 4)
+    for bad in ([3, 0, 9, 3, 5], [3, -1, 8, 3, 5]):
+        with pytest.raises(SkinningError, match="but the pose has 9 matrices"):
+            skinning_matrices(world, np.array(bad), inverse_bind)
+    with pytest.raises(SkinningError, match="inverse bind"):
+        skinning_matrices(world, joint_nodes, inverse_bind[:4])
+
+
+def test_ordered_points_are_compared_bit_for_bit_so_a_nan_point_is_its_own_and_one_coordinate_counts():
+    points, matrices, indices, weights = random_rig(vertices=2000, joints=5, stretch=False)
+    layout = influence_layout(indices, weights, grouped_min=1)
+    position = int(np.linspace(0, len(points) - 1, skinning.ORDERED_CHECKS).astype(int)[5])
+    points = points.copy()
+    points[layout.order[position]] = np.nan  # a NaN bind point stays a NaN (skinned to NaN, not refused)
+    ordered = ordered_points(points, layout)
+    skinned = skin_points_lbs(points, matrices, indices, weights, layout=layout, ordered=ordered)
+    assert np.isnan(skinned[layout.order[position]]).all()
+    for row in range(3):
+        other = ordered.copy()
+        other[row, position] = 1.0
+        with pytest.raises(SkinningError, match="other points"):
+            skin_points_lbs(points, matrices, indices, weights, layout=layout, ordered=other)

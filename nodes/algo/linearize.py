@@ -41,7 +41,9 @@ def arclength_fractions(points, degree: int, samples: int = SAMPLES) -> np.ndarr
         steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
         total = steps.sum()
         return np.concatenate([[0.0], np.cumsum(steps) / total]) if total > 0.0 else None
-    chords = curve_steps_matrix(len(points), degree, samples) @ points   # #S-1 by 3: per frame, so no temporaries
+    # #S-1 by 3 chords of the sampled curve (the steps' rows sum to 0: measured from the first
+    # point, a curve far from the origin keeps its digits)
+    chords = curve_steps_matrix(len(points), degree, samples) @ (points - points[0])
     steps = np.sqrt(np.einsum("ij,ij->i", chords, chords))
     total = steps.sum()
     if not total > 0.0:

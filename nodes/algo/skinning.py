@@ -53,14 +53,43 @@ def skinning_matrices(pose_world, joint_nodes, inverse_bind) -> np.ndarray:
     ``pose_world``: #N by 4 by 4 world matrices of every node; ``joint_nodes``: #J indices into
     them; ``inverse_bind``: #J by 4 by 4 (world to joint space at bind time).
     """
-    pose_world = np.asarray(pose_world, dtype=np.float64)
-    joint_nodes = np.asarray(joint_nodes, dtype=np.int64)
-    if len(joint_nodes) and (joint_nodes.min() < 0 or joint_nodes.max() >= len(pose_world)):
+    pose_world = np.ascontiguousarray(pose_world, dtype=np.float64)
+    joint_nodes = np.ascontiguousarray(joint_nodes, dtype=np.int64)
+    inverse_bind = np.ascontiguousarray(inverse_bind, dtype=np.float64)
+    if (pose_world.ndim != 3 or pose_world.shape[1:] != (4, 4) or joint_nodes.ndim != 1
+            or inverse_bind.shape != (len(joint_nodes), 4, 4)):
+        raise SkinningError(f"skinning matrices need #N by 4 by 4 world matrices, #J joint nodes and #J by 4 by 4 "
+                            f"inverse bind matrices, got {pose_world.shape}, {joint_nodes.shape} and "
+                            f"{inverse_bind.shape}")
+    out = np.empty((len(joint_nodes), 4, 4))
+    if _skinning_matrices_into(pose_world, joint_nodes, inverse_bind, out) >= 0:  # once a frame: compiled
         raise SkinningError(
-            f"the binding's joints refer to pose entries up to {int(joint_nodes.max())}, but the pose "
-            f"has {len(pose_world)} matrices: connect the pose of the same file as the binding"
+            f"the binding's joints refer to pose entries from {int(joint_nodes.min())} to {int(joint_nodes.max())}, "
+            f"but the pose has {len(pose_world)} matrices: connect the pose of the same file as the binding"
         )
-    return pose_world[joint_nodes] @ np.asarray(inverse_bind, dtype=np.float64)
+    return out
+
+
+def skinning_matrices_reference(pose_world, joint_nodes, inverse_bind) -> np.ndarray:
+    """Plain numpy :func:`skinning_matrices` (without its checks)."""
+    return np.asarray(pose_world, dtype=np.float64)[np.asarray(joint_nodes)] @ np.asarray(inverse_bind, np.float64)
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _skinning_matrices_into(pose_world, joint_nodes, inverse_bind, out) -> int:
+    """``out[j] <- pose_world[joint_nodes[j]] @ inverse_bind[j]`` (each entry summed over k in
+    order); the first ``j`` whose node is not in ``pose_world``, or -1."""
+    nodes = pose_world.shape[0]
+    for j in range(joint_nodes.shape[0]):
+        node = joint_nodes[j]
+        if node < 0 or node >= nodes:
+            return j
+        for r in range(4):
+            a0, a1, a2, a3 = pose_world[node, r, 0], pose_world[node, r, 1], pose_world[node, r, 2], pose_world[node, r, 3]
+            for c in range(4):
+                out[j, r, c] = (a0 * inverse_bind[j, 0, c] + a1 * inverse_bind[j, 1, c] + a2 * inverse_bind[j, 2, c]
+                                + a3 * inverse_bind[j, 3, c])
+    return -1
 
 
 def _check_shapes(points, matrices, indices, weights):
@@ -408,8 +437,8 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
         raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
                             f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
                             f"{getattr(ordered, 'shape', '')}")
-    sample = _ordered_sample(grouped)
-    if grouped and ordered[:, sample].T.tobytes() != points[layout.order[sample]].tobytes():
+    if grouped and not _same_bits(points.view(np.int64), ordered.view(np.int64), layout.order,
+                                  _ordered_sample(grouped)):
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
     return ordered
@@ -419,6 +448,17 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
 def _ordered_sample(grouped: int) -> np.ndarray:
     """The distinct positions :func:`_checked_ordered` compares among ``grouped`` vertices."""
     return readonly(np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64))
+
+
+@numba.njit(cache=True)
+def _same_bits(points, ordered, order, sample) -> bool:
+    """Whether ``ordered[:, p]`` is ``points[order[p]]`` bit for bit (both viewed as int64, so a
+    NaN equals itself) at each position ``p`` of ``sample`` (once a frame: compiled)."""
+    for p in sample:
+        v = order[p]
+        if ordered[0, p] != points[v, 0] or ordered[1, p] != points[v, 1] or ordered[2, p] != points[v, 2]:
+            return False
+    return True
 
 
 def _parts(layout, parallel):
