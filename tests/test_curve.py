@@ -51,6 +51,10 @@ def test_evaluate_matches_de_boor_and_scipy(curve):
     many = np.random.default_rng(1).random(5000)
     coefficients = cv.span_coefficients(curve)
     assert np.abs(cv.evaluate(curve, many) - cv._horner_reference(coefficients, many)).max() < 1e-12 * scale
+    reference_coefficients = cv.span_coefficients_reference(curve)
+    assert coefficients.shape == reference_coefficients.shape == (len(curve.points) - curve.degree,
+                                                                  curve.degree + 1, 3)
+    assert np.abs(coefficients - reference_coefficients).max() <= 1e-14 * scale
     # Basis matrix reproduces the points, rows sum to 1; clamped ends hit the end points.
     basis = cv.basis_matrix(curve, u)
     assert np.abs(basis @ curve.points - reference).max() < 1e-12 * scale

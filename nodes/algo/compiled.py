@@ -167,6 +167,8 @@ def cubic_coefficients(curve) -> np.ndarray:
     from .curve import span_coefficients
 
     coefficients = span_coefficients(curve)
+    if coefficients.shape[1] == 4:  # a cubic's: a new array already
+        return coefficients
     padded = np.zeros((coefficients.shape[0], 4, 3))
     padded[:, :coefficients.shape[1]] = coefficients
     return padded

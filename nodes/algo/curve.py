@@ -155,11 +155,34 @@ def _span_matrices(count: int, degree: int) -> np.ndarray:
 
 def span_coefficients(curve: Curve) -> np.ndarray:
     """#spans by (degree + 1) by 3: span ``j`` is ``C(u) = sum_k c[j, k] t^k`` with
-    ``t = u * #spans - j`` in [0, 1] (for compiled kernels elsewhere; see :func:`evaluate`)."""
+    ``t = u * #spans - j`` in [0, 1] (for compiled kernels elsewhere; see :func:`evaluate`).
+    Compiled (each resculptor apply asks for two a frame); :func:`span_coefficients_reference`
+    is the numpy version."""
+    matrices = _span_matrices(len(curve.points), curve.degree)
+    return _span_products(matrices, curve.points)
+
+
+def span_coefficients_reference(curve: Curve) -> np.ndarray:
+    """Plain numpy :func:`span_coefficients`."""
     matrices = _span_matrices(len(curve.points), curve.degree)
     spans, degree = matrices.shape[0], curve.degree
     local = curve.points[np.arange(spans)[:, None] + np.arange(degree + 1)]
     return np.einsum("skj,sjd->skd", matrices, local)
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _span_products(matrices, points):
+    """``c[s, k, d] = sum_j matrices[s, k, j] points[s + j, d]`` (#spans by #terms by #terms
+    ``matrices``, #P by 3 ``points``), summed over ``j`` in order."""
+    spans, terms = matrices.shape[0], matrices.shape[1]
+    out = np.zeros((spans, terms, 3))
+    for s in range(spans):
+        for k in range(terms):
+            for j in range(terms):
+                m = matrices[s, k, j]
+                for d in range(3):
+                    out[s, k, d] += m * points[s + j, d]
+    return out
 
 
 def _derivative_coefficients(coefficients: np.ndarray, order: int) -> np.ndarray:
