@@ -152,8 +152,6 @@ class ResculptorApply(Deformer):
                                   i.parameterization, i.sliding, i.envelope, i.volume_envelope,
                                   where=f"resculptor apply (mesh {mesh.name!r})", threaded=threaded,
                                   working=lambda: working_points(i, copy=lambda p: copy_points(p, threaded)))
-        primvars = dict(mesh.primvars)
         stem = weight_primvar_stem(self.name)
-        primvars[f"{stem}_weight"] = binding.weights
-        primvars[f"{stem}_volume_weight"] = binding.volume_weights
-        return {"out": Mesh(points, mesh.faces, primvars, mesh.name, mesh.metadata)}
+        return {"out": mesh.with_points(points).with_primvars(**{f"{stem}_weight": binding.weights,
+                                                                 f"{stem}_volume_weight": binding.volume_weights})}

@@ -131,9 +131,19 @@ class Mesh:
 
     def with_primvars(self, **primvars) -> "Mesh":
         """The same mesh with ``primvars`` added (or replaced)."""
-        merged = dict(self.primvars)
-        merged.update(primvars)
-        return Mesh(self.points, self.faces, merged, self.name, self.metadata)
+        added = {name: readonly(value) for name, value in primvars.items()}
+        # as with_points (each resculptor apply adds its weights a frame): the rest is shared
+        mesh = object.__new__(Mesh)
+        mesh.__dict__.update(points=self.points, faces=self.faces, primvars=MappingProxyType({**self.primvars, **added}),
+                             name=self.name, metadata=self.metadata)
+        rest = self.__dict__.get("_nbytes_but_points")
+        if rest is not None:  # the estimate of the primvars changes by what was added and replaced
+            from .cache import value_nbytes
+
+            rest += sum(value_nbytes(value, 2) for value in added.values())
+            rest -= sum(value_nbytes(self.primvars[name], 2) for name in added if name in self.primvars)
+            mesh.__dict__["_nbytes_but_points"] = rest
+        return mesh
 
     def with_metadata(self, **metadata) -> "Mesh":
         """The same mesh with ``metadata`` entries added (or replaced)."""

@@ -557,7 +557,13 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
     assert moved.points[0, 0] == 1.0 and not moved.points.flags.writeable
     assert moved.faces is mesh.faces and moved.primvars is mesh.primvars and moved.metadata is mesh.metadata
     assert moved.name == "body" and moved.vertex_count == 50
-    for value in (mesh, moved, moved.with_points(np.zeros((50, 3), np.float32))):
+    value_nbytes(moved)  # estimated once: what with_primvars carries on
+    painted = moved.with_primvars(weights=np.zeros(50, np.float32), extra=np.ones((50, 4)))
+    assert set(painted.primvars) == {"weights", "st", "extra"} and painted.points is moved.points
+    assert painted.primvars["weights"].dtype == np.float32 and not painted.primvars["extra"].flags.writeable
+    assert set(moved.primvars) == {"weights", "st"} and moved.primvars["weights"].dtype == np.float64
+    for value in (mesh, moved, moved.with_points(np.zeros((50, 3), np.float32)), painted,
+                  painted.with_points(np.ones((50, 3))), mesh.with_primvars(st=np.zeros((50, 2)))):
         assert value_nbytes(value) == _generic_nbytes(value)
     for given in (np.zeros((50, 3), np.float32), np.zeros((50, 3), np.int32), np.zeros((50, 3), ">f8")):
         converted = mesh.with_points(given)

@@ -58,7 +58,7 @@ def _check(binding: ResculptorBinding, input_points, kinematic_curve, resculpted
                 f"{where}: {name} has {len(curve.points)} degree-{curve.degree} control points, the "
                 f"bind curve {len(reference.points)} of degree {reference.degree}; they must be the "
                 f"bind curve wrapped and resculpted (same count and degree)")
-        if not np.all(np.isfinite(curve.points)):
+        if not np.isfinite(curve.points).all():
             raise ValueError(f"{where}: {name} has NaN or infinite control points")
 
 
