@@ -55,6 +55,10 @@ def test_evaluate_matches_de_boor_and_scipy(curve):
     assert coefficients.shape == reference_coefficients.shape == (len(curve.points) - curve.degree,
                                                                   curve.degree + 1, 3)
     assert np.abs(coefficients - reference_coefficients).max() <= 1e-14 * scale
+    for order in range(curve.degree + 2):  # past the degree: zero
+        derivative = cv._derivative_coefficients(coefficients, order)
+        assert np.array_equal(derivative, cv._derivative_coefficients_reference(coefficients, order))
+        assert derivative is not coefficients and derivative.flags.writeable
     # Basis matrix reproduces the points, rows sum to 1; clamped ends hit the end points.
     basis = cv.basis_matrix(curve, u)
     assert np.abs(basis @ curve.points - reference).max() < 1e-12 * scale

@@ -186,7 +186,17 @@ def _span_products(matrices, points):
 
 
 def _derivative_coefficients(coefficients: np.ndarray, order: int) -> np.ndarray:
-    """Coefficients of the ``order``-th derivative with respect to ``u`` (same layout)."""
+    """Coefficients of the ``order``-th derivative with respect to ``u`` (same layout; a new
+    array). Compiled, as each resculptor apply asks for one a frame;
+    :func:`_derivative_coefficients_reference` is the numpy version."""
+    coefficients = np.ascontiguousarray(coefficients, dtype=np.float64)
+    if order >= coefficients.shape[1]:
+        return np.zeros((coefficients.shape[0], 1, 3))
+    return _differentiated(coefficients, int(order))
+
+
+def _derivative_coefficients_reference(coefficients: np.ndarray, order: int) -> np.ndarray:
+    """Plain numpy :func:`_derivative_coefficients`."""
     spans, terms, _ = coefficients.shape
     result = np.array(coefficients, dtype=np.float64)
     for _ in range(order):
@@ -194,6 +204,24 @@ def _derivative_coefficients(coefficients: np.ndarray, order: int) -> np.ndarray
             return np.zeros((spans, 1, 3))
         powers = np.arange(1, result.shape[1])
         result = result[:, 1:] * powers[None, :, None] * spans
+    return result
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _differentiated(coefficients, order):
+    """``order`` < #terms times: term ``k`` becomes term ``k - 1`` times ``k`` times #spans
+    (``(c k) spans``, the numpy version's order of operations)."""
+    spans, terms = coefficients.shape[0], coefficients.shape[1]
+    result = coefficients.copy()
+    for step in range(order):
+        width = terms - step - 1
+        next_result = np.empty((spans, width, 3))
+        for s in range(spans):
+            for k in range(width):
+                power = float(k + 1)
+                for d in range(3):
+                    next_result[s, k, d] = result[s, k + 1, d] * power * spans
+        result = next_result
     return result
 
 
