@@ -341,9 +341,9 @@ def test_linearize_leaves_a_straight_curve_where_it_is():
 
 @pytest.mark.parametrize("count", [4, 6, 11])
 def test_linearize_fractions_are_the_fit_of_the_sampled_curves_chord_lengths(count):
-    """The per-frame fractions (chords from the steps matrix, one einsum) against the plain
-    formula: sample the curve, measure its chords, fit s(u) by the least-squares operator."""
-    from nodes.algo.linearize import SAMPLES, _fit, arclength_fractions
+    """The per-frame fractions (compiled) against the plain formula: sample the curve, measure
+    its chords, fit s(u) by the least-squares operator; and against the numpy version."""
+    from nodes.algo.linearize import SAMPLES, _fit, arclength_fractions, arclength_fractions_reference
     from nodes.algo.sampling import curve_samples_matrix
 
     rng = np.random.default_rng(count)
@@ -357,7 +357,9 @@ def test_linearize_fractions_are_the_fit_of_the_sampled_curves_chord_lengths(cou
         assert fractions.shape == (count,)
         assert np.allclose(fractions, expected, rtol=0, atol=1e-11)
         assert np.allclose(arclength_fractions(points - points[0], 3), expected, rtol=0, atol=1e-11)
-    assert arclength_fractions(np.zeros((count, 3)), 3) is None
+        assert np.allclose(fractions, arclength_fractions_reference(points, 3), rtol=0, atol=1e-13)
+    for degenerate in (np.zeros((count, 3)), np.full((count, 3), np.nan)):
+        assert arclength_fractions(degenerate, 3) is None and arclength_fractions_reference(degenerate, 3) is None
 
 
 # ---------------------------------------------------------------------------------------------- simplify

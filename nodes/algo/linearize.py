@@ -12,8 +12,10 @@ unchanged; in between, control points move linearly toward their straight positi
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 from rigraph.values import readonly
@@ -34,13 +36,26 @@ def _fit(count: int, degree: int, samples: int):
 def arclength_fractions(points, degree: int, samples: int = SAMPLES) -> np.ndarray | None:
     """#P positions in [0, 1] along the straight segment that reproduce ``s(u)`` (module doc).
 
-    Returns None for a curve of zero length.
+    Returns None for a curve of zero length. Compiled (a linearize method runs every frame, on
+    the curve and on its rest); :func:`arclength_fractions_reference` is the numpy version.
     """
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     if degree == 1:
         steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
         total = steps.sum()
         return np.concatenate([[0.0], np.cumsum(steps) / total]) if total > 0.0 else None
+    interior, last = _fit(len(points), degree, samples)
+    fractions = np.empty(len(points))
+    if not _fractions(curve_steps_matrix(len(points), degree, samples), interior, last, points, fractions):
+        return None
+    return fractions
+
+
+def arclength_fractions_reference(points, degree: int, samples: int = SAMPLES) -> np.ndarray | None:
+    """Plain numpy :func:`arclength_fractions`."""
+    points = np.asarray(points, dtype=np.float64)
+    if degree == 1:
+        return arclength_fractions(points, 1, samples)
     # #S-1 by 3 chords of the sampled curve (the steps' rows sum to 0: measured from the first
     # point, a curve far from the origin keeps its digits)
     chords = curve_steps_matrix(len(points), degree, samples) @ (points - points[0])
@@ -48,19 +63,39 @@ def arclength_fractions(points, degree: int, samples: int = SAMPLES) -> np.ndarr
     total = steps.sum()
     if not total > 0.0:
         return None
-    s = np.empty(samples)
+    interior, last = _fit(len(points), degree, samples)
+    s = np.concatenate([[0.0], np.cumsum(steps) / total])
+    return np.concatenate([[0.0], interior @ (s - last), [1.0]])
+
+
+@numba.njit(error_model="numpy", cache=True)
+def _fractions(steps, interior, last, points, fractions) -> bool:
+    """``fractions`` (#P) <- the fit of ``s(u)``: the cumulated lengths of the chords
+    ``steps @ (points - points[0])`` (#S-1 by #P ``steps``) over their total, less ``last``
+    (#S), through the #P-2 by #S ``interior`` operator, with 0 and 1 at the ends. False (and
+    ``fractions`` unset) for a curve of zero length."""
+    count, rows = points.shape[0], steps.shape[0]
+    s = np.empty(rows + 1)
     s[0] = 0.0
-    np.cumsum(steps, out=s[1:])
-    s /= total
-    return _fitted(s, len(points), degree, samples)
-
-
-def _fitted(s, count, degree, samples):
-    interior, last = _fit(count, degree, samples)
-    fractions = np.empty(count)
-    fractions[0], fractions[-1] = 0.0, 1.0
-    fractions[1:-1] = interior @ (s - last)
-    return fractions
+    total = 0.0
+    for r in range(rows):
+        x = y = z = 0.0
+        for p in range(count):
+            w = steps[r, p]
+            x += w * (points[p, 0] - points[0, 0])
+            y += w * (points[p, 1] - points[0, 1])
+            z += w * (points[p, 2] - points[0, 2])
+        total += math.sqrt(x * x + y * y + z * z)
+        s[r + 1] = total
+    if not total > 0.0:
+        return False
+    fractions[0], fractions[count - 1] = 0.0, 1.0
+    for k in range(count - 2):
+        f = 0.0
+        for j in range(rows + 1):
+            f += interior[k, j] * (s[j] / total - last[j])
+        fractions[k + 1] = f
+    return True
 
 
 def linearize_points(points, degree: int, amount: float = 1.0, samples: int = SAMPLES) -> np.ndarray:
