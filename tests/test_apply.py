@@ -212,6 +212,36 @@ def test_mismatched_inputs_are_refused():
         apply_resculptor(binding, points[:10], curve, curve)
     with pytest.raises(ValueError, match="parameterization"):
         apply_resculptor(binding, points, curve, curve, "chordal")
+    for bad in (np.nan, np.inf):
+        broken = curve.points.copy()
+        broken[3, 1] = bad
+        for apply in (apply_resculptor, apply_resculptor_reference):
+            with pytest.raises(ValueError, match="kinematic_curve has NaN or infinite"):
+                apply(binding, points, curve.with_points(broken), curve)
+            with pytest.raises(ValueError, match="resculpted_curve has NaN or infinite"):
+                apply(binding, points, curve, curve.with_points(broken), envelope=0.0)
+
+
+@pytest.mark.parametrize("degree", [1, 3])
+def test_the_applys_polynomials_are_the_curve_modules(degree):
+    """One compiled call makes what cubic_coefficients and _derivative_coefficients make, bit for
+    bit (the bind's slopes come from those), and tells equal and unequal curves apart."""
+    from nodes.algo import curve as curves
+    from nodes.algo.apply import _curve_polynomials
+    from nodes.algo.compiled import cubic_coefficients
+
+    rng = np.random.default_rng(degree)
+    kinematic = Curve(rng.normal(size=(7, 3)), degree)
+    resculpted = kinematic.with_points(kinematic.points + rng.normal(scale=0.1, size=(7, 3)))
+    ours = _curve_polynomials(kinematic, resculpted, "test")
+    assert np.array_equal(ours[0], cubic_coefficients(kinematic))
+    assert np.array_equal(ours[1], cubic_coefficients(resculpted))
+    assert np.array_equal(ours[2], curves._derivative_coefficients(cubic_coefficients(resculpted), 1))
+    assert ours[3] is False
+    assert _curve_polynomials(kinematic, kinematic.with_points(kinematic.points.copy()), "test")[3] is True
+    nudged = kinematic.points.copy()
+    nudged[6, 2] = np.nextafter(nudged[6, 2], np.inf)  # the last coordinate counts too
+    assert _curve_polynomials(kinematic, kinematic.with_points(nudged), "test")[3] is False
 
 
 # ---------------------------------------------------------------------------------------------

@@ -58,17 +58,51 @@ def _check(binding: ResculptorBinding, input_points, kinematic_curve, resculpted
                 f"{where}: {name} has {len(curve.points)} degree-{curve.degree} control points, the "
                 f"bind curve {len(reference.points)} of degree {reference.degree}; they must be the "
                 f"bind curve wrapped and resculpted (same count and degree)")
+
+
+def _curve_polynomials(kinematic_curve, resculpted_curve, where):
+    """The span polynomials the kernels evaluate, ``(Rk, Rr, Rr')`` (#spans by 4 by 3 twice, then
+    #spans by 3 by 3: :func:`~nodes.algo.compiled.cubic_coefficients` and the first
+    derivative), and whether the two curves' points are the same; or a ``ValueError`` naming
+    the curve with NaN or infinite control points. One compiled call a frame."""
+    matrices = curves._span_matrices(len(kinematic_curve.points), kinematic_curve.degree)
+    kinematic, resculpted, slopes, finite, same = _polynomials(matrices, kinematic_curve.points,
+                                                               resculpted_curve.points)
+    if not finite:
+        _check_finite(kinematic_curve, resculpted_curve, where)
+    return kinematic, resculpted, slopes, same
+
+
+def _check_finite(kinematic_curve, resculpted_curve, where) -> None:
+    for name, curve in (("kinematic_curve", kinematic_curve), ("resculpted_curve", resculpted_curve)):
         if not np.isfinite(curve.points).all():
             raise ValueError(f"{where}: {name} has NaN or infinite control points")
 
 
-def _unchanged(binding, kinematic_curve, resculpted_curve, parameterization, envelope,
-               volume_envelope) -> bool:
+@numba.njit(error_model="numpy", cache=True)
+def _polynomials(matrices, kinematic_points, resculpted_points):
+    """:func:`_curve_polynomials`' arrays, as :func:`~nodes.algo.curve.span_coefficients` (padded
+    to four terms) and :func:`~nodes.algo.curve._derivative_coefficients` make them, and whether
+    every control point is finite and whether the two curves have the same points."""
+    finite, same = True, True
+    for p in range(kinematic_points.shape[0]):
+        for d in range(3):
+            a, b = kinematic_points[p, d], resculpted_points[p, d]
+            finite = finite and math.isfinite(a) and math.isfinite(b)
+            same = same and a == b
+    spans, terms = matrices.shape[0], matrices.shape[1]
+    kinematic, resculpted = np.zeros((spans, 4, 3)), np.zeros((spans, 4, 3))
+    kinematic[:, :terms] = curves._span_products(matrices, kinematic_points)
+    resculpted[:, :terms] = curves._span_products(matrices, resculpted_points)
+    return kinematic, resculpted, curves._differentiated(resculpted, 1), finite, same
+
+
+def _unchanged(binding, same, parameterization, envelope, volume_envelope) -> bool:
     """True where the result is the input exactly: nothing active, zero envelope, or an
-    unchanged curve in parametric mode with no volume term."""
+    unchanged curve (``same``: the two curves' points are equal) in parametric mode with no
+    volume term."""
     if binding.active_count == 0 or envelope == 0.0:
         return True
-    same = resculpted_curve is kinematic_curve or np.array_equal(resculpted_curve.points, kinematic_curve.points)
     return parameterization == "parametric" and same and volume_envelope == 0.0
 
 
@@ -106,12 +140,10 @@ def apply_resculptor(binding: ResculptorBinding, input_points, kinematic_curve: 
     """
     input_points = np.asarray(input_points)
     _check(binding, input_points, kinematic_curve, resculpted_curve, parameterization, where)
-    if _unchanged(binding, kinematic_curve, resculpted_curve, parameterization, envelope, volume_envelope):
+    kinematic, resculpted, slopes, same = _curve_polynomials(kinematic_curve, resculpted_curve, where)
+    if _unchanged(binding, same, parameterization, envelope, volume_envelope):
         return input_points
     arclength = parameterization == "arclength"
-    kinematic = cubic_coefficients(kinematic_curve)
-    resculpted = cubic_coefficients(resculpted_curve)
-    slopes = np.ascontiguousarray(curves._derivative_coefficients(resculpted, 1))
     if arclength:
         u_prime, length = _sliding_parameters(binding, resculpted_curve, sliding)
         u_prime = np.clip(u_prime, 0.0, 1.0)
@@ -144,6 +176,7 @@ def apply_resculptor_reference(binding: ResculptorBinding, input_points, kinemat
     for tests and benchmarks. Always returns a new array."""
     vin = np.asarray(input_points, dtype=np.float64)
     _check(binding, vin, kinematic_curve, resculpted_curve, parameterization, "resculptor apply (reference)")
+    _check_finite(kinematic_curve, resculpted_curve, "resculptor apply (reference)")
     out = vin.copy()
     if binding.active_count == 0:
         return out
