@@ -29,7 +29,7 @@ import yaml
 from rigraph.node import Node
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh
+from rigraph.values import Mesh, frozen
 
 from .io.files import decode_text, read_regular_file
 from .algo import curve as curves
@@ -322,4 +322,4 @@ class CurveWrap(Node):
             raise ValueError(
                 f"mesh: {i.mesh.name!r} has {i.mesh.vertex_count} vertices but the curve was bound to a mesh of "
                 f"{binding.vertex_count}; wire a deformed copy of the reference mesh")
-        return {"out": Curve(apply_wrap(binding, i.mesh.points), binding.degree)}
+        return {"out": Curve(frozen(apply_wrap(binding, i.mesh.points)), binding.degree)}

@@ -24,7 +24,7 @@ from rigraph.composite import Composite, Expansion, InnerNode, Links
 from rigraph.node import Deformer, Node
 from rigraph.plugs import In, Out
 from rigraph.registry import get_node_type, register_composite, register_node
-from rigraph.values import Mesh, readonly
+from rigraph.values import Mesh, frozen, readonly
 
 from .algo.delta_mush import DeltaMushBinding, bind_delta_mush, deform_delta_mush
 from .algo.lattice import (LatticeBinding, bind_lattice, check_offsets, control_point_count, deform_lattice,
@@ -182,7 +182,7 @@ class LatticeApply(Deformer):
         except ValueError as error:
             raise ValueError(f"{_where(self)}: {error}") from None
         points = deform_lattice(binding, i.mesh.points, offsets, i.envelope)
-        return {"out": i.mesh.with_points(points)}
+        return {"out": i.mesh.with_points(frozen(points))}  # a new array: handed over, not copied
 
 
 # ----------------------------------------------------------------------------------------------
