@@ -11,11 +11,11 @@ from typing import Literal
 
 import numpy as np
 
-from rigraph.animation import interpolate
+from rigraph.animation import interpolate, smooth_slopes
 from rigraph.node import Deformer, Inspection, Node, unknown_name_message
 from rigraph.plugs import FilePath, In, Out
 from rigraph.registry import register_node
-from rigraph.values import Mesh, frozen
+from rigraph.values import Mesh, frozen, readonly
 
 from .algo.keyframes import hierarchy_levels, world_matrices
 from .algo.offset_curve import OffsetCurveBinding, bind_offset_curve
@@ -321,28 +321,49 @@ class PoseNode(Node):
     def compute(self, i):
         skeleton = i.skeleton
         count = len(skeleton.names)
-        lookup = {name: k for k, name in enumerate(skeleton.names)}
-        euler = np.zeros((count, 3))
-        offset = np.zeros((count, 3))
-        for values, target in ((i.rotations, euler), (i.translations, offset)):
-            for joint, vector in values.items():
-                target[self._joint(lookup, joint)] += vector
-        for joint, channels in i.keyframes.items():
-            k = self._joint(lookup, joint)
-            for channel, entries in channels.items():
-                frames = [float(e[0]) for e in entries]
-                values = [[float(v) for v in e[1]] for e in entries]
-                value = interpolate(frames, values, i.context.frame, i.interpolation)
-                (euler if channel == "rotate" else offset)[k] += value
+        # bind-time: the joints' order and bind pose, the static values and the parsed keys
+        levels, bind = i.memo("hierarchy", lambda: self._hierarchy(skeleton), "skeleton")
+        static, keys = i.memo("keys", lambda: self._keys(skeleton, i), "skeleton", "rotations", "translations",
+                              "keyframes")
+        euler, offset = static[0].copy(), static[1].copy()
+        for k, rotate, frames, values, slopes in keys:
+            (euler if rotate else offset)[k] += interpolate(frames, values, i.context.frame, i.interpolation,
+                                                            slopes if i.interpolation == "smooth" else None)
         rotate = np.tile(np.eye(4), (count, 1, 1))
-        rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, i.rotate_order))
+        turned = np.flatnonzero(euler.any(axis=1))  # the others keep the identity, exactly as at zero angles
+        if len(turned):
+            rotate[turned, :3, :3] = quat_to_matrix(euler_to_quat(euler[turned], i.rotate_order))
         local = skeleton.rest_local @ rotate
         local[:, :3, 3] += offset
+        return {"pose": Pose(skeleton.names, frozen(world_matrices(local, skeleton.parents, levels)), bind)}
+
+    @staticmethod
+    def _hierarchy(skeleton):
+        """The skeleton's depth levels and its bind pose (the rest pose's world matrices when it
+        has none)."""
         levels = hierarchy_levels(skeleton.parents)
         bind = skeleton.bind_matrices
         if bind is None:  # bound at rest
             bind = frozen(world_matrices(skeleton.rest_local, skeleton.parents, levels))
-        return {"pose": Pose(skeleton.names, frozen(world_matrices(local, skeleton.parents, levels)), bind)}
+        return levels, bind
+
+    def _keys(self, skeleton, i):
+        """The static ``(euler, offset)`` (#J by 3 each) and, per keyed channel, ``(joint,
+        rotate?, frames, values, smooth slopes)``."""
+        lookup = {name: k for k, name in enumerate(skeleton.names)}
+        euler = np.zeros((len(skeleton.names), 3))
+        offset = np.zeros((len(skeleton.names), 3))
+        for values, target in ((i.rotations, euler), (i.translations, offset)):
+            for joint, vector in values.items():
+                target[self._joint(lookup, joint)] += vector
+        keys = []
+        for joint, channels in i.keyframes.items():
+            k = self._joint(lookup, joint)
+            for channel, entries in channels.items():
+                frames = readonly(np.array([float(e[0]) for e in entries]))
+                values = readonly(np.array([[float(v) for v in e[1]] for e in entries]).reshape(len(entries), -1))
+                keys.append((k, channel == "rotate", frames, values, readonly(smooth_slopes(frames, values))))
+        return (readonly(euler), readonly(offset)), tuple(keys)
 
     @classmethod
     def inspect(cls, i, upstream, rig):

@@ -37,8 +37,8 @@ def quat_multiply(a, b) -> np.ndarray:
     """Hamilton product ``a * b`` of ``...`` by 4 quaternions (``b`` is applied first)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]  # views (moveaxis costs more than the math)
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack([
         aw * bx + ax * bw + ay * bz - az * by,
         aw * by - ax * bz + ay * bw + az * bx,
@@ -60,7 +60,7 @@ def quat_rotate(q, v) -> np.ndarray:
 def quat_to_matrix(q) -> np.ndarray:
     """``...`` by 3 by 3 rotation matrices of unit quaternions ``q`` (``...`` by 4)."""
     q = np.asarray(q, dtype=np.float64)
-    x, y, z, w = np.moveaxis(q, -1, 0)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
     wx, wy, wz = w * x, w * y, w * z
