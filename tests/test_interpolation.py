@@ -84,7 +84,7 @@ def test_values_hold_outside_the_keys_and_unknown_modes_are_refused():
         interpolate(frames, values, 1.0, "cubic")
 
 
-def _pose_reference(skeleton, frame, rotations, translations, keyframes, order="xyz"):
+def _pose_reference(skeleton, frame, rotations, translations, keyframes, order="xyz", mode="smooth"):
     """The pose node's matrices, the plain way: every joint turned by its Euler angles."""
     from nodes.algo.keyframes import world_matrices_reference
     from nodes.algo.transforms import euler_to_quat, quat_to_matrix
@@ -96,7 +96,7 @@ def _pose_reference(skeleton, frame, rotations, translations, keyframes, order="
             target[index[joint]] += vector
     for joint, channels in keyframes.items():
         for channel, entries in channels.items():
-            value = interpolate([e[0] for e in entries], [e[1] for e in entries], frame, "smooth")
+            value = interpolate([e[0] for e in entries], [e[1] for e in entries], frame, mode)
             (euler if channel == "rotate" else offset)[index[joint]] += value
     rotate = np.tile(np.eye(4), (len(index), 1, 1))
     rotate[:, :3, :3] = quat_to_matrix(euler_to_quat(euler, order))
@@ -105,7 +105,8 @@ def _pose_reference(skeleton, frame, rotations, translations, keyframes, order="
     return world_matrices_reference(local, skeleton.parents)
 
 
-def test_the_pose_node_turns_each_joint_by_its_static_and_keyed_values_and_follows_edits_of_its_keys():
+@pytest.mark.parametrize("mode, order", [("smooth", "xyz"), ("linear", "zxy"), ("step", "yzx")])
+def test_the_pose_node_turns_each_joint_by_its_static_and_keyed_values_and_follows_every_edit(mode, order):
     import rigraph
     from tests.helpers import ROOT
 
@@ -113,12 +114,25 @@ def test_the_pose_node_turns_each_joint_by_its_static_and_keyed_values_and_follo
     skeleton = rig.pull("bust.skeleton")
     keys = {"neck_1": {"rotate": [[1, [0, 0, 0]], [20, [30, -10, 5]]], "translate": [[1, [0, 0, 0]], [9, [0.1, 0, 0]]]},
             "head": {"rotate": [[1, [5, 0, 0]], [4, [5, 0, 0]], [30, [0, 40, 0]]]}}
+    rotations, translations = {"neck_0": [0, 0, 12]}, {"head": [0.0, 0.02, 0.0]}
     rig.set("anim.keyframes", keys)
-    rig.set("anim.rotations", {"neck_0": [0, 0, 12]})
-    for frame in (1.0, 6.5, 14.0, 33.0):
-        expected = _pose_reference(skeleton, frame, {"neck_0": [0, 0, 12]}, {}, keys)
+    rig.set("anim.rotations", rotations)
+    rig.set("anim.translations", translations)
+    rig.set("anim.interpolation", mode)
+    rig.set("anim.rotate_order", order)
+
+    def check(frame):
+        expected = _pose_reference(skeleton, frame, rotations, translations, keys, order, mode)
         assert np.allclose(rig.pull("anim.pose", frame).matrices, expected, rtol=0, atol=1e-12)
-    keys["head"]["rotate"][2] = [30, [0, -40, 0]]  # an edit of the keys reaches the parsed keys
+
+    for frame in (1.0, 6.5, 14.0, 33.0):
+        check(frame)
+    keys["head"]["rotate"][2] = [30, [0, -40, 0]]  # each edit after a pull reaches the parsed values
     rig.set("anim.keyframes", keys)
-    expected = _pose_reference(skeleton, 33.0, {"neck_0": [0, 0, 12]}, {}, keys)
-    assert np.allclose(rig.pull("anim.pose", 33.0).matrices, expected, rtol=0, atol=1e-12)
+    check(33.0)
+    rotations = {"neck_0": [7, 0, 12], "head": [0, 0, -9]}
+    rig.set("anim.rotations", rotations)
+    check(33.0)
+    translations = {"neck_1": [0.01, 0.0, 0.0]}
+    rig.set("anim.translations", translations)
+    check(6.5)

@@ -357,6 +357,8 @@ def test_linearize_fractions_are_the_fit_of_the_sampled_curves_chord_lengths(cou
         assert fractions.shape == (count,)
         assert np.allclose(fractions, expected, rtol=0, atol=1e-11)
         assert np.allclose(arclength_fractions(points - points[0], 3), expected, rtol=0, atol=1e-11)
+        far = points + 1e6  # chords measured from the first point: the same fractions, bit for bit
+        assert np.array_equal(arclength_fractions(far, 3), arclength_fractions(far - far[0], 3))
         assert np.allclose(fractions, arclength_fractions_reference(points, 3), rtol=0, atol=1e-13)
     for degenerate in (np.zeros((count, 3)), np.full((count, 3), np.nan)):
         assert arclength_fractions(degenerate, 3) is None and arclength_fractions_reference(degenerate, 3) is None

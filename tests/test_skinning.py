@@ -585,3 +585,10 @@ def test_ordered_points_are_compared_bit_for_bit_so_a_nan_point_is_its_own_and_o
         other[row, position] = 1.0
         with pytest.raises(SkinningError, match="other points"):
             skin_points_lbs(points, matrices, indices, weights, layout=layout, ordered=other)
+    # the compiled comparison against the numpy one (bytes): equal, negated, one ulp off
+    sample = skinning._ordered_sample(ordered.shape[1])
+    nudged = ordered.copy()
+    nudged[2, sample[3]] = np.nextafter(nudged[2, sample[3]], np.inf)
+    for candidate, same in ((ordered, True), (-ordered, False), (nudged, False)):
+        assert skinning._same_bits(points.view(np.int64), candidate.view(np.int64), layout.order, sample) is same
+        assert skinning._same_bits_reference(points, candidate, layout.order, sample) is same

@@ -60,7 +60,8 @@ def skinning_matrices(pose_world, joint_nodes, inverse_bind) -> np.ndarray:
             or inverse_bind.shape != (len(joint_nodes), 4, 4)):
         raise SkinningError(f"skinning matrices need #N by 4 by 4 world matrices, #J joint nodes and #J by 4 by 4 "
                             f"inverse bind matrices, got {pose_world.shape}, {joint_nodes.shape} and "
-                            f"{inverse_bind.shape}")
+                            f"{inverse_bind.shape}: pass a pose's matrices with the joint_nodes and inverse_bind "
+                            f"of one binding")
     out = np.empty((len(joint_nodes), 4, 4))
     if _skinning_matrices_into(pose_world, joint_nodes, inverse_bind, out) >= 0:  # once a frame: compiled
         raise SkinningError(
@@ -448,6 +449,11 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
 def _ordered_sample(grouped: int) -> np.ndarray:
     """The distinct positions :func:`_checked_ordered` compares among ``grouped`` vertices."""
     return readonly(np.linspace(0, grouped - 1, min(grouped, ORDERED_CHECKS)).astype(np.int64))
+
+
+def _same_bits_reference(points, ordered, order, sample) -> bool:
+    """Plain numpy :func:`_same_bits` (the bytes of the sampled points, compared)."""
+    return ordered[:, sample].T.tobytes() == points[order[sample]].tobytes()
 
 
 @numba.njit(cache=True)
