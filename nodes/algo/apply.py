@@ -36,7 +36,7 @@ import numpy as np
 
 from nodes.algo import curve as curves
 from nodes.algo.bind import TASK, ResculptorBinding
-from nodes.algo.compiled import (copy_points, cubic_coefficients, gather_rows, horner_cubic, horner_quadratic,
+from nodes.algo.compiled import (copy_points, gather_rows, horner_cubic, horner_quadratic,
                                  scatter_rows, serial_and_threaded, task_block, use_threads)
 from nodes.values import Curve
 
