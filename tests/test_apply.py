@@ -236,6 +236,9 @@ def test_the_applys_polynomials_are_the_curve_modules(degree):
     ours = _curve_polynomials(kinematic, resculpted, "test")
     assert np.array_equal(ours[0], cubic_coefficients(kinematic))
     assert np.array_equal(ours[1], cubic_coefficients(resculpted))
+    for padded, curve in ((ours[0], kinematic), (ours[1], resculpted)):  # the numpy version, zeros past its terms
+        assert np.allclose(padded[:, :degree + 1], curves.span_coefficients_reference(curve), rtol=0, atol=1e-14)
+        assert padded.shape == (7 - degree, 4, 3) and not padded[:, degree + 1:].any()
     assert np.array_equal(ours[2], curves._derivative_coefficients(cubic_coefficients(resculpted), 1))
     assert ours[3] is False
     assert _curve_polynomials(kinematic, kinematic.with_points(kinematic.points.copy()), "test")[3] is True

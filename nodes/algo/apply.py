@@ -90,11 +90,9 @@ def _polynomials(matrices, kinematic_points, resculpted_points):
             a, b = kinematic_points[p, d], resculpted_points[p, d]
             finite = finite and math.isfinite(a) and math.isfinite(b)
             same = same and a == b
-    spans, terms = matrices.shape[0], matrices.shape[1]
-    kinematic, resculpted = np.zeros((spans, 4, 3)), np.zeros((spans, 4, 3))
-    kinematic[:, :terms] = curves._span_products(matrices, kinematic_points)
-    resculpted[:, :terms] = curves._span_products(matrices, resculpted_points)
-    return kinematic, resculpted, curves._differentiated(resculpted, 1), finite, same
+    resculpted = curves._cubic_products(matrices, resculpted_points)
+    return (curves._cubic_products(matrices, kinematic_points), resculpted, curves._differentiated(resculpted, 1),
+            finite, same)
 
 
 def _unchanged(binding, same, parameterization, envelope, volume_envelope) -> bool:

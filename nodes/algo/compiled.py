@@ -164,14 +164,9 @@ def cubic_coefficients(curve) -> np.ndarray:
     """#spans by 4 by 3 span polynomials of a curve (:func:`nodes.algo.curve.span_coefficients`)
     padded with zero terms to a cubic's, so one kernel evaluates polylines and cubics alike; the
     padding leaves every value exactly as it is (``0 t + c`` is ``c``)."""
-    from .curve import span_coefficients
+    from .curve import _cubic_products, _span_matrices
 
-    coefficients = span_coefficients(curve)
-    if coefficients.shape[1] == 4:  # a cubic's: a new array already
-        return coefficients
-    padded = np.zeros((coefficients.shape[0], 4, 3))
-    padded[:, :coefficients.shape[1]] = coefficients
-    return padded
+    return _cubic_products(_span_matrices(len(curve.points), curve.degree), np.ascontiguousarray(curve.points))
 
 
 @numba.njit(error_model="numpy", inline="always", cache=True)

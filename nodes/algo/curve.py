@@ -185,6 +185,15 @@ def _span_products(matrices, points):
     return out
 
 
+@numba.njit(error_model="numpy", cache=True)
+def _cubic_products(matrices, points):
+    """:func:`_span_products` padded with zero terms to a cubic's four (#spans by 4 by 3), so one
+    kernel evaluates polylines and cubics alike (``0 t + c`` is ``c``: every value as it is)."""
+    products = _span_products(matrices, points)
+    padded = np.zeros((products.shape[0], 4, 3))
+    padded[:, :products.shape[1]] = products
+    return padded
+
 def _derivative_coefficients(coefficients: np.ndarray, order: int) -> np.ndarray:
     """Coefficients of the ``order``-th derivative with respect to ``u`` (same layout; a new
     array). Compiled, as each resculptor apply asks for one a frame;
