@@ -43,6 +43,11 @@ PERSIST_SECONDS = 0.02
 
 MISSING = object()
 
+#: The recent pool's default budget: about what the processor's caches hold, so that the memory
+#: a played frame gives back is still there when the next frame writes into it (measured on the
+#: 100k-vertex skin and the limb: 8 MiB and 2 MiB alike, 32 MiB 0.2 ms slower a frame, 256 MiB 0.3).
+RECENT_BYTES = 8 << 20
+
 #: Bytes counted for each cache entry besides its value (the key, the bookkeeping).
 ENTRY_OVERHEAD = 200
 
@@ -111,23 +116,36 @@ class MemoryCache:
     quarter of the budget) and leave first when the budget is exceeded, so playing a long clip
     never pushes out what was bound once.
 
-    Per-frame values put as ``transient`` (what a pull computed on the way to what it was asked
-    for: a stack's intermediate meshes) have a pool of their own, of ``transient_budget`` bytes
-    (default an eighth of the frame budget), and leave it first (one bigger than that pool
-    stays as its only entry until the next arrives, so an edit of a 1M-vertex stack's last
-    deformer finds its input). Their memory is then reused by
-    the next frames while it is still in the processor's cache, instead of every frame writing
-    into memory last touched many frames ago (measured: a 100k-vertex frame of four meshes took
-    2 ms more that way). A transient value that is asked for moves to the frame pool.
+    Per-frame values are admitted in two steps (the 2Q policy of Johnson and Shasha, as the
+    page caches of operating systems do it). Each new one enters the *recent* pool, of
+    ``recent_budget`` bytes (default ``RECENT_BYTES``, at most an eighth of the frame budget):
+    played once, frames pass through it, and the memory of the values that leave is reused by
+    the next frames while it is still in the processor's cache. Writing each frame into memory
+    last touched many frames ago costs a read of the memory before each write and a write-back:
+    measured in alternating blocks, a 100k-vertex LBS ``Rig.evaluate`` took 0.97 ms a frame that
+    way against 0.73 ms (1.68 against 1.32 on one thread), and the limb's frame 2.82 ms against
+    2.24. The keys of the last ``GHOSTS`` values that a pull asked for (not its intermediates,
+    put ``transient``) and that left the recent pool are remembered: such a value asked for
+    again after it left (scrubbing back, a second pass of a loop) is computed once more and then
+    kept in the *frames* pool, with the frames around it. Values in the recent pool leave first,
+    except those of the frame put last, which stay until another frame's arrive however big they
+    are (so an edit of a 1M-vertex stack's last deformer at the frame just pulled finds its
+    input). A hit in the recent pool does not promote a value: the pulls of one frame read each
+    other's values, which says nothing of later use.
     """
 
+    #: How many keys of values that left the recent pool are remembered (about 150 bytes each).
+    GHOSTS = 8192
+
     def __init__(self, budget: int | None = None, frame_budget: int | None = None,
-                 transient_budget: int | None = None):
+                 recent_budget: int | None = None):
         self.budget = memory_budget(budget)
         self.frame_budget = self.budget // 4 if frame_budget is None else min(int(frame_budget), self.budget)
-        self.transient_budget = (self.frame_budget // 8 if transient_budget is None
-                                 else min(int(transient_budget), self.frame_budget))
-        self._pools = (OrderedDict(), OrderedDict(), OrderedDict())  # bind-time, per-frame, transient
+        self.recent_budget = (min(RECENT_BYTES, self.frame_budget // 8) if recent_budget is None
+                              else min(int(recent_budget), self.frame_budget))
+        self._pools = (OrderedDict(), OrderedDict(), OrderedDict())  # bind-time, frames, recent
+        self._ghosts = OrderedDict()  # keys that left the recent pool, oldest first
+        self._newest = None  # the frame of the per-frame value put last
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
         self._lock = threading.Lock()
@@ -154,12 +172,12 @@ class MemoryCache:
         return entry[0]
 
     def put(self, key, value, nbytes: int | None = None, transient: bool = False) -> None:
+        """Keep ``value`` under ``key``. ``transient``: a per-frame value computed on the way to
+        what a pull was asked for (it is not remembered when it leaves the recent pool)."""
         size = (value_nbytes(value) if nbytes is None else nbytes) + ENTRY_OVERHEAD
         which = self._pool_of(key)
-        if which and transient:
-            which = 2
-        # (a transient value bigger than its pool, a 1M-vertex mesh, stays as its pool's only entry)
-        if size > (self.budget, self.frame_budget, self.frame_budget)[which]:
+        # (a per-frame value bigger than the frame budget is not kept at all)
+        if size > (self.budget, self.frame_budget)[which]:
             if not which and not self._warned_too_big:
                 self._warned_too_big = True
                 warnings.warn(f"a bind-time value of {size / 2**20:.0f} MiB does not fit the cache's "
@@ -168,27 +186,32 @@ class MemoryCache:
             return
         pools, counts = self._pools, self._bytes
         with self._lock:
+            entry = (value, size)
+            if which:
+                if key in pools[1] or self._ghosts.pop(key, None) is not None:
+                    which = 1
+                else:
+                    which, entry = 2, (value, size, not transient)
             for other in ((0,) if which == 0 else (1, 2)):  # one entry per key
                 old = pools[other].pop(key, None)
                 if old is not None:
                     counts[other] -= old[1]
-            pools[which][key] = (value, size)
+            pools[which][key] = entry
             counts[which] += size
-            self._evict(pools, counts)
+            self._evict(pools, counts, key[1] if which else self._newest)
+            if which:
+                self._newest = key[1]
 
     def keep(self, key) -> None:
-        """Move ``key`` from the transient pool to the frame pool, if it is there (a value that
-        was asked for stays as long as the frames around it)."""
-        if key not in self._pools[2]:
+        """Note that per-frame ``key`` was asked for: when it leaves the recent pool its key is
+        remembered, and put again it is kept with the frames."""
+        entry = self._pools[2].get(key)
+        if entry is None or entry[2]:
             return
         with self._lock:
-            entry = self._pools[2].pop(key, None)
-            if entry is None:
-                return
-            self._bytes[2] -= entry[1]
-            self._pools[1][key] = entry
-            self._bytes[1] += entry[1]
-            self._evict(self._pools, self._bytes)
+            entry = self._pools[2].get(key)
+            if entry is not None:
+                self._pools[2][key] = (entry[0], entry[1], True)
 
     def take(self, key):
         """Remove per-frame ``key`` and return its entry as stored, ``(value, size)``, or None
@@ -202,28 +225,49 @@ class MemoryCache:
                     return entry
         return None
 
-    def _evict(self, pools, counts) -> None:
-        transient, frames = pools[2], pools[1]
-        while counts[2] > self.transient_budget and len(transient) > 1:
-            _, (_, dropped) = transient.popitem(last=False)
-            counts[2] -= dropped
-        while counts[1] + counts[2] > self.frame_budget:
-            victim = 2 if transient else 1
-            if not pools[victim]:
+    def _leave_recent(self, pools, counts, newest=MISSING) -> bool:
+        """Drop the oldest recent value, unless it is of frame ``newest``: then move it last and
+        return False. (popitem and a store are atomic; get's move_to_end is not locked, so the
+        pool is never iterated.)"""
+        key, entry = pools[2].popitem(last=False)
+        if key[1] == newest:
+            pools[2][key] = entry
+            return False
+        counts[2] -= entry[1]
+        if entry[2]:
+            ghosts = self._ghosts
+            ghosts[key] = True
+            while len(ghosts) > self.GHOSTS:
+                ghosts.popitem(last=False)
+        return True
+
+    def _evict(self, pools, counts, newest) -> None:
+        # The recent values of the frame put last stay (a stack's intermediates with what was
+        # asked for, however big): the pull held them all anyway, and an edit at that frame
+        # finds them. They are moved last as they are met: `spared` of them are there.
+        recent, spared = pools[2], 0
+        while counts[2] > self.recent_budget or counts[1] + counts[2] > self.frame_budget:
+            if len(recent) > spared:
+                if not self._leave_recent(pools, counts, newest):
+                    spared += 1
+            elif counts[1] + counts[2] > self.frame_budget and pools[1]:
+                counts[1] -= pools[1].popitem(last=False)[1][1]
+            else:
                 break
-            _, (_, dropped) = pools[victim].popitem(last=False)
-            counts[victim] -= dropped
         while sum(counts) > self.budget:
             victim = next((k for k in (2, 1, 0) if pools[k]), None)
             if victim is None:
                 break
-            _, (_, dropped) = pools[victim].popitem(last=False)
-            counts[victim] -= dropped
+            if victim == 2:
+                self._leave_recent(pools, counts)
+            else:
+                counts[victim] -= pools[victim].popitem(last=False)[1][1]
 
     def clear(self) -> None:
         with self._lock:
             for pool in self._pools:
                 pool.clear()
+            self._ghosts.clear()
             self._bytes = [0, 0, 0]
 
     @property

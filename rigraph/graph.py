@@ -18,9 +18,10 @@ How evaluation works (Gaffer's model):
   hash, within a byte budget (least recently used out first). A pull is demand-driven: it asks
   the cache for the key of what it needs and computes what is missing, recursively, keeping the
   values of this pull in hand; nothing is read back from the cache after computing, so eviction
-  can never fail a pull. Per-frame values a pull computed on the way to what it was asked for
-  are *transient*: they are kept in a small pool of their own, so their memory is reused while
-  it is still in the processor's cache (a value that is asked for later moves to the frame pool). Bind-time outputs that took a while are also kept in the persistent
+  can never fail a pull. A per-frame value enters a small pool of recent values, so that played
+  frames reuse each other's memory while it is still in the processor's cache; a value that was
+  asked for and is asked for again after it left is kept with the frames (see
+  :class:`~rigraph.cache.MemoryCache`). Bind-time outputs that took a while are also kept in the persistent
   :class:`~rigraph.cache.DiskCache`, so a new process skips them.
 - **Pass-through.** A :class:`~rigraph.node.Deformer` that is disabled or at envelope 0 shares
   its input mesh's hash and value: it is not computed at all.
@@ -474,7 +475,7 @@ class Graph:
             context = Context(frame, self.fps)
             memo: dict = {_TARGETS: {(entry, output) for entry, output in targets}, _FRESH: set()}
             values = [_handed_out(self._value(entry, output, context, memo)) for entry, output in targets]
-            for entry, output in targets:  # what was asked for outlives the pull's intermediates
+            for entry, output in targets:  # what was asked for is remembered when it leaves
                 key = self._held_key(entry, output, context, memo)
                 if key is not None:
                     self.cache.keep(key)
@@ -835,7 +836,7 @@ class Graph:
             entry.seconds += time.perf_counter() - started
             if type(outputs) is not dict or len(outputs) != len(entry.output_names):
                 self._check_outputs(entry, entry.output_names[0], current, outputs)
-            for name, value in outputs.items():  # frames nobody asked for: transient
+            for name, value in outputs.items():  # frames nobody asked for
                 self.cache.put((entry.digests[name], current), value, transient=True)
             self._keep_state(entry, states, step_inputs, current, state)
             current += 1.0

@@ -1,13 +1,13 @@
 """What the cache keeps of a frame, and that no value anyone holds ever changes: the per-frame
 kernels hand over fresh read-only arrays, and a pull's intermediate meshes are transient (a
-small pool of their own, so their memory is reused while it is warm) while what was asked for
-stays with the frames around it."""
+small pool of recent values, so their memory is reused while it is warm) and what is asked for
+again after it left is kept with the frames around it."""
 import numpy as np
 
 import rigraph
 import tests.engine_nodes  # noqa: F401  (registers the test node types)
 from rigraph import Graph
-from rigraph.cache import MemoryCache
+from rigraph.cache import MISSING, MemoryCache
 from tests.test_resculptor_rig import TUBE
 
 RIG = """
@@ -62,24 +62,34 @@ def test_values_pulled_at_a_frame_never_change_after_later_frames():
         assert np.array_equal(fresh.pull(plug, 5.0).points, value.points), plug
 
 
-def test_a_pulls_intermediates_are_transient_and_what_it_asked_for_is_kept():
+def test_a_frame_played_once_stays_recent_and_one_asked_for_again_after_it_left_is_kept():
     rig = rigraph.loads(RIG, persistent=False)
     graph = rig.graph
-    rig.evaluate(5)
     cache = graph.cache
+    rig.evaluate(5)
     output = (graph._entries["mush/apply"].digests["out"], 5.0)
     resculpted = (graph._entries["bicep/apply"].digests["out"], 5.0)  # the wire below copies it
-    assert output in cache._pools[1] and output not in cache._pools[2]
-    assert resculpted in cache._pools[2]
+    assert output in cache._pools[2] and resculpted in cache._pools[2] and not cache._pools[1]
     counts = graph.compute_counts()
-    rig.pull("bicep/apply.out", 5.0)  # still there: no compute, and now it was asked for
+    rig.pull("bicep/apply.out", 5.0)  # still there: no compute, and not promoted by a second look
+    assert graph.compute_counts() == counts and resculpted in cache._pools[2] and not cache._pools[1]
+    cache.recent_budget = 1  # only the frame put last stays recent
+    rig.evaluate(6)
+    assert output not in cache and output in cache._ghosts
+    assert {key[1] for key in cache._pools[2]} == {6.0}
+    rig.evaluate(5)  # asked for again after it left: computed once more, then kept
+    assert graph.compute_counts()["mush/apply"] == counts["mush/apply"] + 2
+    assert output in cache._pools[1] and output not in cache._ghosts
+    for frame in range(7, 12):
+        rig.evaluate(frame)
+    counts = graph.compute_counts()
+    rig.evaluate(5)
     assert graph.compute_counts() == counts
-    assert resculpted in cache._pools[1] and resculpted not in cache._pools[2]
 
 
-def test_transient_values_leave_first_and_an_asked_for_value_stays():
-    graph = Graph(cache_bytes=100_000, frame_cache_bytes=20_000)
-    graph.cache.transient_budget = 1_000
+def test_played_frames_pass_through_the_recent_pool_and_a_second_pass_keeps_them():
+    graph = Graph(cache_bytes=100_000, frame_cache_bytes=40_000)  # 38 frames of 3 values: about 30 kB
+    graph.cache.recent_budget = 1_000  # about three of these values
     graph.add_node("clock", "test_clock")
     graph.add_node("a", "test_add", {"b": 1.0})
     graph.add_node("b", "test_add", {"b": 2.0})
@@ -87,45 +97,82 @@ def test_transient_values_leave_first_and_an_asked_for_value_stays():
     graph.connect("a.out", "b.a")
     for frame in range(1, 40):
         assert graph.pull("b.out", frame) == frame + 3.0
-    frames = graph.cache._pools[1]
-    kept = {key[1] for key in frames}
-    assert kept == set(range(1, 40))  # every asked-for value of these small frames stays
-    assert graph.cache._bytes[2] <= 1_000  # the intermediates (a.out) keep to their pool
+        assert graph.cache._bytes[2] <= 1_000 or {key[1] for key in graph.cache._pools[2]} == {float(frame)}
+    assert not graph.cache._pools[1]  # played once: nothing kept beyond the recent frames
     counts = graph.compute_counts()
-    assert graph.pull("b.out", 3) == 6.0 and graph.compute_counts() == counts
+    assert graph.pull("b.out", 39) == 42.0 and graph.compute_counts() == counts  # the frame just played
+    for frame in range(1, 39):  # scrubbing back: each frame computed once more, then kept
+        assert graph.pull("b.out", frame) == frame + 3.0
+    assert graph.compute_counts()["b"] == counts["b"] + 38
+    kept = {key[1] for key in graph.cache._pools[1]}
+    assert kept == set(map(float, range(1, 39)))
+    counts = graph.compute_counts()
+    for frame in range(1, 39):
+        assert graph.pull("b.out", frame) == frame + 3.0
+    assert graph.compute_counts() == counts
 
 
-def test_memory_cache_transient_pool():
+def test_memory_cache_recent_pool_and_ghosts():
     from rigraph.cache import ENTRY_OVERHEAD
 
     size = lambda nbytes: nbytes - ENTRY_OVERHEAD  # noqa: E731  (what to ask for an entry of nbytes)
-    cache = MemoryCache(10_000, frame_budget=1_000, transient_budget=400)
-    for frame in range(4):
-        cache.put(("t", frame), np.zeros(1), nbytes=size(150), transient=True)
-    assert len(cache._pools[2]) == 2 and ("t", 0) not in cache and ("t", 3) in cache
-    cache.put(("kept", 0), np.zeros(1), nbytes=size(800))  # the frame pool's pressure empties the transient one first
-    assert ("kept", 0) in cache and cache._bytes[1] + cache._bytes[2] <= 1_000 and ("t", 2) not in cache
-    cache.put(("u", 0), np.zeros(1), nbytes=size(100), transient=True)
-    cache.keep(("u", 0))
-    assert ("u", 0) in cache._pools[1] and cache._bytes[2] == 0
-    cache.put(("u", 0), np.zeros(1), nbytes=size(100), transient=True)  # one entry per key, wherever it was
-    assert ("u", 0) not in cache._pools[1] and cache._bytes[1] == 800
-    cache.put(("bind", None), np.zeros(1), nbytes=size(9_000), transient=True)  # bind-time values are never transient
+    cache = MemoryCache(10_000, frame_budget=1_000, recent_budget=400)
+    for frame in range(4):  # two frames fit the recent pool
+        cache.put(("t", frame), np.zeros(1), nbytes=size(190))
+        cache.put(("in", frame), np.zeros(1), nbytes=size(10), transient=True)  # an intermediate
+    assert list(cache._pools[2]) == [("t", 2), ("in", 2), ("t", 3), ("in", 3)] and not cache._pools[1]
+    assert list(cache._ghosts) == [("t", 0), ("t", 1)]  # the intermediates are not remembered
+    assert cache.get(("t", 2)) is not MISSING and ("t", 2) in cache._pools[2]  # a hit does not promote
+    cache.put(("t", 0), np.zeros(1), nbytes=size(190))  # back after it left: kept
+    assert ("t", 0) in cache._pools[1] and ("t", 0) not in cache._ghosts
+    cache.put(("t", 0), np.zeros(1), nbytes=size(190))  # and put again, it stays kept (one entry per key)
+    assert ("t", 0) in cache._pools[1] and cache._bytes[1] == 190
+    cache.put(("in", 0), np.zeros(1), nbytes=size(10), transient=True)
+    cache.keep(("in", 0))  # asked for after all: remembered when it leaves
+    cache.put(("in", 1), np.zeros(1), nbytes=size(10), transient=True)
+    cache.put(("t", 5), np.zeros(1), nbytes=size(395))  # pushes out every other frame
+    assert list(cache._pools[2]) == [("t", 5)]
+    assert ("in", 0) in cache._ghosts and ("in", 1) not in cache._ghosts and ("in", 2) not in cache._ghosts
+    cache.put(("big", 6), np.zeros(1), nbytes=size(700))  # not a ghost: recent, over its budget
+    assert list(cache._pools[2]) == [("big", 6)] and cache._bytes[1] + cache._bytes[2] <= 1_000
+    cache.put(("bind", None), np.zeros(1), nbytes=size(9_000))  # bind-time values are never recent
     assert ("bind", None) in cache._pools[0]
-    cache = MemoryCache(10_000, frame_budget=1_000, transient_budget=400)
+    # the values of the frame put last stay, however big; the next frame's push them out
+    cache = MemoryCache(10_000, frame_budget=2_000, recent_budget=400)
     cache.put(("kept", 1), np.zeros(1), nbytes=size(100))
-    cache.put(("big", 0), np.zeros(1), nbytes=size(600), transient=True)  # bigger than its pool: its only entry
-    assert ("big", 0) in cache._pools[2] and len(cache._pools[2]) == 1 and ("kept", 1) in cache._pools[1]
-    cache.put(("big", 1), np.zeros(1), nbytes=size(600), transient=True)  # the next one takes its place
-    assert list(cache._pools[2]) == [("big", 1)] and ("kept", 1) in cache._pools[1]
+    cache.put(("x", 2), np.zeros(1), nbytes=size(350))
+    cache.put(("kept", 1), np.zeros(1), nbytes=size(100))
+    assert list(cache._pools[1]) == [("kept", 1)] and list(cache._pools[2]) == [("x", 2)]
+    for name in ("a", "b", "c"):
+        cache.put((name, 5), np.zeros(1), nbytes=size(300))
+    assert list(cache._pools[2]) == [("a", 5), ("b", 5), ("c", 5)] and cache._bytes[2] == 900
+    cache.put(("d", 6), np.zeros(1), nbytes=size(300))
+    assert list(cache._pools[2]) == [("d", 6)] and {("a", 5), ("b", 5), ("c", 5)} <= set(cache._ghosts)
+    cache.put(("e", 7), np.zeros(1), nbytes=size(1_950))  # the frame pool's pressure takes the kept ones
+    assert list(cache._pools[2]) == [("e", 7)] and not cache._pools[1]
+    cache.put(("huge", 8), np.zeros(1), nbytes=size(2_001))  # bigger than the frame budget: not kept
+    assert ("huge", 8) not in cache and ("e", 7) in cache
+    # an older frame's value refreshed after the newest frame's still leaves before them
+    spare = MemoryCache(10_000, frame_budget=2_000, recent_budget=700)
+    spare.put(("x", 2), np.zeros(1), nbytes=size(300))
+    spare.put(("a", 5), np.zeros(1), nbytes=size(300))
+    assert spare.get(("x", 2)) is not MISSING
+    spare.put(("b", 5), np.zeros(1), nbytes=size(300))
+    assert set(spare._pools[2]) == {("a", 5), ("b", 5)} and list(spare._ghosts) == [("x", 2)]
+    cache.GHOSTS = 3  # only the last few keys are remembered
+    for frame in range(10, 20):
+        cache.put(("g", frame), np.zeros(1), nbytes=size(300))
+    assert list(cache._ghosts) == [("g", 16), ("g", 17), ("g", 18)]
+    cache.clear()
+    assert not cache._ghosts and len(cache) == 0 and cache.nbytes == 0
 
 
-def test_a_deformer_passing_through_keeps_the_value_it_handed_out():
+def test_a_deformer_passing_through_is_kept_under_its_inputs_key():
     """A deformer whose envelope is connected (0 here) hands out its input's value, held under
-    the input's key: that is the one kept with the frames, so later frames' intermediates do not
-    push out what was asked for."""
+    the input's key: asked for again after later frames pushed it out, it is computed once more
+    and kept, so that the frames of another stack do not push it out again."""
     graph = Graph(cache_bytes=40_000_000, frame_cache_bytes=20_000_000)
-    graph.cache.transient_budget = 200_000  # two or three of these meshes; the frame pool holds them all
+    graph.cache.recent_budget = 200_000  # two or three of these meshes; the frame pool holds them all
     graph.add_node("grid", "test_grid", {"size": 40})
     graph.add_node("clock", "test_clock")
     graph.add_node("lift", "test_lift")
@@ -135,14 +182,20 @@ def test_a_deformer_passing_through_keeps_the_value_it_handed_out():
     graph.add_node("scale", "test_scale", {"factor": 2.0})
     graph.connect("lift.out", "scale.mesh")
     graph.connect("zero.out", "scale.envelope")
-    graph.add_node("other", "test_lift")  # a second stack whose intermediates fill the transient pool
+    graph.add_node("other", "test_lift")  # a second stack whose frames fill the recent pool
     graph.connect("grid.mesh", "other.mesh")
     graph.connect("clock.out", "other.amount")
     graph.add_node("other_scale", "test_scale", {"factor": 3.0})
     graph.connect("other.out", "other_scale.mesh")
     first = graph.pull("scale.out", 1.0)
-    assert (graph._entries["lift"].digests["out"], 1.0) in graph.cache._pools[1]
+    held_under = (graph._entries["lift"].digests["out"], 1.0)
+    assert held_under in graph.cache._pools[2]
     for frame in range(2, 30):
+        graph.pull("other_scale.out", float(frame))
+    assert held_under in graph.cache._ghosts
+    assert np.array_equal(graph.pull("scale.out", 1.0).points, first.points)
+    assert held_under in graph.cache._pools[1]
+    for frame in range(30, 60):
         graph.pull("other_scale.out", float(frame))
     counts = graph.compute_counts()
     assert np.array_equal(graph.pull("scale.out", 1.0).points, first.points)
@@ -291,11 +344,13 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
     assert graph.pull("third.out", 3.0).points[0, 2] == 7.0 and graph.buffers_reused == 2
 
 
-def test_intermediates_bigger_than_their_pool_never_push_out_the_frames_asked_for():
-    """Each intermediate of this stack is bigger than the transient pool (as a 1M-vertex mesh is
-    than the default one): played and scrubbed back, every frame asked for is still cached."""
+def test_a_stack_bigger_than_the_recent_pool_keeps_its_last_frame_and_a_second_pass_its_outputs():
+    """Each mesh of this stack is bigger than the recent pool (as a 1M-vertex mesh is than the
+    default one): the frame pulled last stays whole, so an edit of the last deformer there finds
+    its input; scrubbed back, each frame asked for is computed once more and then kept, without
+    its intermediates, so the frame pool holds every frame."""
     graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=6_000_000)  # 20 frames, not their intermediates
-    graph.cache.transient_budget = 100_000
+    graph.cache.recent_budget = 100_000
     graph.add_node("grid", "test_grid", {"size": 60})  # 3,600 points: about 190 kB a mesh
     graph.add_node("clock", "test_clock")
     upstream = "grid.mesh"
@@ -306,13 +361,19 @@ def test_intermediates_bigger_than_their_pool_never_push_out_the_frames_asked_fo
         upstream = f"lift{k}.out"
     for frame in range(1, 21):
         graph.pull("lift3.out", float(frame))
+    assert {key[1] for key in graph.cache._pools[2]} == {20.0} and not graph.cache._pools[1]
     counts = graph.compute_counts()
-    for frame in range(1, 21):
-        graph.pull("lift3.out", float(frame))
-    assert graph.compute_counts() == counts
     graph.set("lift3.envelope", 0.5)  # an edit of the last deformer at the last frame finds its input
     graph.pull("lift3.out", 20.0)
     assert graph.compute_counts()["lift2"] == counts["lift2"]
+    graph.set("lift3.envelope", 1.0)
+    for frame in range(1, 21):
+        graph.pull("lift3.out", float(frame))
+    counts = graph.compute_counts()
+    assert len(graph.cache._pools[1]) >= 20  # the outputs (and the clock's values)
+    for frame in range(1, 21):
+        graph.pull("lift3.out", float(frame))
+    assert graph.compute_counts() == counts
 
 
 # ------------------------------------------------------------------------------------------------
