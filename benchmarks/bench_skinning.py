@@ -154,18 +154,24 @@ outputs: {{mesh: skinned.out}}
 """
 
 
-def bench_engine(repeats=30, warm=150):
+def bench_engine(repeats=30, warm=40, rounds=8):
     """The issue's measure: a whole ``Rig.evaluate(time=t)`` of gltf_mesh -> gltf_animation -> skin
     at a new time each call, against UsdSkel.SkinPoints alone on the same data. Timed in steady
-    playback, after ``warm`` new times filled the engine's per-frame cache (until then each new
-    output takes memory the process never touched: those first frames are printed too)."""
+    playback, after ``warm`` new times: the first few outputs take memory the process never
+    touched; from then on each frame writes into the memory that the cache's recent pool gives
+    back (see rigraph.cache.MemoryCache). UsdSkel writes into buffers made just before.
+
+    Ours and the peer take turns, ``rounds`` blocks of ``repeats`` calls each, so that both see
+    the same machine (on a shared two-core VM a threaded run's second core comes and goes); each
+    side's time is the median of its blocks' medians, and the range of the blocks' ratios is
+    printed too."""
     import tempfile
 
     from pxr import Gf, UsdSkel, Vt
     from rigraph.rig import loads
 
     character = synthetic_character()
-    every = np.linspace(0.013, 1.97, warm + repeats + 1)
+    every = np.linspace(0.013, 1.97, warm + rounds * repeats + 2)
     first_times, times = every[:warm], every[warm:]
     usd_indices = Vt.IntArray.FromNumpy(character["indices"].astype(np.int32).ravel())
     usd_weights = Vt.FloatArray.FromNumpy(character["weights"].astype(np.float32).ravel())
@@ -173,15 +179,14 @@ def bench_engine(repeats=30, warm=150):
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "bench.glb"
         write_glb(character, path)
-        print(f"Rig.evaluate(time=t) of gltf_mesh -> gltf_animation -> skin, {VERTICES} vertices (median of {repeats})")
+        print(f"Rig.evaluate(time=t) of gltf_mesh -> gltf_animation -> skin, {VERTICES} vertices "
+              f"({rounds} alternating blocks of {repeats} calls)")
         for (method, token), parallel in itertools.product(
                 (("linear", "classicLinear"), ("dual_quaternion", "dualQuaternion")), ("false", "true")):
             rig = loads(RIG.format(path=path, method=method, parallel=parallel), persistent=False)
             rig.evaluate(time=0.0)                              # bind-time work: load, compile
-            first = median_time(lambda k=0: rig.evaluate(time=first_times[k]), repeats)
-            for seconds in first_times[repeats + 1:]:
+            for seconds in first_times:
                 rig.evaluate(time=seconds)
-            ours = median_time(lambda k=0: rig.evaluate(time=times[k]), repeats)
             mesh = rig.evaluate(time=times[0])["mesh"]
             binding = rig.pull("body.binding")  # the peer skins the very transforms the rig sampled from the file
             matrices = skinning_matrices(rig.pull("anim.pose", times[0] * rig.fps).matrices, binding.joint_nodes,
@@ -195,14 +200,21 @@ def bench_engine(repeats=30, warm=150):
                 UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights,
                                    INFLUENCES, buffers[k], serial)
 
-            peer = median_time(usd, repeats)
+            ours, peer = [], []
+            for block in range(rounds):
+                chunk = times[1 + block * repeats:]
+                # (the warm-up call, k = -1, takes the time before: every timed call is a new time)
+                ours.append(median_time(lambda k=-1, chunk=chunk: rig.evaluate(time=chunk[k + 1]), repeats))
+                peer.append(median_time(usd, repeats))
+            ratios = np.array(ours) / np.array(peer)
+            ours, peer = float(np.median(ours)), float(np.median(peer))
             check = Vt.Vec3fArray.FromNumpy(points32)
             UsdSkel.SkinPoints(token, Gf.Matrix4d(1.0), usd_matrices, usd_indices, usd_weights, INFLUENCES, check)
             error = np.abs(np.asarray(check) - mesh.points).max()
             threads = "serial" if serial else "threaded"
             print(f"  {method:16s} {threads:8s} ours {ours * 1e3:6.2f} ms, UsdSkel.SkinPoints ({threads}) {peer * 1e3:6.2f} ms, "
-                  f"ratio {ours / peer:.2f}x (target <= 0.5x) | first frames {first * 1e3:.2f} ms | max difference "
-                  f"{error:.1e}")
+                  f"ratio {ours / peer:.2f}x (target <= 0.5x; blocks {ratios.min():.2f}x to {ratios.max():.2f}x) | "
+                  f"max difference {error:.1e}")
 
 
 def median_time(function, repeats):

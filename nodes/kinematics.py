@@ -136,8 +136,7 @@ class GltfAnimation(Node):
         document = _gltf(i)
         clip = document.find_clip(i.clip)
         time = i.context.time + i.offset
-        pose = document.pose(clip, time)
-        return {"pose": Pose(pose.names, pose.matrices, document.bind_matrices()),
+        return {"pose": document.pose(clip, time, with_bind=True),
                 "weights": morph_weights(document, clip, document.find_mesh(i.name), time)}
 
     @classmethod

@@ -64,6 +64,12 @@ class Pose:
         object.__setattr__(self, "matrices", readonly(self.matrices, np.float64))
         _check_bind(self, "pose", self.matrices.shape)
 
+    def _estimated_nbytes(self, value_nbytes) -> int:
+        """The cache's estimate of this pose's memory, made without walking its names (a pose
+        is put every frame): 80 bytes a name, the arrays' bytes."""
+        bind = self.bind_matrices
+        return 192 + 80 * len(self.names) + self.matrices.nbytes + (0 if bind is None else bind.nbytes + 112)
+
 
 def _check_bind(value, what: str, shape) -> None:
     if value.bind_matrices is None:

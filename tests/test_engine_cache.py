@@ -588,3 +588,17 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
     assert curve.with_points(np.ones((5, 3), np.float32)).points.dtype == np.float64
     with pytest.raises(ValueError, match="new curve points have shape"):
         curve.with_points(np.zeros((4, 3)))
+
+
+def test_a_poses_size_estimate_counts_its_arrays_and_about_its_names():
+    from nodes.values import Pose
+    from rigraph.cache import value_nbytes
+
+    names = tuple(f"mixamorig:LeftHandIndex{k}" for k in range(60))
+    matrices = np.tile(np.eye(4), (60, 1, 1))
+    bare, bound = Pose(names, matrices), Pose(names, matrices, matrices)
+    assert value_nbytes(bound) - value_nbytes(bare) == matrices.nbytes + 112
+    assert value_nbytes(Pose(names, np.tile(np.eye(4), (61, 1, 1))[:60])) == value_nbytes(bare)
+    for pose in (bare, bound, Pose(names[:3], matrices[:3])):
+        generic = _generic_nbytes(pose)
+        assert 0.8 * generic <= value_nbytes(pose) <= 1.25 * generic, (value_nbytes(pose), generic)

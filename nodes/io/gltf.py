@@ -617,15 +617,16 @@ class GltfFile:
         groups = [make_channel_group(path, interpolation, *entry) for (path, interpolation), entry in grouped.items()]
         return make_clip(name, groups)
 
-    def pose(self, clip_index: int | None, time: float) -> Pose:
+    def pose(self, clip_index: int | None, time: float, with_bind: bool = False) -> Pose:
         """World matrices of every node at ``time`` seconds of a clip (clamped to its range);
-        ``clip_index`` None gives the rest pose."""
+        ``clip_index`` None gives the rest pose. ``with_bind``: carrying :meth:`bind_matrices`."""
+        bind = self.bind_matrices() if with_bind else None
         if clip_index is None:
-            return Pose(self.node_names, self.rest_world)
+            return Pose(self.node_names, self.rest_world, bind)
         t, r, s, animated = sample_clip(self.clip(clip_index), time, self.rest_translation,
                                         self.rest_rotation, self.rest_scale)
         local = local_matrices(self.rest_local, t, r, s, animated)
-        return Pose(self.node_names, frozen(world_matrices(local, self.parents, order=self.order)))
+        return Pose(self.node_names, frozen(world_matrices(local, self.parents, order=self.order)), bind)
 
 
 def _triangles(corners, mode, where) -> np.ndarray:
@@ -744,6 +745,9 @@ def morph_targets(document: GltfFile, mesh_index: int) -> np.ndarray:
     return np.concatenate(parts, axis=1) if parts else np.zeros((count, 0, 3))
 
 
+_NO_MORPH_WEIGHTS = frozen(np.zeros(0))
+
+
 def morph_weights(document: GltfFile, clip_index: int | None, mesh_index: int, time: float) -> np.ndarray:
     """#K morph target weights of mesh ``mesh_index`` at ``time`` seconds of a clip: the first
     ``weights`` channel of the clip that animates a node drawing the mesh (STEP, LINEAR or
@@ -753,7 +757,7 @@ def morph_weights(document: GltfFile, clip_index: int | None, mesh_index: int, t
     primitives = _triangle_primitives(document, mesh_index)
     count = len(primitives[0].targets or []) if primitives else 0
     if count == 0:
-        return np.zeros(0)
+        return _NO_MORPH_WEIGHTS
     nodes = [n for n, node in enumerate(document.document.nodes or []) if node.mesh == mesh_index]
     if clip_index is not None:
         animation = document.document.animations[clip_index]
