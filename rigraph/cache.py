@@ -128,10 +128,11 @@ class MemoryCache:
     put ``transient``) and that left the recent pool are remembered: such a value asked for
     again after it left (scrubbing back, a second pass of a loop) is computed once more and then
     kept in the *frames* pool, with the frames around it. Values in the recent pool leave first,
-    except those of the frame put last, which stay until another frame's arrive however big they
-    are (so an edit of a 1M-vertex stack's last deformer at the frame just pulled finds its
-    input). A hit in the recent pool does not promote a value: the pulls of one frame read each
-    other's values, which says nothing of later use.
+    except those of the frame put last: the recent budget counts the frames before it, and its
+    own values stay until another frame's arrive however big they are (so an edit of a
+    1M-vertex stack's last deformer at the frame just pulled finds its input). A hit in the
+    recent pool does not promote a value: the pulls of one frame read each other's values,
+    which says nothing of later use.
     """
 
     #: How many keys of values that left the recent pool are remembered (about 150 bytes each).
@@ -145,7 +146,10 @@ class MemoryCache:
                               else min(int(recent_budget), self.frame_budget))
         self._pools = (OrderedDict(), OrderedDict(), OrderedDict())  # bind-time, frames, recent
         self._ghosts = OrderedDict()  # keys that left the recent pool, oldest first
-        self._newest = None  # the frame of the per-frame value put last
+        # The frame of the per-frame value put last, a number that changes with it (recent
+        # entries are (value, size, asked, generation)), and the bytes of that frame's recent
+        # entries, which the recent budget does not count.
+        self._newest, self._generation, self._newest_bytes = None, 0, 0
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
         self._lock = threading.Lock()
@@ -186,21 +190,20 @@ class MemoryCache:
             return
         pools, counts = self._pools, self._bytes
         with self._lock:
-            entry = (value, size)
             if which:
-                if key in pools[1] or self._ghosts.pop(key, None) is not None:
-                    which = 1
-                else:
-                    which, entry = 2, (value, size, not transient)
+                if key[1] != self._newest:
+                    self._newest, self._generation, self._newest_bytes = key[1], self._generation + 1, 0
+                if key not in pools[1] and self._ghosts.pop(key, None) is None:
+                    which = 2
             for other in ((0,) if which == 0 else (1, 2)):  # one entry per key
-                old = pools[other].pop(key, None)
-                if old is not None:
-                    counts[other] -= old[1]
-            pools[which][key] = entry
+                self._drop(other, key)
+            if which == 2:
+                pools[2][key] = (value, size, not transient, self._generation)
+                self._newest_bytes += size
+            else:
+                pools[which][key] = (value, size)
             counts[which] += size
-            self._evict(pools, counts, key[1] if which else self._newest)
-            if which:
-                self._newest = key[1]
+            self._evict(pools, counts)
 
     def keep(self, key) -> None:
         """Note that per-frame ``key`` was asked for: when it leaves the recent pool its key is
@@ -211,28 +214,39 @@ class MemoryCache:
         with self._lock:
             entry = self._pools[2].get(key)
             if entry is not None:
-                self._pools[2][key] = (entry[0], entry[1], True)
+                self._pools[2][key] = (entry[0], entry[1], True, entry[3])
 
     def take(self, key):
-        """Remove per-frame ``key`` and return its entry as stored, ``(value, size)``, or None
-        when it is not there (for :func:`rigraph.graph.working_points`: a value whose memory a
-        deformer writes into must be in no pool, so no later ``get`` can hand it out)."""
+        """Remove per-frame ``key`` and return its entry as stored (value and size first), or
+        None when it is not there (for :func:`rigraph.graph.working_points`: a value whose memory
+        a deformer writes into must be in no pool, so no later ``get`` can hand it out)."""
         with self._lock:
             for which in (1, 2):
-                entry = self._pools[which].pop(key, None)
+                entry = self._drop(which, key)
                 if entry is not None:
-                    self._bytes[which] -= entry[1]
                     return entry
         return None
 
-    def _leave_recent(self, pools, counts, newest=MISSING) -> bool:
-        """Drop the oldest recent value, unless it is of frame ``newest``: then move it last and
-        return False. (popitem and a store are atomic; get's move_to_end is not locked, so the
-        pool is never iterated.)"""
+    def _drop(self, which: int, key):
+        """Remove ``key`` from pool ``which`` (under the lock), keeping the counts; its entry or None."""
+        entry = self._pools[which].pop(key, None)
+        if entry is not None:
+            self._bytes[which] -= entry[1]
+            if which == 2 and entry[3] == self._generation:
+                self._newest_bytes -= entry[1]
+        return entry
+
+    def _leave_recent(self, pools, counts, spare: bool) -> bool:
+        """The oldest recent value leaves (its key remembered if it was asked for), unless
+        ``spare`` and it is of the frame put last: then it moves last and False is returned.
+        (popitem and a store are atomic; get's move_to_end is not locked, so the pool is never
+        iterated.)"""
         key, entry = pools[2].popitem(last=False)
-        if key[1] == newest:
-            pools[2][key] = entry
-            return False
+        if entry[3] == self._generation:
+            if spare:
+                pools[2][key] = entry
+                return False
+            self._newest_bytes -= entry[1]
         counts[2] -= entry[1]
         if entry[2]:
             ghosts = self._ghosts
@@ -241,14 +255,15 @@ class MemoryCache:
                 ghosts.popitem(last=False)
         return True
 
-    def _evict(self, pools, counts, newest) -> None:
+    def _evict(self, pools, counts) -> None:
         # The recent values of the frame put last stay (a stack's intermediates with what was
         # asked for, however big): the pull held them all anyway, and an edit at that frame
-        # finds them. They are moved last as they are met: `spared` of them are there.
+        # finds them. The recent budget counts the others; where the frame budget's pressure
+        # meets one of that frame first (an older value was refreshed since), it moves last.
         recent, spared = pools[2], 0
-        while counts[2] > self.recent_budget or counts[1] + counts[2] > self.frame_budget:
-            if len(recent) > spared:
-                if not self._leave_recent(pools, counts, newest):
+        while counts[2] - self._newest_bytes > self.recent_budget or counts[1] + counts[2] > self.frame_budget:
+            if counts[2] > self._newest_bytes and spared < len(recent):
+                if not self._leave_recent(pools, counts, spare=True):
                     spared += 1
             elif counts[1] + counts[2] > self.frame_budget and pools[1]:
                 counts[1] -= pools[1].popitem(last=False)[1][1]
@@ -259,7 +274,7 @@ class MemoryCache:
             if victim is None:
                 break
             if victim == 2:
-                self._leave_recent(pools, counts)
+                self._leave_recent(pools, counts, spare=False)
             else:
                 counts[victim] -= pools[victim].popitem(last=False)[1][1]
 
@@ -269,6 +284,7 @@ class MemoryCache:
                 pool.clear()
             self._ghosts.clear()
             self._bytes = [0, 0, 0]
+            self._newest, self._newest_bytes = None, 0
 
     @property
     def nbytes(self) -> int:

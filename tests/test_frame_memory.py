@@ -97,7 +97,8 @@ def test_played_frames_pass_through_the_recent_pool_and_a_second_pass_keeps_them
     graph.connect("a.out", "b.a")
     for frame in range(1, 40):
         assert graph.pull("b.out", frame) == frame + 3.0
-        assert graph.cache._bytes[2] <= 1_000 or {key[1] for key in graph.cache._pools[2]} == {float(frame)}
+        older = sum(entry[1] for key, entry in graph.cache._pools[2].items() if key[1] != frame)
+        assert older <= 1_000  # the recent budget counts the frames before the one put last
     assert not graph.cache._pools[1]  # played once: nothing kept beyond the recent frames
     counts = graph.compute_counts()
     assert graph.pull("b.out", 39) == 42.0 and graph.compute_counts() == counts  # the frame just played
@@ -117,54 +118,84 @@ def test_memory_cache_recent_pool_and_ghosts():
 
     size = lambda nbytes: nbytes - ENTRY_OVERHEAD  # noqa: E731  (what to ask for an entry of nbytes)
     cache = MemoryCache(10_000, frame_budget=1_000, recent_budget=400)
-    for frame in range(4):  # two frames fit the recent pool
+    for frame in range(4):  # the frame put last, and two frames before it, fit the recent pool
         cache.put(("t", frame), np.zeros(1), nbytes=size(190))
         cache.put(("in", frame), np.zeros(1), nbytes=size(10), transient=True)  # an intermediate
-    assert list(cache._pools[2]) == [("t", 2), ("in", 2), ("t", 3), ("in", 3)] and not cache._pools[1]
-    assert list(cache._ghosts) == [("t", 0), ("t", 1)]  # the intermediates are not remembered
+    assert list(cache._pools[2]) == [(name, frame) for frame in (1, 2, 3) for name in ("t", "in")]
+    assert not cache._pools[1] and cache._bytes[2] == 600 and cache._newest_bytes == 200
+    assert list(cache._ghosts) == [("t", 0)]  # the intermediates are not remembered
     assert cache.get(("t", 2)) is not MISSING and ("t", 2) in cache._pools[2]  # a hit does not promote
     cache.put(("t", 0), np.zeros(1), nbytes=size(190))  # back after it left: kept
     assert ("t", 0) in cache._pools[1] and ("t", 0) not in cache._ghosts
+    # frame 3 is no longer the one put last: the recent pool keeps 400 bytes of frames 1 to 3,
+    # the oldest out first ((t, 2) was refreshed)
+    assert list(cache._pools[2]) == [("in", 2), ("t", 3), ("in", 3), ("t", 2)] and cache._newest_bytes == 0
+    assert list(cache._ghosts) == [("t", 1)]
     cache.put(("t", 0), np.zeros(1), nbytes=size(190))  # and put again, it stays kept (one entry per key)
     assert ("t", 0) in cache._pools[1] and cache._bytes[1] == 190
-    cache.put(("in", 0), np.zeros(1), nbytes=size(10), transient=True)
-    cache.keep(("in", 0))  # asked for after all: remembered when it leaves
-    cache.put(("in", 1), np.zeros(1), nbytes=size(10), transient=True)
-    cache.put(("t", 5), np.zeros(1), nbytes=size(395))  # pushes out every other frame
-    assert list(cache._pools[2]) == [("t", 5)]
-    assert ("in", 0) in cache._ghosts and ("in", 1) not in cache._ghosts and ("in", 2) not in cache._ghosts
-    cache.put(("big", 6), np.zeros(1), nbytes=size(700))  # not a ghost: recent, over its budget
-    assert list(cache._pools[2]) == [("big", 6)] and cache._bytes[1] + cache._bytes[2] <= 1_000
+    cache.put(("in", 4), np.zeros(1), nbytes=size(10), transient=True)
+    cache.keep(("in", 4))  # asked for after all: remembered when it leaves
+    cache.put(("t", 5), np.zeros(1), nbytes=size(395))
+    cache.put(("t", 6), np.zeros(1), nbytes=size(10))  # frame 5 now counts: 4 and the ones before leave
+    assert list(cache._pools[2]) == [("t", 5), ("t", 6)]
+    assert {("in", 4), ("t", 3), ("t", 2)} <= set(cache._ghosts) and ("in", 3) not in cache._ghosts
+    cache.put(("big", 7), np.zeros(1), nbytes=size(700))  # the frame put last: however big, it stays
+    assert list(cache._pools[2]) == [("t", 6), ("big", 7)] and cache._bytes[1] + cache._bytes[2] <= 1_000
     cache.put(("bind", None), np.zeros(1), nbytes=size(9_000))  # bind-time values are never recent
-    assert ("bind", None) in cache._pools[0]
+    assert ("bind", None) in cache._pools[0] and ("big", 7) in cache._pools[2]
     # the values of the frame put last stay, however big; the next frame's push them out
-    cache = MemoryCache(10_000, frame_budget=2_000, recent_budget=400)
+    cache = MemoryCache(10_000, frame_budget=2_000, recent_budget=300)
     cache.put(("kept", 1), np.zeros(1), nbytes=size(100))
     cache.put(("x", 2), np.zeros(1), nbytes=size(350))
+    cache.put(("y", 3), np.zeros(1), nbytes=size(10))
     cache.put(("kept", 1), np.zeros(1), nbytes=size(100))
-    assert list(cache._pools[1]) == [("kept", 1)] and list(cache._pools[2]) == [("x", 2)]
+    assert list(cache._pools[1]) == [("kept", 1)] and list(cache._pools[2]) == [("y", 3)]
     for name in ("a", "b", "c"):
         cache.put((name, 5), np.zeros(1), nbytes=size(300))
-    assert list(cache._pools[2]) == [("a", 5), ("b", 5), ("c", 5)] and cache._bytes[2] == 900
+    assert list(cache._pools[2]) == [("y", 3), ("a", 5), ("b", 5), ("c", 5)] and cache._newest_bytes == 900
     cache.put(("d", 6), np.zeros(1), nbytes=size(300))
-    assert list(cache._pools[2]) == [("d", 6)] and {("a", 5), ("b", 5), ("c", 5)} <= set(cache._ghosts)
+    assert list(cache._pools[2]) == [("c", 5), ("d", 6)] and {("a", 5), ("b", 5)} <= set(cache._ghosts)
     cache.put(("e", 7), np.zeros(1), nbytes=size(1_950))  # the frame pool's pressure takes the kept ones
     assert list(cache._pools[2]) == [("e", 7)] and not cache._pools[1]
     cache.put(("huge", 8), np.zeros(1), nbytes=size(2_001))  # bigger than the frame budget: not kept
     assert ("huge", 8) not in cache and ("e", 7) in cache
-    # an older frame's value refreshed after the newest frame's still leaves before them
-    spare = MemoryCache(10_000, frame_budget=2_000, recent_budget=700)
+    taken = cache.take(("e", 7))  # taken out (a deformer writes into it): counted out
+    assert taken[1] == 1_950 and cache._bytes[2] == 0 and cache._newest_bytes == 0
+    # under the frame budget's pressure, an older frame's value refreshed after the newest
+    # frame's still leaves before them (they move last as they are met)
+    spare = MemoryCache(10_000, frame_budget=1_000, recent_budget=1_000)
     spare.put(("x", 2), np.zeros(1), nbytes=size(300))
     spare.put(("a", 5), np.zeros(1), nbytes=size(300))
     assert spare.get(("x", 2)) is not MISSING
     spare.put(("b", 5), np.zeros(1), nbytes=size(300))
-    assert set(spare._pools[2]) == {("a", 5), ("b", 5)} and list(spare._ghosts) == [("x", 2)]
+    spare.put(("c", 5), np.zeros(1), nbytes=size(300))
+    assert list(spare._pools[2]) == [("b", 5), ("c", 5), ("a", 5)] and list(spare._ghosts) == [("x", 2)]
     cache.GHOSTS = 3  # only the last few keys are remembered
     for frame in range(10, 20):
         cache.put(("g", frame), np.zeros(1), nbytes=size(300))
-    assert list(cache._ghosts) == [("g", 16), ("g", 17), ("g", 18)]
+    assert list(cache._ghosts) == [("g", 15), ("g", 16), ("g", 17)]  # (18 and 19 are recent)
     cache.clear()
-    assert not cache._ghosts and len(cache) == 0 and cache.nbytes == 0
+    assert not cache._ghosts and len(cache) == 0 and cache.nbytes == 0 and cache._newest_bytes == 0
+
+
+def test_a_frame_of_many_values_over_the_recent_budget_costs_no_more_a_put():
+    """The values of the frame put last are not counted against the recent budget, so putting
+    them never walks them again (it did once: each put moved all of them to the end)."""
+    cache = MemoryCache(1 << 30)
+    left = []
+    original = cache._leave_recent
+
+    def counted(pools, counts, spare):
+        left.append(original(pools, counts, spare))
+        return left[-1]
+
+    cache._leave_recent = counted
+    for frame in range(1, 6):
+        cache.put(("big", frame), np.zeros(1), nbytes=10 << 20)  # more than the recent budget alone
+        for k in range(400):
+            cache.put((k, frame), 1.0, transient=True)
+    assert all(left) and len(left) <= 4 * 401  # each value leaves once, and none is moved instead
+    assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget and cache._newest_bytes > 10 << 20
 
 
 def test_a_deformer_passing_through_is_kept_under_its_inputs_key():
