@@ -2,8 +2,8 @@
 
 **Memory.** Every computed output (and every bind-time entry a node stores through
 ``i.memo``) lives in one :class:`MemoryCache` per graph, keyed by its hash, with a byte budget;
-the least recently used entries leave first, per-frame values before bind-time ones (which they may
-fill at most a quarter of). The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
+per-frame values leave before bind-time ones (which they may fill at most a quarter of), those
+played once first (see :class:`MemoryCache`), then the least recently used. The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
 is set per graph (``Graph(cache_bytes=...)``, ``rigraph.load(path, cache_bytes=...)``) or for
 every graph of a process by the environment variable ``RIGRAPH_CACHE_MEMORY`` (bytes, or with a
 unit: ``512MB``, ``2GiB``). Sizes are estimated from the arrays a value holds.
@@ -109,7 +109,8 @@ def value_nbytes(value, depth: int = 0) -> int:
 
 
 class MemoryCache:
-    """A thread-safe least-recently-used map of hash -> value within a byte budget.
+    """A thread-safe map of hash -> value within a byte budget (bind-time values least recently
+    used out first; per-frame values as below).
 
     Per-frame values (keys ``(hash, frame)`` with a frame) and bind-time values (``(hash,
     None)``) are kept apart: per-frame values may take at most ``frame_budget`` bytes (default a
@@ -123,20 +124,26 @@ class MemoryCache:
     the next frames while it is still in the processor's cache. Writing each frame into memory
     last touched many frames ago costs a read of the memory before each write and a write-back:
     measured in alternating blocks, a 100k-vertex LBS ``Rig.evaluate`` took 0.97 ms a frame that
-    way against 0.73 ms (1.68 against 1.32 on one thread), and the limb's frame 2.82 ms against
-    2.24. The keys of the last ``GHOSTS`` values that a pull asked for (not its intermediates,
-    put ``transient``) and that left the recent pool are remembered: such a value asked for
-    again after it left (scrubbing back, a second pass of a loop) is computed once more and then
-    kept in the *frames* pool, with the frames around it. Values in the recent pool leave first,
-    except those of the frame put last: the recent budget counts the frames before it, and its
-    own values stay until another frame's arrive however big they are (so an edit of a
-    1M-vertex stack's last deformer at the frame just pulled finds its input). A hit in the
-    recent pool does not promote a value: the pulls of one frame read each other's values,
-    which says nothing of later use.
+    way against 0.73 ms (1.68 against 1.32 on one thread), and the limb's frame
+    (benchmarks/bench_frame.py) took 0.2 to 0.3 ms more.
+
+    The keys of the last ``GHOSTS`` values that a pull asked for (not its intermediates, put
+    ``transient``) and that left the recent pool are remembered: such a value asked for again
+    after it left (scrubbing back, a second pass of a loop) is computed once more and then kept
+    in the *frames* pool (least recently used out first), with the frames around it. The keys
+    remembered stand for at most the frame budget's bytes, so a loop of more frames than that
+    never promotes values it could not keep. A hit in the recent pool does not promote a value:
+    the pulls of one frame read each other's values, which says nothing of later use.
+
+    The recent budget counts the frames before the one put last, whose values stay as long as
+    the frame budget allows (so an edit of a 1M-vertex stack's last deformer at the frame just
+    pulled finds its input). Under that budget's pressure the older recent values leave first,
+    then that frame's intermediates, then the kept frames.
     """
 
-    #: How many keys of values that left the recent pool are remembered (about 150 bytes each).
-    GHOSTS = 8192
+    #: At most this many keys of values that left the recent pool are remembered (about 260
+    #: bytes of memory each, outside the budget), standing for at most the frame budget's bytes.
+    GHOSTS = 32768
 
     def __init__(self, budget: int | None = None, frame_budget: int | None = None,
                  recent_budget: int | None = None):
@@ -145,7 +152,8 @@ class MemoryCache:
         self.recent_budget = (min(RECENT_BYTES, self.frame_budget // 8) if recent_budget is None
                               else min(int(recent_budget), self.frame_budget))
         self._pools = (OrderedDict(), OrderedDict(), OrderedDict())  # bind-time, frames, recent
-        self._ghosts = OrderedDict()  # keys that left the recent pool, oldest first
+        self._ghosts = OrderedDict()  # keys that left the recent pool -> their sizes, oldest first
+        self._ghost_bytes = 0
         # The frame of the per-frame value put last, a number that changes with it (recent
         # entries are (value, size, asked, generation)), and the bytes of that frame's recent
         # entries, which the recent budget does not count.
@@ -188,22 +196,20 @@ class MemoryCache:
                               f"{self.budget / 2**20:.0f} MiB: it is computed again each time it is needed; raise "
                               f"RIGRAPH_CACHE_MEMORY (or cache_bytes)", stacklevel=3)
             return
-        pools, counts = self._pools, self._bytes
         with self._lock:
+            pools, counts = self._pools, self._bytes
             if which:
                 if key[1] != self._newest:
                     self._newest, self._generation, self._newest_bytes = key[1], self._generation + 1, 0
-                if key not in pools[1] and self._ghosts.pop(key, None) is None:
+                ghost = self._ghosts.pop(key, None)
+                if ghost is not None:
+                    self._ghost_bytes -= ghost
+                elif key not in pools[1]:
                     which = 2
             for other in ((0,) if which == 0 else (1, 2)):  # one entry per key
                 self._drop(other, key)
-            if which == 2:
-                pools[2][key] = (value, size, not transient, self._generation)
-                self._newest_bytes += size
-            else:
-                pools[which][key] = (value, size)
-            counts[which] += size
-            self._evict(pools, counts)
+            self._insert(key, (value, size) if which != 2 else (value, size, not transient, self._generation))
+            self._evict(key)
 
     def keep(self, key) -> None:
         """Note that per-frame ``key`` was asked for: when it leaves the recent pool its key is
@@ -219,13 +225,29 @@ class MemoryCache:
     def take(self, key):
         """Remove per-frame ``key`` and return its entry as stored (value and size first), or
         None when it is not there (for :func:`rigraph.graph.working_points`: a value whose memory
-        a deformer writes into must be in no pool, so no later ``get`` can hand it out)."""
+        a deformer writes into must be in no pool, so no later ``get`` can hand it out). Give it
+        back with :meth:`restore`."""
         with self._lock:
             for which in (1, 2):
                 entry = self._drop(which, key)
                 if entry is not None:
                     return entry
         return None
+
+    def restore(self, key, entry) -> None:
+        """Put back an entry :meth:`take` returned, into the pool it came from, as it was."""
+        with self._lock:
+            for which in (1, 2):
+                self._drop(which, key)
+            self._insert(key, entry)
+            self._evict(key)
+
+    def _insert(self, key, entry) -> None:
+        which = self._pool_of(key) if len(entry) == 2 else 2
+        self._pools[which][key] = entry
+        self._bytes[which] += entry[1]
+        if which == 2 and entry[3] == self._generation:
+            self._newest_bytes += entry[1]
 
     def _drop(self, which: int, key):
         """Remove ``key`` from pool ``which`` (under the lock), keeping the counts; its entry or None."""
@@ -236,54 +258,62 @@ class MemoryCache:
                 self._newest_bytes -= entry[1]
         return entry
 
-    def _leave_recent(self, pools, counts, spare: bool) -> bool:
-        """The oldest recent value leaves (its key remembered if it was asked for), unless
-        ``spare`` and it is of the frame put last: then it moves last and False is returned.
-        (popitem and a store are atomic; get's move_to_end is not locked, so the pool is never
-        iterated.)"""
-        key, entry = pools[2].popitem(last=False)
-        if entry[3] == self._generation:
-            if spare:
-                pools[2][key] = entry
-                return False
-            self._newest_bytes -= entry[1]
-        counts[2] -= entry[1]
-        if entry[2]:
-            ghosts = self._ghosts
-            ghosts[key] = True
-            while len(ghosts) > self.GHOSTS:
-                ghosts.popitem(last=False)
-        return True
+    def _remember(self, key, size: int) -> None:
+        ghosts = self._ghosts
+        ghosts[key] = size
+        self._ghost_bytes += size
+        while len(ghosts) > self.GHOSTS or self._ghost_bytes > self.frame_budget:
+            self._ghost_bytes -= ghosts.popitem(last=False)[1]
 
-    def _evict(self, pools, counts) -> None:
-        # The recent values of the frame put last stay (a stack's intermediates with what was
-        # asked for, however big): the pull held them all anyway, and an edit at that frame
-        # finds them. The recent budget counts the others; where the frame budget's pressure
-        # meets one of that frame first (an older value was refreshed since), it moves last.
-        recent, spared = pools[2], 0
-        while counts[2] - self._newest_bytes > self.recent_budget or counts[1] + counts[2] > self.frame_budget:
-            if counts[2] > self._newest_bytes and spared < len(recent):
-                if not self._leave_recent(pools, counts, spare=True):
-                    spared += 1
-            elif counts[1] + counts[2] > self.frame_budget and pools[1]:
-                counts[1] -= pools[1].popitem(last=False)[1][1]
-            else:
-                break
-        while sum(counts) > self.budget:
-            victim = next((k for k in (2, 1, 0) if pools[k]), None)
-            if victim is None:
-                break
-            if victim == 2:
-                self._leave_recent(pools, counts, spare=False)
-            else:
-                counts[victim] -= pools[victim].popitem(last=False)[1][1]
+    def _drop_first(self, which: int, wanted) -> bool:
+        """Drop the first entry of pool ``which`` for which ``wanted(key, entry)`` holds (those
+        met before it move last); a value a pull asked for that leaves the recent pool is
+        remembered. False when there is none. (popitem and a store are atomic; get's
+        move_to_end is not locked, so the pools are never iterated.)"""
+        pool = self._pools[which]
+        for _ in range(len(pool)):
+            key, entry = pool.popitem(last=False)
+            if not wanted(key, entry):
+                pool[key] = entry
+                continue
+            self._bytes[which] -= entry[1]
+            if which == 2:
+                if entry[3] == self._generation:
+                    self._newest_bytes -= entry[1]
+                if entry[2]:
+                    self._remember(key, entry[1])
+            return True
+        return False
+
+    def _evict(self, kept) -> None:
+        """Make room after ``kept`` was put (it stays, unless the total budget needs it).
+
+        The recent budget counts the frames before the one put last: that frame's values stay
+        as long as the frame budget allows (a stack's intermediates with what was asked for:
+        the pull held them anyway, and an edit at that frame finds them). Under the frame
+        budget's pressure leave, in turn: the older recent values, that frame's intermediates,
+        the kept frames (least recently used first), that frame's other values asked for; the
+        value just put, if asked for, last of all (it fits the frame budget by itself)."""
+        counts, generation = self._bytes, self._generation
+        older = lambda key, entry: entry[3] != generation  # noqa: E731
+        while counts[2] - self._newest_bytes > self.recent_budget and self._drop_first(2, older):
+            pass
+        others = lambda key, entry: key != kept  # noqa: E731
+        intermediates = lambda key, entry: not entry[2]  # noqa: E731  (the one just put too)
+        while counts[1] + counts[2] > self.frame_budget and (
+                (counts[2] > self._newest_bytes and self._drop_first(2, older)) or self._drop_first(2, intermediates)
+                or self._drop_first(1, others) or self._drop_first(2, others)):
+            pass
+        while sum(counts) > self.budget and any(self._drop_first(which, lambda key, entry: True) for which in (2, 1, 0)):
+            pass
 
     def clear(self) -> None:
         with self._lock:
             for pool in self._pools:
                 pool.clear()
             self._ghosts.clear()
-            self._bytes = [0, 0, 0]
+            self._ghost_bytes = 0
+            self._bytes[:] = [0, 0, 0]
             self._newest, self._newest_bytes = None, 0
 
     @property

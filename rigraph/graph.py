@@ -15,7 +15,7 @@ How evaluation works (Gaffer's model):
   any more simply age out of the cache. Setting a plug to the value it has changes no hash and
   recomputes nothing. ``with graph.batch():`` makes many edits and recomputes hashes once.
 - **One cache.** Values live in one :class:`~rigraph.cache.MemoryCache` per graph, keyed by
-  hash, within a byte budget (least recently used out first). A pull is demand-driven: it asks
+  hash, within a byte budget (see the policy there). A pull is demand-driven: it asks
   the cache for the key of what it needs and computes what is missing, recursively, keeping the
   values of this pull in hand; nothing is read back from the cache after computing, so eviction
   can never fail a pull. A per-frame value enters a small pool of recent values, so that played
@@ -59,7 +59,7 @@ import networkx as nx
 import numpy as np
 
 from .animation import Animated
-from .cache import ENTRY_OVERHEAD, MISSING, PERSIST_SECONDS, DiskCache, MemoryCache, open_disk_cache, value_nbytes
+from .cache import MISSING, PERSIST_SECONDS, DiskCache, MemoryCache, open_disk_cache, value_nbytes
 from .errors import ComputeError, GraphError
 from .hashing import code_digest, digest, file_and_companions, file_digest, file_signature, value_digest
 from .node import Context, Deformer, Inputs, Node, unknown_name_message
@@ -669,7 +669,7 @@ class Graph:
             memo[key] = value  # someone holds it: back where it was, for the pulls that follow
             fresh.add(key)
             if cached:
-                self.cache.put(key, value, nbytes=stored[1] - ENTRY_OVERHEAD, transient=True)
+                self.cache.restore(key, stored)
             return None
         return points
 

@@ -3,6 +3,7 @@ kernels hand over fresh read-only arrays, and a pull's intermediate meshes are t
 small pool of recent values, so their memory is reused while it is warm) and what is asked for
 again after it left is kept with the frames around it."""
 import numpy as np
+import pytest
 
 import rigraph
 import tests.engine_nodes  # noqa: F401  (registers the test node types)
@@ -170,6 +171,22 @@ def test_memory_cache_recent_pool_and_ghosts():
     spare.put(("b", 5), np.zeros(1), nbytes=size(300))
     spare.put(("c", 5), np.zeros(1), nbytes=size(300))
     assert list(spare._pools[2]) == [("b", 5), ("c", 5), ("a", 5)] and list(spare._ghosts) == [("x", 2)]
+    # under the frame budget's pressure, the kept frames leave before the values a pull asked
+    # for at the frame put last, and the value just put last of all
+    pressed = MemoryCache(10_000, frame_budget=1_000, recent_budget=0)
+    pressed.put(("old", 1), np.zeros(1), nbytes=size(400))
+    pressed.put(("x", 2), np.zeros(1), nbytes=size(10))  # (old, 1) leaves the recent pool
+    pressed.put(("old", 1), np.zeros(1), nbytes=size(400))  # and is kept
+    pressed.put(("p", 7), np.zeros(1), nbytes=size(400))
+    pressed.put(("q", 7), np.zeros(1), nbytes=size(400))
+    assert ("old", 1) not in pressed and ("p", 7) in pressed and ("q", 7) in pressed
+    pressed.put(("k", 7), np.zeros(1), nbytes=size(300), transient=True)
+    assert ("k", 7) not in pressed and ("p", 7) in pressed  # an intermediate: the first to go
+    pressed.put(("k", 5), np.zeros(1), nbytes=size(600))
+    pressed.put(("y", 6), np.zeros(1), nbytes=size(10))  # (k, 5) leaves, remembered
+    pressed.put(("a", 5), np.zeros(1), nbytes=size(600))
+    pressed.put(("k", 5), np.zeros(1), nbytes=size(600))  # kept, and (a, 5) of its frame makes room
+    assert ("k", 5) in pressed._pools[1] and ("a", 5) not in pressed
     cache.GHOSTS = 3  # only the last few keys are remembered
     for frame in range(10, 20):
         cache.put(("g", frame), np.zeros(1), nbytes=size(300))
@@ -181,20 +198,22 @@ def test_memory_cache_recent_pool_and_ghosts():
 def test_a_frame_of_many_values_over_the_recent_budget_costs_no_more_a_put():
     """The values of the frame put last are not counted against the recent budget, so putting
     them never walks them again (it did once: each put moved all of them to the end)."""
+    from collections import OrderedDict
+
+    class Counted(OrderedDict):
+        pops = 0
+
+        def popitem(self, last=True):
+            Counted.pops += 1
+            return super().popitem(last)
+
     cache = MemoryCache(1 << 30)
-    left = []
-    original = cache._leave_recent
-
-    def counted(pools, counts, spare):
-        left.append(original(pools, counts, spare))
-        return left[-1]
-
-    cache._leave_recent = counted
+    cache._pools = cache._pools[:2] + (Counted(),)
     for frame in range(1, 6):
         cache.put(("big", frame), np.zeros(1), nbytes=10 << 20)  # more than the recent budget alone
         for k in range(400):
             cache.put((k, frame), 1.0, transient=True)
-    assert all(left) and len(left) <= 4 * 401  # each value leaves once, and none is moved instead
+    assert Counted.pops <= 4 * 401  # each value leaves once at most, and none is moved instead
     assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget and cache._newest_bytes > 10 << 20
 
 
@@ -624,3 +643,107 @@ def test_a_reader_behind_a_deformer_keyed_or_driven_to_zero_envelope_is_never_ru
             graph.set("off.envelope", Animated([[1, 0.0], [10, 0.0]]))
         assert graph.pull("off.out", 3.0).points[0, 2] == 4.0, driven
         assert graph.compute_counts()["reader"] == 0 and graph.buffers_reused == 1, driven
+
+
+# ------------------------------------------------------------------------------------------------
+# The recent pool's invariants, over random operations
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_KEYS = st.tuples(st.integers(0, 2), st.one_of(st.none(), st.integers(0, 2).map(float)))
+_OPERATIONS = st.lists(st.one_of(
+    st.tuples(st.just("put"), _KEYS, st.integers(0, 900), st.booleans()),
+    st.tuples(st.just("get"), _KEYS), st.tuples(st.just("keep"), _KEYS),
+    st.tuples(st.just("take"), _KEYS), st.tuples(st.just("clear"))), max_size=60)
+
+
+@pytest.mark.filterwarnings("ignore:a bind-time value")  # budgets of a few hundred bytes
+@settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck))
+@given(_OPERATIONS, st.integers(300, 6_000), st.integers(0, 100), st.integers(0, 100), st.integers(1, 6))
+def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operations, budget, frame_percent,
+                                                                     recent_percent, ghosts):
+    from rigraph.cache import ENTRY_OVERHEAD
+
+    frame_budget = budget * frame_percent // 100
+    cache = MemoryCache(budget, frame_budget=frame_budget, recent_budget=frame_budget * recent_percent // 100)
+    cache.GHOSTS = ghosts
+    taken = []
+    for operation in operations:
+        kind, key = operation[0], operation[1] if len(operation) > 1 else None
+        if kind == "put":
+            nbytes, transient = operation[2], operation[3]
+            cache.put(key, np.zeros(1), nbytes=nbytes, transient=transient)
+            size = nbytes + ENTRY_OVERHEAD
+            fits = size <= (frame_budget if key[1] is not None else budget) and cache._bytes[0] + size <= budget
+            if not transient and fits and key[1] is not None:
+                assert key in cache, "a value a pull asked for, just put and fitting its budget, is kept"
+        elif kind == "get":
+            cache.get(key)
+        elif kind == "keep" and key[1] is not None:
+            cache.keep(key)
+        elif kind == "take" and key[1] is not None:
+            entry = cache.take(key)
+            if entry is not None:
+                taken.append((key, entry))
+        elif kind == "clear":
+            cache.clear()
+        if taken and len(operations) % 2:  # give some back, as a refused in-place grant does
+            cache.restore(*taken.pop())
+        pools = cache._pools
+        assert [sum(entry[1] for entry in pool.values()) for pool in pools] == cache._bytes
+        assert cache._newest_bytes == sum(entry[1] for entry in pools[2].values() if entry[3] == cache._generation)
+        assert all(entry[3] == cache._generation for key, entry in pools[2].items() if key[1] == cache._newest)
+        assert not set(pools[1]) & set(pools[2]) and not set(cache._ghosts) & (set(pools[1]) | set(pools[2]))
+        assert cache.nbytes <= budget and cache._bytes[1] + cache._bytes[2] <= frame_budget
+        assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget
+        assert len(cache._ghosts) <= ghosts and sum(cache._ghosts.values()) == cache._ghost_bytes <= frame_budget
+
+
+def test_the_recent_pool_is_8_mib_unless_the_frame_budget_is_small():
+    from rigraph.cache import RECENT_BYTES
+
+    assert RECENT_BYTES == 8 << 20 and MemoryCache(1 << 30).recent_budget == RECENT_BYTES
+    assert MemoryCache(32 << 20).recent_budget == 1 << 20  # an eighth of the 8 MiB frame budget
+
+
+def test_a_loop_longer_than_the_recent_pool_plays_from_the_cache_from_its_third_pass():
+    """Keys of 10,000 frames (more than a count of 8,192 once allowed) are remembered as long
+    as the values they stand for fit the frame budget."""
+    cache = MemoryCache(1 << 30)
+    misses = []
+    for _ in range(3):
+        missed = 0
+        for frame in range(10_000):
+            if cache.get((b"clip", float(frame))) is MISSING:
+                missed += 1
+                cache.put((b"clip", float(frame)), np.zeros(1), nbytes=16_000)
+        misses.append(missed)
+    assert misses[0] == 10_000 and misses[1] > 9_000 and misses[2] == 0  # (the second: all but the recent pool's)
+    small = MemoryCache(1 << 30, frame_budget=1_000_000)  # the keys of at most the frame budget's bytes
+    for frame in range(1_000):
+        small.put((b"clip", float(frame)), np.zeros(1), nbytes=16_000)
+    assert small._ghost_bytes <= 1_000_000 and len(small._ghosts) == 1_000_000 // 16_200
+
+
+def test_scrubbing_over_frames_heavier_than_the_recent_pool_settles():
+    """Each frame here is ten meshes of 190 kB, most of the frame budget: scrubbed back and
+    forth, every frame asked for ends up kept (the frame just put no longer pushes the kept
+    frames out, nor the value just asked for)."""
+    graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=2_000_000)
+    graph.add_node("grid", "test_grid", {"size": 60})
+    graph.add_node("clock", "test_clock")
+    upstream = "grid.mesh"
+    for k in range(10):
+        graph.add_node(f"lift{k}", "test_lift")
+        graph.connect(upstream, f"lift{k}.mesh")
+        graph.connect("clock.out", f"lift{k}.amount")
+        upstream = f"lift{k}.out"
+    passes = []
+    for frames in (range(1, 9), range(8, 0, -1), range(1, 9), range(8, 0, -1), range(1, 9)):
+        before = graph.compute_counts()["lift9"]
+        for frame in frames:
+            graph.pull(upstream, float(frame))
+        passes.append(graph.compute_counts()["lift9"] - before)
+    assert passes[0] == 8 and passes[-2:] == [0, 0], passes
+    assert {key[1] for key in graph.cache._pools[1]} >= set(map(float, range(1, 9)))
