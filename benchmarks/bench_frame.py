@@ -15,11 +15,13 @@ the machine's memory floor: the bytes a frame must touch (every mesh a deformer 
 writes, the skin's influences, each resculptor's per-vertex bind data) over the copy bandwidth
 measured here, so the distance to the limit shows.
 
-Frames are timed in steady playback: after enough frames to fill the engine's per-frame cache,
-so each new frame's outputs take the memory of frames the cache let go (while it fills, each
-new output takes memory the process never touched, a page fault per 4 KiB: those first frames
-are printed too). The limb then plays 1,000 more new frames in a row, for the tail the goal's
-"never above 4 ms" is about. Run: ``python benchmarks/bench_frame.py [--no-million] [--serial]``
+Frames are timed in steady playback, after a few dozen new frames: from then on each new
+frame's outputs take the memory that the cache's recent pool gave back (rigraph.cache.MemoryCache);
+the first frames after the bind, whose outputs take memory the process never touched (a page
+fault per 4 KiB) until the pool turns over, are printed too. The memory floor counts every byte
+as coming from memory, so a frame whose data stays in the processor's cache can beat it. The
+limb then plays 1,000 more new frames in a row, for the tail the goal's "never above 4 ms" is
+about. Run: ``python benchmarks/bench_frame.py [--no-million] [--serial]``
 (``--serial``: the skin and the resculptor applies on one thread, to compare with).
 """
 import os
@@ -275,7 +277,7 @@ def bench_scene(label, rig, skin, entries, warm, timed, bandwidth, goals):
     median = 1e3 * float(np.median(ours))
     print(f"  frame (steady playback, {len(timed)} frames): median {median:.2f} ms, min {1e3 * ours.min():.2f}, "
           f"90th percentile {1e3 * np.percentile(ours, 90):.2f}, max {1e3 * ours.max():.2f} (goal <= {goals['frame']} "
-          f"ms); first frames (the cache filling) "
+          f"ms); first frames after the bind "
           f"{1e3 * float(np.median(early)):.2f} ms; {in_place_line(rig, reused, len(timed))}")
     print(f"  memory floor {floor:.2f} ms (frame / floor = {median / floor:.1f}x); UsdSkel.SkinPoints DQS "
           f"alone {peer:.2f} ms (frame / UsdSkel skinning = {median / peer:.2f}x)")

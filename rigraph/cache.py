@@ -207,9 +207,12 @@ class MemoryCache:
                 elif key not in pools[1]:
                     which = 2
             for other in ((0,) if which == 0 else (1, 2)):  # one entry per key
-                self._drop(other, key)
+                if key in pools[other]:
+                    self._drop(other, key)
             self._insert(key, (value, size) if which != 2 else (value, size, not transient, self._generation))
-            self._evict(key)
+            if (counts[2] - self._newest_bytes > self.recent_budget or counts[1] + counts[2] > self.frame_budget
+                    or counts[0] + counts[1] + counts[2] > self.budget):
+                self._evict(key)
 
     def keep(self, key) -> None:
         """Note that per-frame ``key`` was asked for: when it leaves the recent pool its key is
@@ -294,10 +297,21 @@ class MemoryCache:
         budget's pressure leave, in turn: the older recent values, that frame's intermediates,
         the kept frames (least recently used first), that frame's other values asked for; the
         value just put, if asked for, last of all (it fits the frame budget by itself)."""
-        counts, generation = self._bytes, self._generation
+        counts, generation, recent = self._bytes, self._generation, self._pools[2]
+        spared = 0
+        while counts[2] - self._newest_bytes > self.recent_budget and spared < len(recent):
+            # (_drop_first(2, older), inline: the common case, a put a frame once the pool is full)
+            key, entry = recent.popitem(last=False)
+            if entry[3] == generation:
+                recent[key] = entry
+                spared += 1
+                continue
+            counts[2] -= entry[1]
+            if entry[2]:
+                self._remember(key, entry[1])
+        if counts[1] + counts[2] <= self.frame_budget and counts[0] + counts[1] + counts[2] <= self.budget:
+            return
         older = lambda key, entry: entry[3] != generation  # noqa: E731
-        while counts[2] - self._newest_bytes > self.recent_budget and self._drop_first(2, older):
-            pass
         others = lambda key, entry: key != kept  # noqa: E731
         intermediates = lambda key, entry: not entry[2]  # noqa: E731  (the one just put too)
         while counts[1] + counts[2] > self.frame_budget and (
