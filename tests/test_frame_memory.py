@@ -394,21 +394,28 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
     assert graph.pull("third.out", 3.0).points[0, 2] == 7.0 and graph.buffers_reused == 2
 
 
+def lifted_grids(count: int, frame_cache_bytes: int) -> Graph:
+    """A 60 by 60 grid (3,600 points: about 190 kB a mesh) under ``count`` test_lift deformers,
+    ``lift0`` to ``lift<count - 1>``, each lifting it by the frame."""
+    graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=frame_cache_bytes)
+    graph.add_node("grid", "test_grid", {"size": 60})
+    graph.add_node("clock", "test_clock")
+    upstream = "grid.mesh"
+    for k in range(count):
+        graph.add_node(f"lift{k}", "test_lift")
+        graph.connect(upstream, f"lift{k}.mesh")
+        graph.connect("clock.out", f"lift{k}.amount")
+        upstream = f"lift{k}.out"
+    return graph
+
+
 def test_a_stack_bigger_than_the_recent_pool_keeps_its_last_frame_and_a_second_pass_its_outputs():
     """Each mesh of this stack is bigger than the recent pool (as a 1M-vertex mesh is than the
     default one): the frame pulled last stays whole, so an edit of the last deformer there finds
     its input; scrubbed back, each frame asked for is computed once more and then kept, without
     its intermediates, so the frame pool holds every frame."""
-    graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=6_000_000)  # 20 frames, not their intermediates
+    graph = lifted_grids(4, frame_cache_bytes=6_000_000)  # 20 frames, not their intermediates
     graph.cache.recent_budget = 100_000
-    graph.add_node("grid", "test_grid", {"size": 60})  # 3,600 points: about 190 kB a mesh
-    graph.add_node("clock", "test_clock")
-    upstream = "grid.mesh"
-    for k in range(4):
-        graph.add_node(f"lift{k}", "test_lift")
-        graph.connect(upstream, f"lift{k}.mesh")
-        graph.connect("clock.out", f"lift{k}.amount")
-        upstream = f"lift{k}.out"
     for frame in range(1, 21):
         graph.pull("lift3.out", float(frame))
     assert {key[1] for key in graph.cache._pools[2]} == {20.0} and not graph.cache._pools[1]
@@ -730,15 +737,8 @@ def test_scrubbing_over_frames_heavier_than_the_recent_pool_settles():
     """Each frame here is ten meshes of 190 kB, most of the frame budget: scrubbed back and
     forth, every frame asked for ends up kept (the frame just put no longer pushes the kept
     frames out, nor the value just asked for)."""
-    graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=2_000_000)
-    graph.add_node("grid", "test_grid", {"size": 60})
-    graph.add_node("clock", "test_clock")
-    upstream = "grid.mesh"
-    for k in range(10):
-        graph.add_node(f"lift{k}", "test_lift")
-        graph.connect(upstream, f"lift{k}.mesh")
-        graph.connect("clock.out", f"lift{k}.amount")
-        upstream = f"lift{k}.out"
+    graph = lifted_grids(10, frame_cache_bytes=2_000_000)
+    upstream = "lift9.out"
     passes = []
     for frames in (range(1, 9), range(8, 0, -1), range(1, 9), range(8, 0, -1), range(1, 9)):
         before = graph.compute_counts()["lift9"]
