@@ -3,10 +3,10 @@
 **Memory.** Every computed output (and every bind-time entry a node stores through
 ``i.memo``) lives in one :class:`MemoryCache` per graph, keyed by its hash, with a byte budget;
 per-frame values leave before bind-time ones (which they may fill at most a quarter of), those
-played once first (see :class:`MemoryCache`), then the least recently used. The budget defaults to ``DEFAULT_MEMORY`` (1 GiB),
-is set per graph (``Graph(cache_bytes=...)``, ``rigraph.load(path, cache_bytes=...)``) or for
-every graph of a process by the environment variable ``RIGRAPH_CACHE_MEMORY`` (bytes, or with a
-unit: ``512MB``, ``2GiB``). Sizes are estimated from the arrays a value holds.
+played once first (see :class:`MemoryCache`), then the least recently used. The budget defaults
+to ``DEFAULT_MEMORY`` (1 GiB), is set per graph (``Graph(cache_bytes=...)``,
+``rigraph.load(path, cache_bytes=...)``) or for every graph of a process by the environment
+variable ``RIGRAPH_CACHE_MEMORY`` (bytes, or with a unit: ``512MB``, ``2GiB``). Sizes are estimated from the arrays a value holds.
 
 **Disk.** Outputs whose hash does not depend on the frame (bind-time work) and that took at
 least ``PERSIST_SECONDS`` to compute are also written to a :class:`DiskCache`, so a new process
@@ -137,12 +137,14 @@ class MemoryCache:
 
     The recent budget counts the frames before the one put last, whose values stay as long as
     the frame budget allows (so an edit of a 1M-vertex stack's last deformer at the frame just
-    pulled finds its input). Under that budget's pressure the older recent values leave first,
-    then that frame's intermediates, then the kept frames.
+    pulled finds its input). Under that budget's pressure the older recent values leave first;
+    then that frame's intermediates, the oldest first, while it takes more than a quarter of the
+    frame budget; then the kept frames; then the rest of that frame (see ``_evict``).
     """
 
-    #: At most this many keys of values that left the recent pool are remembered (about 260
-    #: bytes of memory each, outside the budget), standing for at most the frame budget's bytes.
+    #: At most this many keys of values that left the recent pool are remembered (about 220
+    #: bytes of memory each, up to about 7 MiB a graph outside the budget), standing for at most
+    #: the frame budget's bytes.
     GHOSTS = 32768
 
     def __init__(self, budget: int | None = None, frame_budget: int | None = None,
@@ -158,6 +160,7 @@ class MemoryCache:
         # entries are (value, size, asked, generation)), and the bytes of that frame's recent
         # entries, which the recent budget does not count.
         self._newest, self._generation, self._newest_bytes = None, 0, 0
+        self._newest_intermediates = OrderedDict()  # that frame's recent transient keys, oldest first
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
         self._lock = threading.Lock()
@@ -201,6 +204,7 @@ class MemoryCache:
             if which:
                 if key[1] != self._newest:
                     self._newest, self._generation, self._newest_bytes = key[1], self._generation + 1, 0
+                    self._newest_intermediates.clear()
                 ghost = self._ghosts.pop(key, None)
                 if ghost is not None:
                     self._ghost_bytes -= ghost
@@ -224,6 +228,7 @@ class MemoryCache:
             entry = self._pools[2].get(key)
             if entry is not None:
                 self._pools[2][key] = (entry[0], entry[1], True, entry[3])
+                self._newest_intermediates.pop(key, None)
 
     def take(self, key):
         """Remove per-frame ``key`` and return its entry as stored (value and size first), or
@@ -238,10 +243,17 @@ class MemoryCache:
         return None
 
     def restore(self, key, entry) -> None:
-        """Put back an entry :meth:`take` returned, into the pool it came from, as it was."""
+        """Put back an entry :meth:`take` returned, into the pool it came from, as it was (a
+        recent value of the frame put last counts with that frame, whatever was put since)."""
         with self._lock:
             for which in (1, 2):
-                self._drop(which, key)
+                if key in self._pools[which]:
+                    self._drop(which, key)
+            ghost = self._ghosts.pop(key, None)  # (put again and left since)
+            if ghost is not None:
+                self._ghost_bytes -= ghost
+            if len(entry) == 4:
+                entry = entry[:3] + (self._generation if key[1] == self._newest else min(entry[3], self._generation - 1),)
             self._insert(key, entry)
             self._evict(key)
 
@@ -251,6 +263,8 @@ class MemoryCache:
         self._bytes[which] += entry[1]
         if which == 2 and entry[3] == self._generation:
             self._newest_bytes += entry[1]
+            if not entry[2]:
+                self._newest_intermediates[key] = None
 
     def _drop(self, which: int, key):
         """Remove ``key`` from pool ``which`` (under the lock), keeping the counts; its entry or None."""
@@ -259,6 +273,7 @@ class MemoryCache:
             self._bytes[which] -= entry[1]
             if which == 2 and entry[3] == self._generation:
                 self._newest_bytes -= entry[1]
+                self._newest_intermediates.pop(key, None)
         return entry
 
     def _remember(self, key, size: int) -> None:
@@ -283,20 +298,34 @@ class MemoryCache:
             if which == 2:
                 if entry[3] == self._generation:
                     self._newest_bytes -= entry[1]
+                    self._newest_intermediates.pop(key, None)
                 if entry[2]:
                     self._remember(key, entry[1])
             return True
         return False
 
-    def _evict(self, kept) -> None:
-        """Make room after ``kept`` was put (it stays, unless the total budget needs it).
+    def _drop_newest_intermediate(self, spare: int = 0) -> bool:
+        """Drop the oldest intermediate of the frame put last; False when it has none left, or
+        when that frame's values take at most ``spare`` bytes."""
+        if not self._newest_intermediates or self._newest_bytes <= spare:
+            return False
+        key, _ = self._newest_intermediates.popitem(last=False)
+        entry = self._pools[2].pop(key)
+        self._bytes[2] -= entry[1]
+        self._newest_bytes -= entry[1]
+        return True
 
-        The recent budget counts the frames before the one put last: that frame's values stay
-        as long as the frame budget allows (a stack's intermediates with what was asked for:
-        the pull held them anyway, and an edit at that frame finds them). Under the frame
-        budget's pressure leave, in turn: the older recent values, that frame's intermediates,
-        the kept frames (least recently used first), that frame's other values asked for; the
-        value just put, if asked for, last of all (it fits the frame budget by itself)."""
+    def _evict(self, kept) -> None:
+        """Make room after ``kept`` was put or restored.
+
+        The recent budget counts the frames before the one put last: that frame's values (a
+        stack's intermediates with what was asked for: the pull held them anyway, and an edit at
+        that frame finds them) stay as long as the frame budget allows. Under its pressure leave,
+        in turn: the older recent values; that frame's intermediates, the oldest first, while the
+        frame takes more than a quarter of the frame budget (in a stack the last ones put, the
+        inputs of the last deformers, stay); the kept frames (least recently used first); the
+        rest of that frame's intermediates; its other values asked for. An asked-for ``kept``
+        stays (it fits the frame budget by itself), unless the total budget needs it."""
         counts, generation, recent = self._bytes, self._generation, self._pools[2]
         spared = 0
         while counts[2] - self._newest_bytes > self.recent_budget and spared < len(recent):
@@ -313,10 +342,10 @@ class MemoryCache:
             return
         older = lambda key, entry: entry[3] != generation  # noqa: E731
         others = lambda key, entry: key != kept  # noqa: E731
-        intermediates = lambda key, entry: not entry[2]  # noqa: E731  (the one just put too)
         while counts[1] + counts[2] > self.frame_budget and (
-                (counts[2] > self._newest_bytes and self._drop_first(2, older)) or self._drop_first(2, intermediates)
-                or self._drop_first(1, others) or self._drop_first(2, others)):
+                (counts[2] > self._newest_bytes and self._drop_first(2, older))
+                or self._drop_newest_intermediate(self.frame_budget // 4)
+                or self._drop_first(1, others) or self._drop_newest_intermediate() or self._drop_first(2, others)):
             pass
         while sum(counts) > self.budget and any(self._drop_first(which, lambda key, entry: True) for which in (2, 1, 0)):
             pass
@@ -326,6 +355,7 @@ class MemoryCache:
             for pool in self._pools:
                 pool.clear()
             self._ghosts.clear()
+            self._newest_intermediates.clear()
             self._ghost_bytes = 0
             self._bytes[:] = [0, 0, 0]
             self._newest, self._newest_bytes = None, 0

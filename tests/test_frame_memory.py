@@ -187,6 +187,31 @@ def test_memory_cache_recent_pool_and_ghosts():
     pressed.put(("a", 5), np.zeros(1), nbytes=size(600))
     pressed.put(("k", 5), np.zeros(1), nbytes=size(600))  # kept, and (a, 5) of its frame makes room
     assert ("k", 5) in pressed._pools[1] and ("a", 5) not in pressed
+    # taken and given back (a refused in-place grant): where it was, as it was
+    back = MemoryCache(10_000, frame_budget=2_000, recent_budget=1_000)
+    back.put(("v", 1), np.zeros(1), nbytes=size(100))
+    back.restore(("v", 1), back.take(("v", 1)))
+    assert back._pools[2][("v", 1)][2] is True  # still asked for: remembered when it leaves
+    back.put(("w", 2), np.zeros(1), nbytes=size(100))
+    entry = back.take(("v", 1))
+    back.put(("v", 1), np.zeros(1), nbytes=size(100))  # put again meanwhile, and pushed out
+    back.put(("x", 3), np.zeros(1), nbytes=size(1_950))
+    assert ("v", 1) in back._ghosts
+    back.take(("x", 3))  # (room for it)
+    back.restore(("v", 1), entry)  # an older frame's value now: counted with the older ones
+    assert ("v", 1) not in back._ghosts and back._pools[2][("v", 1)][3] != back._generation
+    assert back._bytes[1] + back._bytes[2] <= 2_000  # and room was made for it
+    back.put(("y", 4), np.zeros(1), nbytes=size(100))
+    entry = back.take(("y", 4))
+    back.put(("z", 4), np.zeros(1), nbytes=size(100))  # (the same frame: the frame put last)
+    back.restore(("y", 4), entry)
+    assert back._pools[2][("y", 4)][3] == back._generation
+    # over the total budget the per-frame values leave before what was bound once
+    total = MemoryCache(3_000, frame_budget=3_000, recent_budget=3_000)
+    total.put(("bound", None), np.zeros(1), nbytes=size(1_000))
+    for frame in range(10):
+        total.put(("f", frame), np.zeros(1), nbytes=size(1_500))
+    assert ("bound", None) in total and total.nbytes <= 3_000
     cache.GHOSTS = 3  # only the last few keys are remembered
     for frame in range(10, 20):
         cache.put(("g", frame), np.zeros(1), nbytes=size(300))
@@ -215,6 +240,20 @@ def test_a_frame_of_many_values_over_the_recent_budget_costs_no_more_a_put():
             cache.put((k, frame), 1.0, transient=True)
     assert Counted.pops <= 4 * 401  # each value leaves once at most, and none is moved instead
     assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget and cache._newest_bytes > 10 << 20
+    # the same with the kept frames filling the frame budget (a loop played twice): each put
+    # makes room by dropping what it must, not by walking the frame's other values
+    cache = MemoryCache(1 << 30, frame_budget=40_000_000)
+    cache._pools = cache._pools[:2] + (Counted(),)
+    for _ in range(2):
+        for frame in range(1_950):
+            cache.put((b"loop", float(frame)), np.zeros(1), nbytes=20_000)
+    assert cache._bytes[1] > 30_000_000
+    Counted.pops = 0
+    for frame in range(2_000, 2_004):
+        for k in range(1_600):
+            cache.put((k, float(frame)), np.zeros(1), nbytes=10_000)
+            cache.put((k, -1, float(frame)), np.zeros(1), nbytes=100, transient=True)
+    assert Counted.pops <= 2 * 4 * 1_600 * 2
 
 
 def test_a_deformer_passing_through_is_kept_under_its_inputs_key():
@@ -695,12 +734,12 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
                 taken.append((key, entry))
         elif kind == "clear":
             cache.clear()
-        if taken and len(operations) % 2:  # give some back, as a refused in-place grant does
-            cache.restore(*taken.pop())
+        if taken and (len(taken) + len(operations)) % 3 == 0:  # give some back, later, as a refused grant does
+            cache.restore(*taken.pop(0))
         pools = cache._pools
         assert [sum(entry[1] for entry in pool.values()) for pool in pools] == cache._bytes
         assert cache._newest_bytes == sum(entry[1] for entry in pools[2].values() if entry[3] == cache._generation)
-        assert all(entry[3] == cache._generation for key, entry in pools[2].items() if key[1] == cache._newest)
+        assert all((entry[3] == cache._generation) == (key[1] == cache._newest) for key, entry in pools[2].items())
         assert not set(pools[1]) & set(pools[2]) and not set(cache._ghosts) & (set(pools[1]) | set(pools[2]))
         assert cache.nbytes <= budget and cache._bytes[1] + cache._bytes[2] <= frame_budget
         assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget
@@ -731,6 +770,21 @@ def test_a_loop_longer_than_the_recent_pool_plays_from_the_cache_from_its_third_
     for frame in range(1_000):
         small.put((b"clip", float(frame)), np.zeros(1), nbytes=16_000)
     assert small._ghost_bytes <= 1_000_000 and len(small._ghosts) == 1_000_000 // 16_200
+
+
+def test_an_edit_at_the_frame_pulled_last_finds_its_input_while_kept_frames_fill_the_budget():
+    graph = lifted_grids(4, frame_cache_bytes=6_000_000)
+    graph.cache.recent_budget = 100_000
+    for _ in range(2):  # a loop played twice: its frames are kept, up to the budget
+        for frame in range(1, 34):
+            graph.pull("lift3.out", float(frame))
+    graph.pull("lift3.out", 40.0)
+    assert graph.cache._bytes[1] > 5_000_000
+    counts = graph.compute_counts()
+    for envelope in (0.5, 0.6, 0.7):  # a slider dragged on the last deformer
+        graph.set("lift3.envelope", envelope)
+        graph.pull("lift3.out", 40.0)
+    assert graph.compute_counts()["lift2"] == counts["lift2"] and graph.compute_counts()["lift3"] == counts["lift3"] + 3
 
 
 def test_scrubbing_over_frames_heavier_than_the_recent_pool_settles():
