@@ -21,8 +21,8 @@ How evaluation works (Gaffer's model):
   can never fail a pull. A per-frame value enters a small pool of recent values, so that played
   frames reuse each other's memory while it is still in the processor's cache; a value that was
   asked for and is asked for again after it left is kept with the frames (see
-  :class:`~rigraph.cache.MemoryCache`). Bind-time outputs that took a while are also kept in the persistent
-  :class:`~rigraph.cache.DiskCache`, so a new process skips them.
+  :class:`~rigraph.cache.MemoryCache`). Bind-time outputs that took a while are also kept in
+  the persistent :class:`~rigraph.cache.DiskCache`, so a new process skips them.
 - **Pass-through.** A :class:`~rigraph.node.Deformer` that is disabled or at envelope 0 shares
   its input mesh's hash and value: it is not computed at all.
 - **Working buffers.** A node type that names a mesh input in ``works_in_place`` (the resculptor
