@@ -43,6 +43,32 @@ def test_on_another_layer_the_apply_keeps_to_one_thread_below_openmps_threshold(
     assert layer_in_a_fresh_process("workqueue") == ["workqueue", "False", "False"]
 
 
+def test_thread_count_follows_set_num_threads_in_each_thread():
+    """The kernels' choice of build and task size read numba's thread count without its locks:
+    it must still be the count numba.set_num_threads set, for the thread that asks."""
+    import threading
+
+    launched = numba.config.NUMBA_NUM_THREADS
+    assert compiled.thread_count() == numba.get_num_threads() == launched
+    seen = {}
+    try:
+        numba.set_num_threads(1)
+        assert compiled.thread_count() == 1
+        assert not compiled.use_threads(10**6, True) and compiled.task_block(400, True) == 8
+
+        def other():  # another thread keeps numba's default
+            seen["other"] = (compiled.thread_count(), numba.get_num_threads())
+
+        worker = threading.Thread(target=other)
+        worker.start()
+        worker.join()
+    finally:
+        numba.set_num_threads(launched)
+    assert seen["other"] == (launched, launched)
+    assert compiled.thread_count() == launched
+    assert compiled.use_threads(10**6, True) == (launched > 1)
+
+
 @pytest.mark.parametrize("rows", [0, 5, 2 * COPY_ROWS - 1, 2 * COPY_ROWS, 3 * COPY_ROWS + 17])
 @pytest.mark.parametrize("threaded", [False, True])
 def test_copy_points_is_a_writeable_copy_bit_for_bit(rows, threaded, monkeypatch):

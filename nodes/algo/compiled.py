@@ -73,6 +73,7 @@ if "GOMP_SPINCOUNT" not in os.environ and "OMP_WAIT_POLICY" not in os.environ:
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
+from numba.np.ufunc import parallel as _numba_parallel  # noqa: E402
 
 
 #: Tasks a kernel's thread takes at a time, their scratch buffers allocated once: at one
@@ -85,7 +86,7 @@ def task_block(tasks: int, threaded: bool) -> int:
     that would leave under four blocks a thread (a small mesh's few tasks still shared)."""
     if not threaded:
         return BLOCK
-    return max(1, min(BLOCK, tasks // (4 * numba.get_num_threads())))
+    return max(1, min(BLOCK, tasks // (4 * thread_count())))
 
 
 def serial_and_threaded(body, name: str, fastmath=False) -> dict:
@@ -118,17 +119,36 @@ def threading_layer() -> str:
     return _layer[0]
 
 
+def thread_count() -> int:
+    """``numba.get_num_threads()``: the threads a parallel loop started from this thread runs on
+    (``numba.set_num_threads`` lowers it), starting them if they have not started.
+
+    Once they run it is read straight from the threading layer: numba's own function takes two
+    locks each call (one of them process-wide), 0.66 us on an idle machine and, measured in
+    alternating blocks, 19 us of a 100k-vertex LBS frame's 650 (its three calls run after the
+    kernel's pass has emptied the processor's caches)."""
+    if _layer:
+        count = getattr(_numba_parallel, "_get_num_threads", None)
+        if callable(count):
+            count = count()
+            if count > 0:
+                return count
+        return numba.get_num_threads()
+    threading_layer()
+    return numba.get_num_threads()
+
+
 def cheap_threads() -> bool:
     """Whether a parallel loop pays from a few thousand items: the threads are TBB's, whose
     workers wake in about 20 us and whose calling thread takes the tasks a descheduled worker
     has not (module docstring); and there are two or more."""
-    return numba.get_num_threads() > 1 and threading_layer() == "tbb"
+    return thread_count() > 1 and threading_layer() == "tbb"
 
 
 def use_threads(count: int, threaded: bool | None = None) -> bool:
     """Whether to run the threaded build on ``count`` items: only when ``threaded`` is true, the
     work is big enough to share (4096 items) and numba has more than one thread."""
-    return bool(threaded) and count >= 4096 and numba.get_num_threads() > 1
+    return bool(threaded) and count >= 4096 and thread_count() > 1
 
 
 #: Rows per task of :func:`copy_points`'s threaded build (a task of 128 KiB of float64 rows).
@@ -153,7 +173,7 @@ def copy_points(points, threaded: bool = False) -> np.ndarray:
     bound, and one core alone does not reach the machine's bandwidth)."""
     points = np.asarray(points)
     if (not threaded or points.ndim != 2 or points.shape[1] != 3 or points.dtype != np.float64
-            or len(points) < 2 * COPY_ROWS or numba.get_num_threads() < 2):
+            or len(points) < 2 * COPY_ROWS or thread_count() < 2):
         return np.array(points, dtype=np.float64, order="C")
     out = np.empty(points.shape)
     _copy_kernels[True](points, out)
