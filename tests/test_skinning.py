@@ -8,6 +8,7 @@ from nodes.algo.skinning import (CHUNK, SkinningError, compact_influences, dual_
                                  dual_quaternion_joints_reference, influence_layout, ordered_points, skin_points_dqs,
                                  skin_points_dqs_reference, skin_points_lbs, skin_points_lbs_reference, skinning_matrices)
 from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
+from rigraph.values import readonly
 
 RNG = np.random.default_rng(3)
 METHODS = {"linear": (skin_points_lbs, skin_points_lbs_reference, "classicLinear"),
@@ -498,6 +499,36 @@ def test_inputs_say_which_plugs_vary():
     graph.set("says.amount", Animated([[1, 0.0], [10, 1.0]]))
     graph.pull("says.out", 3.0)
     assert seen == {"mesh": False, "amount": True}
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_last_ordered_check_is_remembered_only_for_the_same_frozen_arrays(method, monkeypatch):
+    """A bind mesh skinned frame after frame is compared once; a writable array is compared at
+    every call (its caller may have written to it), and other points or another layout never
+    pass on the strength of an earlier check."""
+    fast = METHODS[method][0]
+    compared = []
+    same_bits = skinning._same_bits
+    monkeypatch.setattr(skinning, "_same_bits", lambda *args: (compared.append(1), same_bits(*args))[1])
+    monkeypatch.setattr(skinning, "_last_checked", ())
+    points, matrices, indices, weights = random_rig(vertices=600, joints=5, stretch=False)
+    layout = influence_layout(indices, weights, grouped_min=1)
+    frozen_points = readonly(points)
+    ordered = ordered_points(frozen_points, layout)
+    first = fast(frozen_points, matrices, indices, weights, layout=layout, ordered=ordered)
+    assert np.array_equal(fast(frozen_points, matrices, indices, weights, layout=layout, ordered=ordered), first)
+    assert len(compared) == 1
+    other = readonly(points + 1e-9)  # frozen too: compared, and refused
+    with pytest.raises(SkinningError, match="other points"):
+        fast(other, matrices, indices, weights, layout=layout, ordered=ordered)
+    relaid = influence_layout(indices, weights, grouped_min=1)  # equal content, another object
+    fast(frozen_points, matrices, indices, weights, layout=relaid, ordered=ordered)
+    assert len(compared) == 3
+    writable = points.copy()
+    fast(writable, matrices, indices, weights, layout=layout, ordered=ordered)
+    writable[layout.order[0]] += 1.0  # written between two calls with the same arrays
+    with pytest.raises(SkinningError, match="other points"):
+        fast(writable, matrices, indices, weights, layout=layout, ordered=ordered)
 
 
 def test_ordered_points_differing_at_an_interior_vertex_are_refused():

@@ -27,6 +27,7 @@ joints' data in registers and vectorizes over the group's vertices; the vertices
 from __future__ import annotations
 
 from dataclasses import dataclass
+import weakref
 from functools import lru_cache
 
 import numba
@@ -426,12 +427,24 @@ _NOT_ORDERED = readonly(np.zeros((3, 0)))
 ORDERED_CHECKS = 64
 
 
+#: The last (points, ordered, layout) :func:`_checked_ordered` passed, as weak references: a
+#: bind mesh's frozen points skinned frame after frame are compared once. (Measured in
+#: alternating blocks: the comparison took 11 us of a 100k-vertex LBS frame's 650, run after the
+#: kernel's pass has emptied the processor's caches.)
+_last_checked: tuple = ()
+
+
 def _checked_ordered(points, layout, ordered) -> np.ndarray:
     """``ordered`` checked against ``layout`` and ``points`` (its shape, and the points of
     :data:`ORDERED_CHECKS` grouped vertices, bit for bit), or an empty 3 by 0 array (gather
-    instead)."""
+    instead). The very arrays of the last check pass again without a comparison where nobody
+    can write to the points (read-only all the way down, as a mesh's are)."""
+    global _last_checked
     if ordered is None:
         return _NOT_ORDERED
+    last = _last_checked
+    if last and last[0]() is points and last[1]() is ordered and last[2]() is layout:
+        return ordered
     grouped = int(layout.chunks[-1])
     if (not isinstance(ordered, np.ndarray) or ordered.shape != (3, grouped) or ordered.dtype != np.float64
             or not ordered.flags.c_contiguous):
@@ -442,6 +455,8 @@ def _checked_ordered(points, layout, ordered) -> np.ndarray:
                                   _ordered_sample(grouped)):
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
+    if readonly(points) is points and readonly(ordered) is ordered:
+        _last_checked = (weakref.ref(points), weakref.ref(ordered), weakref.ref(layout))
     return ordered
 
 
