@@ -171,28 +171,37 @@ class _ReadWriteLock:
 
     @contextlib.contextmanager
     def reading(self):
-        me = threading.get_ident()
-        nested = getattr(self._local, "reads", 0)
-        if self._writer == me or nested:
-            self._local.reads = nested + 1
-            try:
-                yield
-            finally:
-                self._local.reads = nested
-            return
+        token = self.acquire_read()
+        try:
+            yield
+        finally:
+            self.release_read(token)
+
+    def acquire_read(self) -> int:
+        """Take a read (:meth:`reading` without a generator: a pull takes one every frame); the
+        token to give :meth:`release_read`: the depth of this thread's reads before, or -1 for
+        a first read that counts among the readers."""
+        local = self._local
+        nested = getattr(local, "reads", 0)
+        if nested or self._writer == threading.get_ident():
+            local.reads = nested + 1
+            return nested
         with self._condition:
             while self._writer is not None or self._waiting:
                 self._condition.wait()
             self._readers += 1
-        self._local.reads = 1
-        try:
-            yield
-        finally:
-            self._local.reads = 0
-            with self._condition:
-                self._readers -= 1
-                if self._readers == 0:
-                    self._condition.notify_all()
+        local.reads = 1
+        return -1
+
+    def release_read(self, token: int) -> None:
+        if token >= 0:
+            self._local.reads = token
+            return
+        self._local.reads = 0
+        with self._condition:
+            self._readers -= 1
+            if self._readers == 0:
+                self._condition.notify_all()
 
     @contextlib.contextmanager
     def writing(self):
@@ -465,7 +474,8 @@ class Graph:
         frame = float(frame)
         if frame != frame or frame in (float("inf"), float("-inf")):
             raise GraphError(f"frame must be a finite number, got {frame}")
-        with self._fresh():
+        token = self._read_fresh()  # (self._fresh(), without its generators: a pull a frame)
+        try:
             targets = []
             for plug in plugs:
                 name, output = split_plug(plug)
@@ -480,6 +490,8 @@ class Graph:
                 if key is not None:
                     self.cache.keep(key)
             return values
+        finally:
+            self._lock.release_read(token)
 
     def _held_key(self, entry: _Entry, output: str, context: Context, memo: dict):
         """The per-frame cache key the value of ``entry.output`` is held under, or None: a
@@ -966,12 +978,27 @@ class Graph:
         """Hold the read lock with hashes up to date. Hashes are only ever recomputed under the
         write lock, so no pull sees them change under it (a file edited meanwhile is noticed at
         the next pull)."""
+        token = self._read_fresh()
+        try:
+            yield
+        finally:
+            self._lock.release_read(token)
+
+    def _read_fresh(self) -> int:
+        """Take the read lock with hashes up to date (:meth:`_fresh` without a generator, for
+        the pulls); its token for ``release_read``."""
+        lock = self._lock
         while True:
-            with self._lock.reading():
-                if not self._needs_refresh():
-                    yield
-                    return
-            with self._lock.writing():
+            token = lock.acquire_read()
+            try:
+                stale = self._needs_refresh()
+            except BaseException:
+                lock.release_read(token)
+                raise
+            if not stale:
+                return token
+            lock.release_read(token)
+            with lock.writing():
                 self._refresh()
 
     def _changed_files(self) -> list[_Entry]:
