@@ -64,6 +64,22 @@ class Pose:
         object.__setattr__(self, "matrices", readonly(self.matrices, np.float64))
         _check_bind(self, "pose", self.matrices.shape)
 
+    @classmethod
+    def made(cls, names: tuple, matrices: np.ndarray, bind_matrices: np.ndarray | None = None) -> "Pose":
+        """``Pose(names, matrices, bind_matrices)`` for an animation reader's frame: where the
+        names are a tuple and the arrays float64 and read-only all the way down (as the
+        constructor would make them), with bind matrices of the matrices' shape, the pose holds
+        them as they are without the constructor's conversions; anything else goes through it."""
+        if (type(names) is tuple and type(matrices) is np.ndarray and matrices.dtype == np.float64
+                and readonly(matrices) is matrices
+                and (bind_matrices is None or (type(bind_matrices) is np.ndarray and bind_matrices.dtype == np.float64
+                                               and bind_matrices.shape == matrices.shape
+                                               and readonly(bind_matrices) is bind_matrices))):
+            pose = object.__new__(cls)
+            pose.__dict__.update(names=names, matrices=matrices, bind_matrices=bind_matrices)
+            return pose
+        return cls(names, matrices, bind_matrices)
+
     def _estimated_nbytes(self, value_nbytes) -> int:
         """The cache's estimate of this pose's memory, made without walking its names (a pose
         is put every frame): 80 bytes a name, the arrays' bytes."""

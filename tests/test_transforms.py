@@ -104,3 +104,51 @@ def test_world_matrices_match_the_level_by_level_reference():
     assert np.allclose(world[child], world[parents[child]] @ local[child])
     with pytest.raises(ValueError, match="cycle"):
         hierarchy_levels(np.array([1, 0, -1]))
+
+
+def test_posed_world_matrices_are_local_then_world_matrices_bit_for_bit():
+    """An animation reader's frame in one compiled call: the TRS of the animated nodes, then the
+    products in a parents-first order, over a hierarchy stored children first."""
+    from nodes.algo.keyframes import (hierarchy_levels, local_matrices, posed_world_matrices, world_matrices,
+                                      world_matrices_reference)
+
+    count = 120
+    parents = np.array([-1] + [int(RNG.integers(0, k)) for k in range(1, count)])
+    shuffle = RNG.permutation(count)
+    inverse = np.argsort(shuffle)
+    parents = np.where(parents[shuffle] >= 0, inverse[np.maximum(parents[shuffle], 0)], -1)
+    order = np.concatenate(hierarchy_levels(parents))
+    rest_local = trs_to_matrix(RNG.normal(size=(count, 3)), quat_normalize(RNG.normal(size=(count, 4))),
+                               RNG.uniform(0.5, 2.0, size=(count, 3)))
+    translation, scale = RNG.normal(size=(count, 3)), RNG.uniform(0.5, 2.0, size=(count, 3))
+    rotation = quat_normalize(RNG.normal(size=(count, 4)))
+    animated = np.sort(RNG.choice(count, 70, replace=False))
+    local = local_matrices(rest_local, translation, rotation, scale, animated)
+    expected = world_matrices(local, parents, order=order)
+    posed = posed_world_matrices(rest_local, translation, rotation, scale, animated, parents, order)
+    assert np.array_equal(posed.view(np.int64), expected.view(np.int64))
+    assert np.allclose(posed, world_matrices_reference(local, parents), atol=1e-9)
+    still = np.setdiff1d(np.arange(count), animated)
+    root_still = still[parents[still] < 0]
+    assert np.array_equal(posed[root_still], rest_local[root_still])  # neither animated nor parented
+    with pytest.raises(ValueError, match="order of all"):
+        posed_world_matrices(rest_local, translation, rotation, scale, animated, parents, order[:-1])
+
+
+def test_a_pose_made_by_a_reader_holds_its_frozen_arrays_and_anything_else_is_converted():
+    from nodes.values import Pose
+    from rigraph.values import readonly
+
+    matrices = readonly(np.tile(np.eye(4), (3, 1, 1)))
+    bind = readonly(np.tile(np.eye(4), (3, 1, 1)) * 2.0)
+    names = ("a", "b", "c")
+    made = Pose.made(names, matrices, bind)
+    assert made.matrices is matrices and made.bind_matrices is bind and made.names is names
+    assert (made.names, made.matrices.tolist(), made.bind_matrices.tolist()) == (
+        Pose(names, matrices, bind).names, matrices.tolist(), bind.tolist())
+    writable = np.tile(np.eye(4), (3, 1, 1))
+    converted = Pose.made(["a", "b", "c"], writable.tolist(), None)  # lists: the constructor converts them
+    assert converted.names == names and np.array_equal(converted.matrices, writable) and not converted.matrices.flags.writeable
+    assert not Pose.made(names, writable).matrices.flags.writeable  # a writable array: copied
+    with pytest.raises(ValueError, match="bind_matrices have shape"):
+        Pose.made(names, matrices, readonly(np.tile(np.eye(4), (2, 1, 1))))

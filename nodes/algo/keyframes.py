@@ -301,6 +301,43 @@ def _compose_in_order(local, parents, order, world):
                                   + world[p, r, 2] * local[n, 2, c] + world[p, r, 3] * local[n, 3, c])
 
 
+def posed_world_matrices(rest_local, translation, rotation, scale, animated, parents, order) -> np.ndarray:
+    """#N by 4 by 4 world matrices of a pose: ``world_matrices(local_matrices(rest_local,
+    translation, rotation, scale, animated), parents, order=order)`` in one compiled call (a
+    frame of an animation reader), the same arithmetic bit for bit.
+
+    ``rest_local``: #N by 4 by 4 local rest matrices; ``translation``, ``rotation``, ``scale``:
+    #N by 3, 4, 3 local TRS of which the ``animated`` nodes' are used; ``parents``: #N (-1 for a
+    root); ``order``: a parents-first order of every node (``arange(#N)`` for a glTF file's).
+    """
+    world = np.array(rest_local, dtype=np.float64)
+    if world.ndim != 3 or world.shape[1:] != (4, 4) or len(parents) != len(world) or len(order) != len(world):
+        raise ValueError(f"posed_world_matrices needs #N by 4 by 4 rest matrices, #N parents and an order of all "
+                         f"#N nodes, got {world.shape}, {len(parents)} parents and {len(order)} in the order")
+    _trs_into(np.ascontiguousarray(translation, dtype=np.float64), np.ascontiguousarray(rotation, dtype=np.float64),
+              np.ascontiguousarray(scale, dtype=np.float64), np.asarray(animated, dtype=np.int64), world)
+    _compose_in_place(np.asarray(parents, dtype=np.int64), np.asarray(order, dtype=np.int64), world)
+    return world
+
+
+@numba.njit(cache=True)
+def _compose_in_place(parents, order, world):
+    """``world[n] <- world[parents[n]] @ world[n]`` over ``order`` (each node's local matrix read
+    whole before it is overwritten; the sums of :func:`_compose_in_order`)."""
+    local = np.empty((4, 4))
+    for n in order:
+        p = parents[n]
+        if p < 0:
+            continue
+        for r in range(4):
+            for c in range(4):
+                local[r, c] = world[n, r, c]
+        for r in range(4):
+            for c in range(4):
+                world[n, r, c] = (world[p, r, 0] * local[0, c] + world[p, r, 1] * local[1, c]
+                                  + world[p, r, 2] * local[2, c] + world[p, r, 3] * local[3, c])
+
+
 def world_matrices_reference(local, parents, levels=None) -> np.ndarray:
     """Plain numpy :func:`world_matrices`: one batched matrix product per depth level."""
     local = np.asarray(local, dtype=np.float64)

@@ -40,7 +40,7 @@ import numpy as np
 
 from rigraph.values import Mesh, frozen
 
-from ..algo.keyframes import (PATHS, Clip, hierarchy_levels, local_matrices, make_channel_group, make_clip,
+from ..algo.keyframes import (PATHS, Clip, hierarchy_levels, make_channel_group, make_clip, posed_world_matrices,
                               sample_clip, world_matrices)
 from ..algo.transforms import matrix_to_trs, trs_to_matrix
 from ..values import Binding, Pose, Skeleton, joint_parents
@@ -625,8 +625,8 @@ class GltfFile:
             return Pose(self.node_names, self.rest_world, bind)
         t, r, s, animated = sample_clip(self.clip(clip_index), time, self.rest_translation,
                                         self.rest_rotation, self.rest_scale)
-        local = local_matrices(self.rest_local, t, r, s, animated)
-        return Pose(self.node_names, frozen(world_matrices(local, self.parents, order=self.order)), bind)
+        world = posed_world_matrices(self.rest_local, t, r, s, animated, self.parents, self.order)
+        return Pose.made(self.node_names, frozen(world), bind)
 
 
 def _triangles(corners, mode, where) -> np.ndarray:
