@@ -230,6 +230,15 @@ class MemoryCache:
                 self._pools[2][key] = (entry[0], entry[1], True, entry[3])
                 self._newest_intermediates.pop(key, None)
 
+    def discard(self, key) -> None:
+        """Forget ``key`` (bind-time or per-frame), if it is there."""
+        with self._lock:
+            for which in ((1, 2) if self._pool_of(key) else (0,)):
+                self._drop(which, key)
+            ghost = self._ghosts.pop(key, None)
+            if ghost is not None:
+                self._ghost_bytes -= ghost
+
     def take(self, key):
         """Remove per-frame ``key`` and return its entry as stored (value and size first), or
         None when it is not there (for :func:`rigraph.graph.working_points`: a value whose memory

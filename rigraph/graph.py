@@ -574,8 +574,12 @@ class Graph:
             else:
                 outputs = node.compute(inputs)
         except ComputeError:
+            if entry.files:
+                self._files_read_intact(entry, inputs)
             raise
         except Exception as error:
+            if entry.files:
+                self._files_read_intact(entry, inputs)
             raise ComputeError(node.name, output, frame, error) from error
         finally:
             if in_place is not None:
@@ -589,10 +593,8 @@ class Graph:
         digests, varies, put = entry.digests, entry.varies, self.cache.put
         targets = memo.get(_TARGETS, ())
         fresh = memo.get(_FRESH)
-        if entry.files and any(file_signature(path) != signature for path, signature in entry.files):
-            # A file changed while the node read it: its result belongs to no hash we know.
+        if entry.files and not self._files_read_intact(entry, inputs):
             put = persistent = None
-            self._stale.add(node.name)
         for name, value in outputs.items():
             if type(value) is np.ndarray and value.flags.writeable:
                 value.flags.writeable = False
@@ -605,6 +607,24 @@ class Graph:
             if persistent is not None and key[1] is None:
                 persistent.put(key[0].hex(), value)
         return outputs
+
+    def _files_read_intact(self, entry: _Entry, inputs: Inputs) -> bool:
+        """After a compute of a node that reads files: whether they are still as they were when
+        its hashes were taken. When one changed (saved while the node read it), what the node
+        read belongs to no hash we know: the node is marked for a rehash, and the memos the
+        compute built (a parsed document) leave the cache, so that the file's old bytes, saved
+        back, never find them; otherwise the memos worth keeping on disk go there now."""
+        built = getattr(inputs, "_built", ())
+        if any(file_signature(path) != signature for path, signature in entry.files):
+            self._stale.add(entry.node.name)
+            for key, _ in built:
+                self.cache.discard(key)
+            return False
+        if self.persistent is not None:
+            for key, value in built:
+                if value is not MISSING:
+                    self.persistent.put(key[0].hex(), value)
+        return True
 
     def _grant(self, entry: _Entry, plug: str, inputs: Inputs, context: Context, memo: dict):
         """The points of mesh input ``plug`` when the compute about to run may write into them
@@ -920,7 +940,8 @@ class Graph:
 
     # -- bind-time entries of nodes (Inputs.memo)
 
-    def _memo(self, entry: _Entry, context: Context, name: str, build, plugs, persist: bool, shared: bool = False):
+    def _memo(self, entry: _Entry, context: Context, name: str, build, plugs, persist: bool, shared: bool = False,
+              inputs: Inputs | None = None):
         known = entry.memo_keys.get((name, plugs, shared))
         if known is None:  # the key's hash, once per rehash of the node (a memo is asked every frame)
             plugs = plugs or tuple(entry.cls.inputs)
@@ -944,7 +965,15 @@ class Graph:
         value = build()
         elapsed = time.perf_counter() - started
         self.cache.put(key, value)
-        if persist and not varies and self.persistent is not None and elapsed >= PERSIST_SECONDS:
+        persisted = persist and not varies and self.persistent is not None and elapsed >= PERSIST_SECONDS
+        if entry.files and inputs is not None:
+            # Built from the node's files, perhaps: kept only if none changed while the compute
+            # ran, and written to disk after that (Graph._compute).
+            built = getattr(inputs, "_built", None)
+            if built is None:
+                built = inputs._built = []
+            built.append((key, value if persisted else MISSING))
+        elif persisted:
             self.persistent.put(key[0].hex(), value)
         return value
 

@@ -35,7 +35,9 @@ class Context:
 class Inputs(dict):
     """The input values of one compute, readable as attributes (``i.iterations``)."""
 
-    __slots__ = ("_engine",)  # set by the engine: (graph, entry, context)
+    # set by the engine: (graph, entry, context); and the memos a compute of a node that reads
+    # files built, to drop should a file change while it was read (Graph._compute)
+    __slots__ = ("_engine", "_built")
 
     def __getattr__(self, name):
         try:
@@ -59,7 +61,7 @@ class Inputs(dict):
         if engine is None:
             return build()
         graph, entry, context = engine
-        return graph._memo(entry, context, name, build, plugs, persist, shared)
+        return graph._memo(entry, context, name, build, plugs, persist, shared, self)
 
     def varies(self, plug: str) -> bool:
         """Whether input ``plug`` may change from frame to frame (it is connected to an output

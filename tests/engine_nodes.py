@@ -126,3 +126,21 @@ class TestFailAt(Node):
         if i.context.frame == i.frame:
             raise ValueError(f"frame {i.frame:g} is bad")
         return {"out": i.x}
+
+
+@register_node("test_parsed_file")
+class TestParsedFile(Node):
+    """Reads the first number of a text file, parsed once per file content (Inputs.memo), as
+    the glTF and USD readers keep their parsed documents."""
+
+    path = In(FilePath, doc="A text file holding a number.")
+    scale = In(float, default=1.0, doc="What the number is multiplied by.")
+    persist = In(bool, default=False, doc="Whether the persistent cache may keep the parsed number.")
+    out = Out(float, doc="The number times scale.")
+
+    def compute(self, i):
+        def parse():
+            with open(i.path) as stream:
+                return float(stream.read().split()[0])
+
+        return {"out": i.memo("parsed", parse, "path", persist=i.persist) * i.scale}

@@ -267,6 +267,58 @@ def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_pa
     assert graph.pull("read.out") == 1.0
 
 
+@pytest.mark.parametrize("persistent", [False, True])
+def test_a_document_parsed_while_its_file_was_saved_leaves_the_cache(tmp_path, monkeypatch, persistent):
+    """A reader that keeps its parsed file in a memo (as the glTF and USD readers do), while an
+    editor saves the file between the hash and the parse: the parse belongs to the new bytes,
+    so it must not stay under the old bytes' hash, in memory or on disk. Saved back, the old
+    bytes give their own number."""
+    from rigraph import graph as engine
+    from tests.engine_nodes import TestParsedFile
+
+    monkeypatch.setattr(engine, "PERSIST_SECONDS", 0.0)  # every memo is worth a disk entry
+    path = tmp_path / "number.txt"
+    path.write_text("1.0")
+    original = TestParsedFile.compute
+
+    def saved_meanwhile(self, i):
+        path.write_text("2.0")
+        return original(self, i)
+
+    disk = DiskCache(tmp_path / "cache") if persistent else None
+    monkeypatch.setattr(TestParsedFile, "compute", saved_meanwhile)
+    graph = Graph(persistent=disk)
+    graph.add_node("read", "test_parsed_file", {"path": str(path), "scale": 3.0, "persist": persistent})
+    assert graph.pull("read.out") == 6.0
+    monkeypatch.setattr(TestParsedFile, "compute", original)
+    path.write_text("1.0")
+    assert graph.pull("read.out") == 3.0
+    if persistent:
+        again = Graph(persistent=DiskCache(tmp_path / "cache"))  # another process, the old bytes
+        again.add_node("read", "test_parsed_file", {"path": str(path), "scale": 5.0, "persist": True})
+        assert again.pull("read.out") == 5.0
+
+
+def test_a_document_parsed_from_a_file_left_alone_is_kept_on_disk_after_the_compute(tmp_path, monkeypatch):
+    from rigraph import graph as engine
+
+    monkeypatch.setattr(engine, "PERSIST_SECONDS", 0.0)
+    path = tmp_path / "number.txt"
+    path.write_text("4.0")
+    graph = Graph(persistent=DiskCache(tmp_path / "cache"))
+    graph.add_node("read", "test_parsed_file", {"path": str(path), "persist": True})
+    assert graph.pull("read.out") == 4.0
+    again = Graph(persistent=DiskCache(tmp_path / "cache"))
+    again.add_node("read", "test_parsed_file", {"path": str(path), "scale": 0.5, "persist": True})
+    parses = []
+    monkeypatch.setattr("tests.engine_nodes.open", lambda *args, **kwargs: parses.append(args) or open(*args, **kwargs),
+                        raising=False)
+    assert again.pull("read.out") == 2.0 and parses == []  # the parse came from disk
+    alone = Graph(persistent=False)
+    alone.add_node("read", "test_parsed_file", {"path": str(path)})
+    assert alone.pull("read.out") == 4.0 and len(parses) == 1  # (the spy sees a parse)
+
+
 def test_two_node_types_of_one_name_from_different_modules_are_refused():
     class Imposter(Node):
         """Another test_add."""
