@@ -117,17 +117,27 @@ class Mesh:
         state.update(points=points, faces=self.faces, primvars=self.primvars, name=self.name, metadata=self.metadata)
         if "_nbytes_but_points" in mine:
             state["_nbytes_but_points"] = mine["_nbytes_but_points"]
+            state["_nbytes_shared"] = mine.get("_nbytes_shared", mine["_nbytes_but_points"])
         return mesh
 
     def _estimated_nbytes(self, value_nbytes) -> int:
-        """The cache's estimate of this mesh's memory: the points' bytes plus the rest's, which
-        meshes made by :meth:`with_points` share and estimate once."""
-        rest = self.__dict__.get("_nbytes_but_points")
+        """The cache's estimate of the memory this mesh adds: its points' bytes plus the rest's.
+
+        Meshes made by :meth:`with_points` and :meth:`with_primvars` share the rest of the mesh
+        they were made from (its faces, its primvars), which was estimated once, when it was
+        made or first put: what they hold of it (``_nbytes_shared``) is counted with that first
+        mesh, not again with each of them. (Every frame of a stack makes such meshes: counted
+        again, the faces of a 100k-vertex limb took twice its points' bytes in each frame's
+        estimate, and a third as many frames fitted the per-frame budget.) Should that first
+        mesh leave the cache while they stay, what they share goes uncounted: one mesh's faces
+        and primvars, however many frames hold them."""
+        state = self.__dict__
+        rest = state.get("_nbytes_but_points")
         if rest is None:
             rest = 64 + sum(value_nbytes(getattr(self, name), 1) for name in self.__dataclass_fields__
                             if name != "points")
-            self.__dict__["_nbytes_but_points"] = rest
-        return rest + self.points.nbytes + 112
+            state["_nbytes_but_points"] = rest
+        return rest - state.get("_nbytes_shared", 0) + self.points.nbytes + 112
 
     def with_primvars(self, **primvars) -> "Mesh":
         """The same mesh with ``primvars`` added (or replaced)."""
@@ -140,9 +150,12 @@ class Mesh:
         if rest is not None:  # the estimate of the primvars changes by what was added and replaced
             from .cache import value_nbytes
 
-            rest += sum(value_nbytes(value, 2) for value in added.values())
-            rest -= sum(value_nbytes(self.primvars[name], 2) for name in added if name in self.primvars)
-            mesh.__dict__["_nbytes_but_points"] = rest
+            replaced = sum(value_nbytes(self.primvars[name], 2) for name in added if name in self.primvars)
+            mesh.__dict__["_nbytes_but_points"] = rest + sum(value_nbytes(value, 2) for value in added.values()) - replaced
+            # (a replaced primvar may have been this mesh's own rather than shared: counting it
+            # out of the shared part too errs towards the larger estimate)
+            shared = self.__dict__.get("_nbytes_shared", rest)
+            mesh.__dict__["_nbytes_shared"] = max(0, shared - replaced)
         return mesh
 
     def with_metadata(self, **metadata) -> "Mesh":

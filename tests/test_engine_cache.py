@@ -603,20 +603,26 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
 
     mesh = Mesh(np.random.default_rng(0).random((50, 3)), np.zeros((20, 3), np.int64),
                 {"weights": np.ones(50), "st": np.zeros((50, 2))}, "body", {"up_axis": "Y"})
+    unestimated = mesh.with_points(np.ones((50, 3)))  # made before its source was estimated
+    assert value_nbytes(mesh) == _generic_nbytes(mesh)  # (as when the engine puts it)
     mine = np.ones((50, 3))
     moved = mesh.with_points(mine)
     mine[0, 0] = 7.0  # the caller's array stays the caller's: the mesh took a read-only copy
     assert moved.points[0, 0] == 1.0 and not moved.points.flags.writeable
     assert moved.faces is mesh.faces and moved.primvars is mesh.primvars and moved.metadata is mesh.metadata
     assert moved.name == "body" and moved.vertex_count == 50
-    value_nbytes(moved)  # estimated once: what with_primvars carries on
     painted = moved.with_primvars(weights=np.zeros(50, np.float32), extra=np.ones((50, 4)))
     assert set(painted.primvars) == {"weights", "st", "extra"} and painted.points is moved.points
     assert painted.primvars["weights"].dtype == np.float32 and not painted.primvars["extra"].flags.writeable
     assert set(moved.primvars) == {"weights", "st"} and moved.primvars["weights"].dtype == np.float64
-    for value in (mesh, moved, moved.with_points(np.zeros((50, 3), np.float32)), painted,
+    # What a mesh made from the estimated one adds: its points and the primvars it does not
+    # share (its faces, its other primvars, its name and metadata are counted with the first).
+    for value in (moved, moved.with_points(np.zeros((50, 3), np.float32)), painted,
                   painted.with_points(np.ones((50, 3))), mesh.with_primvars(st=np.zeros((50, 2)))):
-        assert value_nbytes(value) == _generic_nbytes(value)
+        own = [p for p in value.primvars.values() if not any(p is q for q in mesh.primvars.values())]
+        assert value_nbytes(value) == value_nbytes(value.points) + sum(value_nbytes(p) for p in own)
+    assert value_nbytes(unestimated) == _generic_nbytes(unestimated)  # whole: it shares nothing counted
+    assert value_nbytes(unestimated.with_points(np.zeros((50, 3)))) == value_nbytes(unestimated.points)
     for given in (np.zeros((50, 3), np.float32), np.zeros((50, 3), np.int32), np.zeros((50, 3), ">f8")):
         converted = mesh.with_points(given)
         assert converted.points.dtype == np.float64 and converted.points.dtype.isnative

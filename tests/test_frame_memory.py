@@ -434,8 +434,9 @@ def test_a_mesh_someone_else_holds_is_never_written_into():
 
 
 def lifted_grids(count: int, frame_cache_bytes: int) -> Graph:
-    """A 60 by 60 grid (3,600 points: about 190 kB a mesh) under ``count`` test_lift deformers,
-    ``lift0`` to ``lift<count - 1>``, each lifting it by the frame."""
+    """A 60 by 60 grid (3,600 points: about 170 kB with its faces) under ``count`` test_lift
+    deformers, ``lift0`` to ``lift<count - 1>``, each lifting it by the frame (about 87 kB a
+    lifted mesh: its points; the faces are the grid's, counted with it)."""
     graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=frame_cache_bytes)
     graph.add_node("grid", "test_grid", {"size": 60})
     graph.add_node("clock", "test_clock")
@@ -453,8 +454,8 @@ def test_a_stack_bigger_than_the_recent_pool_keeps_its_last_frame_and_a_second_p
     default one): the frame pulled last stays whole, so an edit of the last deformer there finds
     its input; scrubbed back, each frame asked for is computed once more and then kept, without
     its intermediates, so the frame pool holds every frame."""
-    graph = lifted_grids(4, frame_cache_bytes=6_000_000)  # 20 frames, not their intermediates
-    graph.cache.recent_budget = 100_000
+    graph = lifted_grids(4, frame_cache_bytes=3_000_000)  # 20 frames, not their intermediates
+    graph.cache.recent_budget = 50_000
     for frame in range(1, 21):
         graph.pull("lift3.out", float(frame))
     assert {key[1] for key in graph.cache._pools[2]} == {20.0} and not graph.cache._pools[1]
@@ -773,13 +774,13 @@ def test_a_loop_longer_than_the_recent_pool_plays_from_the_cache_from_its_third_
 
 
 def test_an_edit_at_the_frame_pulled_last_finds_its_input_while_kept_frames_fill_the_budget():
-    graph = lifted_grids(4, frame_cache_bytes=6_000_000)
-    graph.cache.recent_budget = 100_000
+    graph = lifted_grids(4, frame_cache_bytes=3_000_000)
+    graph.cache.recent_budget = 50_000
     for _ in range(2):  # a loop played twice: its frames are kept, up to the budget
         for frame in range(1, 34):
             graph.pull("lift3.out", float(frame))
     graph.pull("lift3.out", 40.0)
-    assert graph.cache._bytes[1] > 5_000_000
+    assert graph.cache._bytes[1] > 2_500_000
     counts = graph.compute_counts()
     for envelope in (0.5, 0.6, 0.7):  # a slider dragged on the last deformer
         graph.set("lift3.envelope", envelope)
@@ -788,7 +789,7 @@ def test_an_edit_at_the_frame_pulled_last_finds_its_input_while_kept_frames_fill
 
 
 def test_scrubbing_over_frames_heavier_than_the_recent_pool_settles():
-    """Each frame here is ten meshes of 190 kB, most of the frame budget: scrubbed back and
+    """Each frame here is ten meshes of 87 kB, half the frame budget: scrubbed back and
     forth, every frame asked for ends up kept (the frame just put no longer pushes the kept
     frames out, nor the value just asked for)."""
     graph = lifted_grids(10, frame_cache_bytes=2_000_000)
