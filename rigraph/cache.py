@@ -135,11 +135,13 @@ class MemoryCache:
     never promotes values it could not keep. A hit in the recent pool does not promote a value:
     the pulls of one frame read each other's values, which says nothing of later use.
 
-    The recent budget counts the frames before the one put last, whose values stay as long as
-    the frame budget allows (so an edit of a 1M-vertex stack's last deformer at the frame just
-    pulled finds its input). Under that budget's pressure the older recent values leave first;
-    then that frame's intermediates, the oldest first, while it takes more than a quarter of the
-    frame budget; then the kept frames; then the rest of that frame (see ``_evict``).
+    The recent budget counts the frames before the one put last (the frame of the pull under
+    way, which a pull says with ``begin``; values of other frames it puts on the way count as
+    older), whose values stay as long as the frame budget allows (so an edit of a 1M-vertex
+    stack's last deformer at the frame just pulled finds its input). Under that budget's
+    pressure the older recent values leave first; then that frame's intermediates, the oldest
+    first, while it takes more than a quarter of the frame budget; then the kept frames; then
+    the rest of that frame (see ``_evict``).
     """
 
     #: At most this many keys of values that left the recent pool are remembered (about 220
@@ -160,6 +162,7 @@ class MemoryCache:
         # entries are (value, size, asked, generation)), and the bytes of that frame's recent
         # entries, which the recent budget does not count.
         self._newest, self._generation, self._newest_bytes = None, 0, 0
+        self._begun = False  # whether pulls say which frame is the one put last (begin)
         self._newest_intermediates = OrderedDict()  # that frame's recent transient keys, oldest first
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
@@ -201,10 +204,14 @@ class MemoryCache:
             return
         with self._lock:
             pools, counts = self._pools, self._bytes
+            generation = self._generation
             if which:
                 if key[1] != self._newest:
-                    self._newest, self._generation, self._newest_bytes = key[1], self._generation + 1, 0
-                    self._newest_intermediates.clear()
+                    if self._begun:  # another frame's value, on the way to the pull's frame
+                        generation -= 1
+                    else:
+                        self._start_frame(key[1])
+                        generation = self._generation
                 ghost = self._ghosts.pop(key, None)
                 if ghost is not None:
                     self._ghost_bytes -= ghost
@@ -213,10 +220,32 @@ class MemoryCache:
             for other in ((0,) if which == 0 else (1, 2)):  # one entry per key
                 if key in pools[other]:
                     self._drop(other, key)
-            self._insert(key, (value, size) if which != 2 else (value, size, not transient, self._generation))
+            self._insert(key, (value, size) if which != 2 else (value, size, not transient, generation))
             if (counts[2] - self._newest_bytes > self.recent_budget or counts[1] + counts[2] > self.frame_budget
                     or counts[0] + counts[1] + counts[2] > self.budget):
                 self._evict(key)
+
+    def begin(self, frame: float) -> None:
+        """A pull at ``frame`` starts: from now on ``frame`` is the frame put last, and the
+        per-frame values of other frames put meanwhile (a stateful node stepping from its
+        checkpoint to the pull's frame) count as older ones, leaving the frame's own values the
+        frame they belong to. Without a ``begin`` (a cache used directly), the frame of each
+        per-frame value put is the frame put last."""
+        if self._begun and frame == self._newest:
+            return
+        with self._lock:
+            self._begun = True
+            if frame != self._newest:
+                self._start_frame(frame)
+                counts = self._bytes
+                if counts[2] - self._newest_bytes > self.recent_budget:  # the last frame's values are older now
+                    self._evict(None)
+
+    def _start_frame(self, frame) -> None:
+        """``frame`` becomes the frame put last (under the lock): the values put before count
+        as older."""
+        self._newest, self._generation, self._newest_bytes = frame, self._generation + 1, 0
+        self._newest_intermediates.clear()
 
     def keep(self, key) -> None:
         """Note that per-frame ``key`` was asked for: when it leaves the recent pool its key is
@@ -367,7 +396,7 @@ class MemoryCache:
             self._newest_intermediates.clear()
             self._ghost_bytes = 0
             self._bytes[:] = [0, 0, 0]
-            self._newest, self._newest_bytes = None, 0
+            self._newest, self._newest_bytes, self._begun = None, 0, False
 
     @property
     def nbytes(self) -> int:

@@ -484,6 +484,7 @@ class Graph:
                 targets.append((entry, output))
             context = Context(frame, self.fps)
             memo: dict = {_TARGETS: {(entry, output) for entry, output in targets}, _FRESH: set()}
+            self.cache.begin(frame)
             values = [_handed_out(self._value(entry, output, context, memo)) for entry, output in targets]
             for entry, output in targets:  # what was asked for is remembered when it leaves
                 key = self._held_key(entry, output, context, memo)

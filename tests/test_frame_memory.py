@@ -702,11 +702,12 @@ _KEYS = st.tuples(st.integers(0, 2), st.one_of(st.none(), st.integers(0, 2).map(
 _OPERATIONS = st.lists(st.one_of(
     st.tuples(st.just("put"), _KEYS, st.integers(0, 900), st.booleans()),
     st.tuples(st.just("get"), _KEYS), st.tuples(st.just("keep"), _KEYS),
-    st.tuples(st.just("take"), _KEYS), st.tuples(st.just("clear"))), max_size=60)
+    st.tuples(st.just("take"), _KEYS), st.tuples(st.just("clear")),
+    st.tuples(st.just("begin"), st.integers(0, 2).map(float))), max_size=60)
 
 
 @pytest.mark.filterwarnings("ignore:a bind-time value")  # budgets of a few hundred bytes
-@settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
 @given(_OPERATIONS, st.integers(300, 6_000), st.integers(0, 100), st.integers(0, 100), st.integers(1, 6))
 def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operations, budget, frame_percent,
                                                                      recent_percent, ghosts):
@@ -723,7 +724,7 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
             cache.put(key, np.zeros(1), nbytes=nbytes, transient=transient)
             size = nbytes + ENTRY_OVERHEAD
             fits = size <= (frame_budget if key[1] is not None else budget) and cache._bytes[0] + size <= budget
-            if not transient and fits and key[1] is not None:
+            if not transient and fits and key[1] is not None and key[1] == cache._newest:
                 assert key in cache, "a value a pull asked for, just put and fitting its budget, is kept"
         elif kind == "get":
             cache.get(key)
@@ -735,12 +736,17 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
                 taken.append((key, entry))
         elif kind == "clear":
             cache.clear()
+        elif kind == "begin":
+            cache.begin(operation[1])
+            assert cache._newest == operation[1] and cache._newest_bytes == sum(
+                entry[1] for entry in cache._pools[2].values() if entry[3] == cache._generation)
         if taken and (len(taken) + len(operations)) % 3 == 0:  # give some back, later, as a refused grant does
             cache.restore(*taken.pop(0))
         pools = cache._pools
         assert [sum(entry[1] for entry in pool.values()) for pool in pools] == cache._bytes
         assert cache._newest_bytes == sum(entry[1] for entry in pools[2].values() if entry[3] == cache._generation)
-        assert all((entry[3] == cache._generation) == (key[1] == cache._newest) for key, entry in pools[2].items())
+        # (the frame's values put before another frame was put, or by a pull of another frame, count as older)
+        assert all(key[1] == cache._newest for key, entry in pools[2].items() if entry[3] == cache._generation)
         assert not set(pools[1]) & set(pools[2]) and not set(cache._ghosts) & (set(pools[1]) | set(pools[2]))
         assert cache.nbytes <= budget and cache._bytes[1] + cache._bytes[2] <= frame_budget
         assert cache._bytes[2] - cache._newest_bytes <= cache.recent_budget
@@ -802,3 +808,58 @@ def test_scrubbing_over_frames_heavier_than_the_recent_pool_settles():
         passes.append(graph.compute_counts()["lift9"] - before)
     assert passes[0] == 8 and passes[-2:] == [0, 0], passes
     assert {key[1] for key in graph.cache._pools[1]} >= set(map(float, range(1, 9)))
+
+
+def test_a_stateful_node_stepping_to_the_pulled_frame_leaves_that_frame_the_one_put_last():
+    """A pull at frame 6 computes the lifted mesh at 6, then the running sum re-simulates
+    frames 1 to 5 to reach 6: the values of those frames count as older, and the mesh at 6 stays
+    with the frame pulled (an edit there finds it)."""
+    graph = Graph()
+    graph.add_node("grid", "test_grid", {"size": 20})
+    graph.add_node("clock", "test_clock")
+    graph.add_node("lift", "test_lift")
+    graph.connect("grid.mesh", "lift.mesh")
+    graph.connect("clock.out", "lift.amount")
+    graph.add_node("sum", "test_accumulate")
+    graph.connect("clock.out", "sum.x")
+    mesh, total = graph.pull_many(["lift.out", "sum.out"], 6.0)
+    assert total == sum(range(1, 7)) and mesh.points[0, 2] == 6.0
+    cache = graph.cache
+    recent = cache._pools[2]
+    assert cache._newest == 6.0 and {key[1] for key in recent} == set(map(float, range(1, 7)))
+    assert recent[(graph._entries["lift"].digests["out"], 6.0)][3] == cache._generation
+    assert all((entry[3] == cache._generation) == (key[1] == 6.0) for key, entry in recent.items())
+
+
+def test_a_put_that_waited_for_a_clear_counts_into_the_cleared_pools():
+    """clear() runs while a put waits for the lock (forced here: the put's first acquisition
+    clears first): the put's value is then the one entry, counted once."""
+    import threading
+
+    from rigraph.cache import ENTRY_OVERHEAD
+
+    cache = MemoryCache(1 << 20, frame_budget=1 << 18)
+    for frame in range(3):
+        cache.put(("a", float(frame)), np.zeros(1), nbytes=1000)
+    cache.put(("bind", None), np.zeros(1), nbytes=500)
+
+    class ClearingFirst:
+        """The cache's lock, that lets a clear() in before the first put that takes it."""
+
+        def __init__(self):
+            self.lock, self.armed = threading.Lock(), True
+
+        def __enter__(self):
+            if self.armed:
+                self.armed = False
+                cache.clear()
+            self.lock.acquire()
+
+        def __exit__(self, *exc):
+            self.lock.release()
+
+    cache._lock = ClearingFirst()
+    cache.put(("b", 7.0), np.zeros(1), nbytes=300)
+    assert not cache._lock.armed and list(cache._pools[2]) == [("b", 7.0)] and len(cache) == 1
+    assert cache._bytes == [0, 0, 300 + ENTRY_OVERHEAD] and cache.nbytes == 300 + ENTRY_OVERHEAD
+    assert cache._newest == 7.0 and cache._newest_bytes == 300 + ENTRY_OVERHEAD
