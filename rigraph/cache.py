@@ -43,10 +43,13 @@ PERSIST_SECONDS = 0.02
 
 MISSING = object()
 
-#: The recent pool's default budget: about what the processor's caches hold, so that the memory
-#: a played frame gives back is still there when the next frame writes into it (measured on the
-#: 100k-vertex skin and the limb: 8 MiB and 2 MiB alike, 32 MiB 0.2 ms slower a frame, 256 MiB 0.3).
-RECENT_BYTES = 8 << 20
+#: The recent pool's default budget: about what a core's own cache holds, so that the memory a
+#: played frame gives back is still there when the next frame writes into it. Measured in
+#: alternating blocks once meshes made by with_points were estimated without their shared
+#: faces: the 100k-vertex LBS frame took 1.11 to 1.15 ms serial with 8 MiB against 0.90 to
+#: 0.94 with 1 to 4 MiB (0.66 to 0.71 against 0.61 to 0.68 threaded), the limb 2.32 against
+#: 2.09 ms in one run and no difference in two others.
+RECENT_BYTES = 2 << 20
 
 #: Bytes counted for each cache entry besides its value (the key, the bookkeeping).
 ENTRY_OVERHEAD = 200

@@ -753,10 +753,10 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
         assert len(cache._ghosts) <= ghosts and sum(cache._ghosts.values()) == cache._ghost_bytes <= frame_budget
 
 
-def test_the_recent_pool_is_8_mib_unless_the_frame_budget_is_small():
+def test_the_recent_pool_is_2_mib_unless_the_frame_budget_is_small():
     from rigraph.cache import RECENT_BYTES
 
-    assert RECENT_BYTES == 8 << 20 and MemoryCache(1 << 30).recent_budget == RECENT_BYTES
+    assert RECENT_BYTES == 2 << 20 and MemoryCache(1 << 30).recent_budget == RECENT_BYTES
     assert MemoryCache(32 << 20).recent_budget == 1 << 20  # an eighth of the 8 MiB frame budget
 
 
