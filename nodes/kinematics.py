@@ -470,6 +470,7 @@ class Skin(Deformer):
                                          "binding", "mesh", persist=False)
                 if source is not mesh.points:
                     ordered = None
+            # (taken from these very points, read-only: not compared with them again each frame)
             points = skin(mesh.points, matrices, binding.indices, binding.weights, parallel=parallel,
-                          layout=layout, ordered=ordered)
+                          layout=layout, ordered=ordered, ordered_from_these=ordered is not None)
         return {"out": mesh.with_points(frozen(points))}

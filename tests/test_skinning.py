@@ -8,7 +8,6 @@ from nodes.algo.skinning import (CHUNK, SkinningError, compact_influences, dual_
                                  dual_quaternion_joints_reference, influence_layout, ordered_points, skin_points_dqs,
                                  skin_points_dqs_reference, skin_points_lbs, skin_points_lbs_reference, skinning_matrices)
 from nodes.algo.transforms import quat_normalize, trs_to_matrix, euler_to_quat
-from rigraph.values import readonly
 
 RNG = np.random.default_rng(3)
 METHODS = {"linear": (skin_points_lbs, skin_points_lbs_reference, "classicLinear"),
@@ -411,9 +410,12 @@ def test_the_skin_node_loads_a_bind_mesh_in_order_and_gathers_a_mesh_that_change
     seen = []
     real = kinematics.skin_points_dqs
 
-    def recording(points, *args, ordered=None, **kwargs):
+    vouched = []
+
+    def recording(points, *args, ordered=None, ordered_from_these=False, **kwargs):
         seen.append(None if ordered is None else id(ordered))
-        return real(points, *args, ordered=ordered, **kwargs)
+        vouched.append(ordered_from_these)
+        return real(points, *args, ordered=ordered, ordered_from_these=ordered_from_these, **kwargs)
 
     monkeypatch.setattr(kinematics, "skin_points_dqs", recording)
     rig = rigraph.loads("""
@@ -438,6 +440,7 @@ outputs: {mesh: body.out}
     assert rig.compute_counts()["first"] == rig.compute_counts()["again"] == 3
     firsts, agains = seen[0::2], seen[1::2]
     assert None not in firsts and len(set(firsts)) == 1  # one array, made once
+    assert vouched[0::2] == [True] * 3 and vouched[1::2] == [False] * 3  # made from the bind mesh's own points
     assert agains == [None] * 3
     bind = rig.pull("arm.mesh")
     binding = rig.pull("arm.binding")
@@ -502,33 +505,26 @@ def test_inputs_say_which_plugs_vary():
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_the_last_ordered_check_is_remembered_only_for_the_same_frozen_arrays(method, monkeypatch):
-    """A bind mesh skinned frame after frame is compared once; a writable array is compared at
-    every call (its caller may have written to it), and other points or another layout never
-    pass on the strength of an earlier check."""
+def test_ordered_points_are_compared_at_every_call_unless_the_caller_made_them_from_these(method, monkeypatch):
+    """The skin node holds a bind mesh's ordered points with the very points they were taken
+    from, and says so (ordered_from_these): the 64-vertex comparison is skipped; any other call
+    compares, and the shape is checked either way."""
     fast = METHODS[method][0]
     compared = []
     same_bits = skinning._same_bits
     monkeypatch.setattr(skinning, "_same_bits", lambda *args: (compared.append(1), same_bits(*args))[1])
-    monkeypatch.setattr(skinning, "_last_checked", ())
     points, matrices, indices, weights = random_rig(vertices=600, joints=5, stretch=False)
     layout = influence_layout(indices, weights, grouped_min=1)
-    frozen_points = readonly(points)
-    ordered = ordered_points(frozen_points, layout)
-    first = fast(frozen_points, matrices, indices, weights, layout=layout, ordered=ordered)
-    assert np.array_equal(fast(frozen_points, matrices, indices, weights, layout=layout, ordered=ordered), first)
-    assert len(compared) == 1
-    other = readonly(points + 1e-9)  # frozen too: compared, and refused
+    ordered = ordered_points(points, layout)
+    first = fast(points, matrices, indices, weights, layout=layout, ordered=ordered)
+    assert np.array_equal(fast(points, matrices, indices, weights, layout=layout, ordered=ordered), first)
+    assert len(compared) == 2
+    vouched = fast(points, matrices, indices, weights, layout=layout, ordered=ordered, ordered_from_these=True)
+    assert np.array_equal(vouched, first) and len(compared) == 2
     with pytest.raises(SkinningError, match="other points"):
-        fast(other, matrices, indices, weights, layout=layout, ordered=ordered)
-    relaid = influence_layout(indices, weights, grouped_min=1)  # equal content, another object
-    fast(frozen_points, matrices, indices, weights, layout=relaid, ordered=ordered)
-    assert len(compared) == 3
-    writable = points.copy()
-    fast(writable, matrices, indices, weights, layout=layout, ordered=ordered)
-    writable[layout.order[0]] += 1.0  # written between two calls with the same arrays
-    with pytest.raises(SkinningError, match="other points"):
-        fast(writable, matrices, indices, weights, layout=layout, ordered=ordered)
+        fast(points + 1e-9, matrices, indices, weights, layout=layout, ordered=ordered)
+    with pytest.raises(SkinningError, match="3 by 600"):
+        fast(points, matrices, indices, weights, layout=layout, ordered=ordered[:, :-1].copy(), ordered_from_these=True)
 
 
 def test_ordered_points_differing_at_an_interior_vertex_are_refused():

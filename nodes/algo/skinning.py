@@ -27,7 +27,6 @@ joints' data in registers and vectorizes over the group's vertices; the vertices
 from __future__ import annotations
 
 from dataclasses import dataclass
-import weakref
 from functools import lru_cache
 
 import numba
@@ -379,7 +378,7 @@ def _lbs_single_body(points, rows, order, first, joints, weights, out):
 
 
 def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False, layout=None,
-                    ordered=None) -> np.ndarray:
+                    ordered=None, ordered_from_these=False) -> np.ndarray:
     """Linear blend skinning: ``p' = Σ_k w_k M_{i_k} p``.
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
@@ -387,7 +386,10 @@ def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False,
     :func:`influence_layout`, made once at bind time (made here when not given).
     ``ordered``: :func:`ordered_points` of these very ``points`` and ``layout``, made once where
     the points do not change between calls (a bind mesh), so each task loads its points
-    contiguously instead of gathering them (the result is the same bit for bit).
+    contiguously instead of gathering them (the result is the same bit for bit). They are
+    compared with ``points`` at 64 vertices, unless ``ordered_from_these`` says the caller made
+    them from these very points and holds both since (the skin node, frame after frame: the
+    comparison took 11 us of its 650 us 100k-vertex frame, measured in alternating blocks).
     Returns #V by 3 skinned points (world space). ``parallel``: use every numba thread (from 4096
     vertices up; it pays on an idle multi-core machine, but under CPU contention numba's OpenMP
     workers can stall a frame by a scheduler quantum, so it is off by default).
@@ -395,7 +397,7 @@ def skin_points_lbs(points, skinning_matrices, indices, weights, parallel=False,
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
     layout = _checked_layout(points, matrices, indices, weights, layout)
-    ordered = _checked_ordered(points, layout, ordered)
+    ordered = _checked_ordered(points, layout, ordered, compare=not ordered_from_these)
     out = np.empty_like(points)
     rows = np.ascontiguousarray(matrices[:, :3, :].reshape(-1, 12))
     grouped, single = _parts(layout, parallel)
@@ -427,36 +429,22 @@ _NOT_ORDERED = readonly(np.zeros((3, 0)))
 ORDERED_CHECKS = 64
 
 
-#: The last (points, ordered, layout) :func:`_checked_ordered` passed, as weak references: a
-#: bind mesh's frozen points skinned frame after frame are compared once. (Measured in
-#: alternating blocks: the comparison took 11 us of a 100k-vertex LBS frame's 650, run after the
-#: kernel's pass has emptied the processor's caches.)
-_last_checked: tuple = ()
-
-
-def _checked_ordered(points, layout, ordered) -> np.ndarray:
-    """``ordered`` checked against ``layout`` and ``points`` (its shape, and the points of
-    :data:`ORDERED_CHECKS` grouped vertices, bit for bit), or an empty 3 by 0 array (gather
-    instead). The very arrays of the last check pass again without a comparison where nobody
-    can write to the points (read-only all the way down, as a mesh's are)."""
-    global _last_checked
+def _checked_ordered(points, layout, ordered, compare: bool = True) -> np.ndarray:
+    """``ordered`` checked against ``layout`` and ``points`` (its shape, and unless ``compare``
+    is false the points of :data:`ORDERED_CHECKS` grouped vertices, bit for bit), or an empty 3
+    by 0 array (gather instead)."""
     if ordered is None:
         return _NOT_ORDERED
-    last = _last_checked
-    if last and last[0]() is points and last[1]() is ordered and last[2]() is layout:
-        return ordered
     grouped = int(layout.chunks[-1])
     if (not isinstance(ordered, np.ndarray) or ordered.shape != (3, grouped) or ordered.dtype != np.float64
             or not ordered.flags.c_contiguous):
         raise SkinningError(f"ordered points must be the contiguous 3 by {grouped} float64 array ordered_points makes "
                             f"of this layout, got {getattr(ordered, 'dtype', type(ordered).__name__)} "
                             f"{getattr(ordered, 'shape', '')}")
-    if grouped and not _same_bits(points.view(np.int64), ordered.view(np.int64), layout.order,
-                                  _ordered_sample(grouped)):
+    if compare and grouped and not _same_bits(points.view(np.int64), ordered.view(np.int64), layout.order,
+                                              _ordered_sample(grouped)):
         raise SkinningError("the ordered points were made from other points than these: make them with "
                             "ordered_points(points, layout) of the points you skin")
-    if readonly(points) is points and readonly(ordered) is ordered:
-        _last_checked = (weakref.ref(points), weakref.ref(ordered), weakref.ref(layout))
     return ordered
 
 
@@ -813,7 +801,7 @@ _dqs_single_kernels = serial_and_threaded(_dqs_single_body, "_dqs_single", fastm
 
 
 def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False, layout=None,
-                    ordered=None) -> np.ndarray:
+                    ordered=None, ordered_from_these=False) -> np.ndarray:
     """Dual quaternion skinning with UsdSkel's choices (see the module docstring).
 
     ``points``: #V by 3 bind-pose points; ``skinning_matrices``: #J by 4 by 4; ``indices``,
@@ -823,7 +811,7 @@ def skin_points_dqs(points, skinning_matrices, indices, weights, parallel=False,
     points = np.ascontiguousarray(points, dtype=np.float64)
     matrices = np.ascontiguousarray(skinning_matrices, dtype=np.float64)
     layout = _checked_layout(points, matrices, indices, weights, layout)
-    ordered = _checked_ordered(points, layout, ordered)
+    ordered = _checked_ordered(points, layout, ordered, compare=not ordered_from_these)
     real, dual, stretch, has_stretch = dual_quaternion_joints(matrices)
     packed = np.ascontiguousarray(np.concatenate([real, dual], axis=1))
     out = np.empty_like(points)
