@@ -814,20 +814,15 @@ def test_a_stateful_node_stepping_to_the_pulled_frame_leaves_that_frame_the_one_
     """A pull at frame 6 computes the lifted mesh at 6, then the running sum re-simulates
     frames 1 to 5 to reach 6: the values of those frames count as older, and the mesh at 6 stays
     with the frame pulled (an edit there finds it)."""
-    graph = Graph()
-    graph.add_node("grid", "test_grid", {"size": 20})
-    graph.add_node("clock", "test_clock")
-    graph.add_node("lift", "test_lift")
-    graph.connect("grid.mesh", "lift.mesh")
-    graph.connect("clock.out", "lift.amount")
+    graph = waving_grid()
     graph.add_node("sum", "test_accumulate")
     graph.connect("clock.out", "sum.x")
-    mesh, total = graph.pull_many(["lift.out", "sum.out"], 6.0)
+    mesh, total = graph.pull_many(["wave.out", "sum.out"], 6.0)
     assert total == sum(range(1, 7)) and mesh.points[0, 2] == 6.0
     cache = graph.cache
     recent = cache._pools[2]
     assert cache._newest == 6.0 and {key[1] for key in recent} == set(map(float, range(1, 7)))
-    assert recent[(graph._entries["lift"].digests["out"], 6.0)][3] == cache._generation
+    assert recent[(graph._entries["wave"].digests["out"], 6.0)][3] == cache._generation
     assert all((entry[3] == cache._generation) == (key[1] == 6.0) for key, entry in recent.items())
 
 

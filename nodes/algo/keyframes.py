@@ -285,20 +285,8 @@ def world_matrices(local, parents, levels=None, order=None) -> np.ndarray:
             levels = hierarchy_levels(parents)
         order = np.concatenate(levels) if levels else np.zeros(0, np.int64)
     world = local.copy()
-    _compose_in_order(local, parents, order, world)
+    _compose_in_place(parents, np.asarray(order, dtype=np.int64), world)
     return world
-
-
-@numba.njit(cache=True)
-def _compose_in_order(local, parents, order, world):
-    for n in order:
-        p = parents[n]
-        if p < 0:
-            continue
-        for r in range(4):
-            for c in range(4):
-                world[n, r, c] = (world[p, r, 0] * local[n, 0, c] + world[p, r, 1] * local[n, 1, c]
-                                  + world[p, r, 2] * local[n, 2, c] + world[p, r, 3] * local[n, 3, c])
 
 
 def posed_world_matrices(rest_local, translation, rotation, scale, animated, parents, order) -> np.ndarray:
@@ -322,8 +310,8 @@ def posed_world_matrices(rest_local, translation, rotation, scale, animated, par
 
 @numba.njit(cache=True)
 def _compose_in_place(parents, order, world):
-    """``world[n] <- world[parents[n]] @ world[n]`` over ``order`` (each node's local matrix read
-    whole before it is overwritten; the sums of :func:`_compose_in_order`)."""
+    """``world[n] <- world[parents[n]] @ world[n]`` over ``order``, each node's local matrix read
+    whole before it is overwritten (each entry summed over k in order)."""
     local = np.empty((4, 4))
     for n in order:
         p = parents[n]
