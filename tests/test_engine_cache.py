@@ -247,6 +247,22 @@ def test_a_gltf_s_external_buffer_is_part_of_its_hash(tmp_path):
     assert graph.pull("body.mesh").points[0, 0] == 10.0 != first[0, 0]
 
 
+def test_a_parsed_gltf_is_a_snapshot_of_its_file_and_external_buffers(tmp_path):
+    """The parsed document the glTF nodes share is checked against the file's hash after the
+    compute that parsed it: what it gives later (a mesh read by another node, lazily) must come
+    from the bytes of that moment, not from a buffer saved since."""
+    from nodes.io.gltf import load_gltf
+
+    from .test_hostile_files import write_gltf
+
+    document = load_gltf(write_gltf(tmp_path))
+    data = bytearray((tmp_path / "strip.bin").read_bytes())
+    before = np.frombuffer(bytes(data[0:4]), np.float32)[0]
+    data[0:4] = np.float32(before + 10.0).tobytes()  # the first vertex's x, saved after the parse
+    (tmp_path / "strip.bin").write_bytes(bytes(data))
+    assert document.mesh(0).points[0, 0] == before
+
+
 def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):
     from tests.engine_nodes import TestFile
 

@@ -141,6 +141,11 @@ class GltfFile:
         self._clips: dict = {}
         self._bind_poses: dict = {}
         self._read_nodes()
+        # Every buffer a view uses is read now, with the file: what the document gives later
+        # (meshes, clips, lazily) then comes from the bytes of one moment, the one the engine
+        # checks against the file's hash after the compute that parsed it.
+        for index in sorted({view.buffer for view in self.document.bufferViews or [] if isinstance(view.buffer, int)}):
+            self._buffer(index)
         self.instances = [
             SkinnedInstance(self.order_of[n], node.mesh, node.skin)
             for n, node in enumerate(self.document.nodes)
