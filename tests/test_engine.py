@@ -211,3 +211,69 @@ def test_a_long_re_simulation_does_not_lose_the_frame_being_evaluated():
     graph.connect("sum.out", "after.a")
     graph.connect("lift.out", "after.b")  # read again after sum re-simulated frames 1..29
     assert graph.pull("after.out", 30) == sum(range(1, 31)) + 30
+
+
+# ----------------------------------------------------------------------------------------------
+# The graph's read-write lock (a pull takes it every frame without context managers)
+
+def _finishes(function, seconds=5.0) -> bool:
+    """Whether ``function()`` returns within ``seconds`` in another thread (a deadlock: False)."""
+    import threading
+
+    done = []
+    worker = threading.Thread(target=lambda: done.append(function()), daemon=True)
+    worker.start()
+    worker.join(seconds)
+    return bool(done)
+
+
+def test_nested_reads_keep_their_depth_and_a_writer_waits_for_the_outer_one():
+    import threading
+    import time
+
+    from rigraph.graph import _ReadWriteLock
+
+    lock = _ReadWriteLock()
+    outer = lock.acquire_read()
+    wrote = threading.Event()
+
+    def write():
+        with lock.writing():
+            wrote.set()
+
+    writer = threading.Thread(target=write, daemon=True)
+    writer.start()
+    time.sleep(0.1)  # the writer waits for the outer read
+    inner = lock.acquire_read()  # a nested read goes ahead of the waiting writer
+    deeper = lock.acquire_read()
+    lock.release_read(deeper)
+    lock.release_read(inner)
+    assert lock._local.reads == 1 and lock._readers == 1 and not wrote.is_set()
+    lock.release_read(outer)
+    writer.join(5.0)
+    assert wrote.is_set() and lock._readers == 0 and lock._local.reads == 0
+
+
+def test_a_batch_may_pull_and_edit_again():
+    """Inside an edit (a batch holds the write lock) a pull reads without waiting for itself."""
+    graph = Graph()
+    graph.add_node("add", "test_add", {"a": 1.0, "b": 2.0})
+
+    def batch():
+        with graph.batch():
+            graph.set("add.a", 5.0)
+            first = graph.pull("add.out")
+            graph.set("add.b", 1.0)  # still the writer after the read
+            return first, graph.pull("add.out")
+
+    assert _finishes(batch) and graph.pull("add.out") == 6.0 and graph._lock._readers == 0
+
+
+def test_a_failure_while_a_pull_checks_its_hashes_gives_the_lock_back(monkeypatch):
+    graph = Graph()
+    graph.add_node("add", "test_add", {"a": 1.0})
+    monkeypatch.setattr(graph, "_needs_refresh", lambda: (_ for _ in ()).throw(OSError("a file vanished")))
+    with pytest.raises(OSError, match="vanished"):
+        graph.pull("add.out")
+    monkeypatch.undo()
+    assert graph._lock._readers == 0 and _finishes(lambda: graph.set("add.a", 2.0)) and graph.pull("add.out") == 2.0

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 import rigraph
 import tests.engine_nodes  # noqa: F401  (registers the test node types)
-from rigraph import Animated, Graph, GraphError, Mesh
+from rigraph import Animated, ComputeError, Graph, GraphError, Mesh
 from rigraph.cache import ENTRY_OVERHEAD, DiskCache, MemoryCache
 from rigraph.graph import CHECKPOINT_EVERY
 from rigraph.node import Node
@@ -313,6 +313,46 @@ def test_a_document_parsed_while_its_file_was_saved_leaves_the_cache(tmp_path, m
         again = Graph(persistent=DiskCache(tmp_path / "cache"))  # another process, the old bytes
         again.add_node("read", "test_parsed_file", {"path": str(path), "scale": 5.0, "persist": True})
         assert again.pull("read.out") == 5.0
+
+
+def test_a_document_parsed_while_its_file_was_saved_leaves_the_cache_when_the_compute_then_fails(
+        tmp_path, monkeypatch):
+    """The same save, and then the compute fails (a parse of half-written bytes would): the
+    memo it built still leaves the cache, and the node is hashed again at the next pull."""
+    from tests.engine_nodes import TestParsedFile
+
+    path = tmp_path / "number.txt"
+    path.write_text("1.0")
+    original = TestParsedFile.compute
+
+    def saved_then_failed(self, i):
+        path.write_text("2.0")
+        original(self, i)  # parses and keeps 2.0 under the hash of "1.0"
+        raise RuntimeError("the rest of the file did not parse")
+
+    monkeypatch.setattr(TestParsedFile, "compute", saved_then_failed)
+    graph = Graph()
+    graph.add_node("read", "test_parsed_file", {"path": str(path)})
+    with pytest.raises(ComputeError, match="did not parse"):
+        graph.pull("read.out")
+    monkeypatch.setattr(TestParsedFile, "compute", original)
+    path.write_text("1.0")
+    assert graph.pull("read.out") == 1.0
+
+
+def test_discard_forgets_a_key_in_whichever_pool_holds_it_and_its_remembered_size():
+    cache = MemoryCache(1 << 20, frame_budget=1 << 16, recent_budget=0)
+    cache.put(("bind", None), np.zeros(1), nbytes=100)
+    cache.put(("frame", 1.0), np.zeros(1), nbytes=100)  # asked for: remembered when it leaves
+    cache.put(("frame", 2.0), np.zeros(1), nbytes=100)  # frame 1 leaves the recent pool
+    assert ("frame", 1.0) in cache._ghosts
+    cache.put(("frame", 1.0), np.zeros(1), nbytes=100)  # asked for again: kept with the frames
+    cache.put(("frame", 3.0), np.zeros(1), nbytes=100)  # frame 2 leaves too
+    assert ("frame", 1.0) in cache._pools[1] and ("frame", 2.0) in cache._ghosts
+    for key in (("bind", None), ("frame", 1.0), ("frame", 2.0), ("frame", 3.0), ("absent", 4.0)):
+        cache.discard(key)
+        assert key not in cache and key not in cache._ghosts
+    assert len(cache) == 0 and cache._bytes == [0, 0, 0] and cache._ghost_bytes == 0 == cache._newest_bytes
 
 
 def test_a_document_parsed_from_a_file_left_alone_is_kept_on_disk_after_the_compute(tmp_path, monkeypatch):

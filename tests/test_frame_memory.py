@@ -858,3 +858,17 @@ def test_a_put_that_waited_for_a_clear_counts_into_the_cleared_pools():
     assert not cache._lock.armed and list(cache._pools[2]) == [("b", 7.0)] and len(cache) == 1
     assert cache._bytes == [0, 0, 300 + ENTRY_OVERHEAD] and cache.nbytes == 300 + ENTRY_OVERHEAD
     assert cache._newest == 7.0 and cache._newest_bytes == 300 + ENTRY_OVERHEAD
+
+
+def test_pulls_at_the_same_frame_keep_its_values_the_newest_and_a_cleared_cache_forgets_the_pulls():
+    cache = MemoryCache(1 << 20, frame_budget=1 << 18, recent_budget=0)
+    cache.begin(4.0)
+    cache.put(("a", 4.0), np.zeros(1), nbytes=100, transient=True)
+    generation = cache._generation
+    cache.begin(4.0)  # a second pull at the frame (an edit at it): its values stay the newest
+    assert cache._generation == generation and ("a", 4.0) in cache and cache._newest_bytes > 0
+    cache.put(("b", 3.0), np.zeros(1), nbytes=100, transient=True)  # another frame's, on the way: older
+    assert cache._newest == 4.0 and ("b", 3.0) not in cache
+    cache.clear()
+    cache.put(("c", 9.0), np.zeros(1), nbytes=100, transient=True)  # no pull since: the put says the frame
+    assert cache._newest == 9.0 and ("c", 9.0) in cache

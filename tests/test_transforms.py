@@ -125,8 +125,10 @@ def test_posed_world_matrices_are_local_then_world_matrices_bit_for_bit():
     animated = np.sort(RNG.choice(count, 70, replace=False))
     local = local_matrices(rest_local, translation, rotation, scale, animated)
     expected = world_matrices(local, parents, order=order)
+    given = rest_local.copy()
     posed = posed_world_matrices(rest_local, translation, rotation, scale, animated, parents, order)
     assert np.array_equal(posed.view(np.int64), expected.view(np.int64))
+    assert np.array_equal(rest_local, given) and not np.shares_memory(posed, rest_local)  # a new array
     assert np.allclose(posed, world_matrices_reference(local, parents), atol=1e-9)
     still = np.setdiff1d(np.arange(count), animated)
     root_still = still[parents[still] < 0]
@@ -150,5 +152,7 @@ def test_a_pose_made_by_a_reader_holds_its_frozen_arrays_and_anything_else_is_co
     converted = Pose.made(["a", "b", "c"], writable.tolist(), None)  # lists: the constructor converts them
     assert converted.names == names and np.array_equal(converted.matrices, writable) and not converted.matrices.flags.writeable
     assert not Pose.made(names, writable).matrices.flags.writeable  # a writable array: copied
+    listed = Pose.made(list(names), matrices, bind)  # names in a list: the constructor's tuple
+    assert type(listed.names) is tuple and listed.names == names
     with pytest.raises(ValueError, match="bind_matrices have shape"):
         Pose.made(names, matrices, readonly(np.tile(np.eye(4), (2, 1, 1))))
