@@ -326,8 +326,45 @@ def bench_cesium_man():
     print(f"CesiumMan: load and 48 frames at 24 fps (DQS) in {elapsed * 1e3:.0f} ms")
 
 
+def bench_recent_budgets(budgets_mib=(1, 2, 4, 8), repeats=40, rounds=24):
+    """The choice of rigraph.cache.RECENT_BYTES: the same ``Rig.evaluate(time=t)`` of LBS as
+    :func:`bench_engine` with the cache's recent pool at each budget in turn, ``rounds`` blocks of
+    ``repeats`` new times each, in one process (so the budgets see the same machine); each
+    budget's time is the median of its blocks' medians, the first quarter of each block left out
+    (the pool settles)."""
+    import tempfile
+
+    from rigraph.cache import RECENT_BYTES
+    from rigraph.rig import loads
+
+    character = synthetic_character()
+    times = iter(np.linspace(0.013, 1.97, 2 * rounds * repeats * len(budgets_mib) + 4))
+    print(f"the recent pool's budget (default {RECENT_BYTES >> 20} MiB): LBS Rig.evaluate, {VERTICES} vertices "
+          f"({rounds} alternating blocks of {repeats} new times)")
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "bench.glb"
+        write_glb(character, path)
+        for parallel in ("false", "true"):
+            rig = loads(RIG.format(path=path, method="linear", parallel=parallel), persistent=False)
+            rig.evaluate(time=next(times))
+            blocks = {mib: [] for mib in budgets_mib}
+            for _ in range(rounds):
+                for mib in budgets_mib:
+                    rig.graph.cache.recent_budget = mib << 20
+                    samples = []
+                    for _ in range(repeats):
+                        seconds = next(times)
+                        start = time.perf_counter()
+                        rig.evaluate(time=seconds)
+                        samples.append(time.perf_counter() - start)
+                    blocks[mib].append(np.median(samples[repeats // 4:]))
+            print(f"  {'serial' if parallel == 'false' else 'threaded':8s} " + ", ".join(
+                f"{mib} MiB {np.median(medians) * 1e3:.3f} ms" for mib, medians in blocks.items()))
+
+
 def main():
     bench_engine()      # first: UsdSkel's threaded run below leaves TBB workers competing for cores
+    bench_recent_budgets()
     bench_synthetic()
     bench_synthetic(shuffled=True)
     bench_group_counts()

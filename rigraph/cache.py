@@ -165,7 +165,7 @@ class MemoryCache:
         # entries are (value, size, asked, generation)), and the bytes of that frame's recent
         # entries, which the recent budget does not count.
         self._newest, self._generation, self._newest_bytes = None, 0, 0
-        self._begun = False  # whether pulls say which frame is the one put last (begin)
+        self._pulled = None  # the frame of the pull under way, once pulls say it (begin)
         self._newest_intermediates = OrderedDict()  # that frame's recent transient keys, oldest first
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
@@ -210,7 +210,8 @@ class MemoryCache:
             generation = self._generation
             if which:
                 if key[1] != self._newest:
-                    if self._begun:  # another frame's value, on the way to the pull's frame
+                    pulled = self._pulled
+                    if pulled is not None and key[1] != pulled:  # another frame's, on the way to the pull's
                         generation -= 1
                     else:
                         self._start_frame(key[1])
@@ -229,20 +230,13 @@ class MemoryCache:
                 self._evict(key)
 
     def begin(self, frame: float) -> None:
-        """A pull at ``frame`` starts: from now on ``frame`` is the frame put last, and the
-        per-frame values of other frames put meanwhile (a stateful node stepping from its
-        checkpoint to the pull's frame) count as older ones, leaving the frame's own values the
-        frame they belong to. Without a ``begin`` (a cache used directly), the frame of each
-        per-frame value put is the frame put last."""
-        if self._begun and frame == self._newest:
-            return
-        with self._lock:
-            self._begun = True
-            if frame != self._newest:
-                self._start_frame(frame)
-                counts = self._bytes
-                if counts[2] - self._newest_bytes > self.recent_budget:  # the last frame's values are older now
-                    self._evict(None)
+        """A pull at ``frame`` starts. Its first per-frame value makes ``frame`` the frame put
+        last; values of other frames it puts (a stateful node stepping from its checkpoint to
+        the pull's frame) count as older, leaving the frame's own values the frame they belong
+        to. A pull that puts nothing of its frame (a bind-time plug pulled, every value a hit)
+        leaves the frame put last as it was. Without a ``begin`` (a cache used directly), the
+        frame of each per-frame value put is the frame put last."""
+        self._pulled = frame
 
     def _start_frame(self, frame) -> None:
         """``frame`` becomes the frame put last (under the lock): the values put before count
@@ -399,7 +393,7 @@ class MemoryCache:
             self._newest_intermediates.clear()
             self._ghost_bytes = 0
             self._bytes[:] = [0, 0, 0]
-            self._newest, self._newest_bytes, self._begun = None, 0, False
+            self._newest, self._newest_bytes, self._pulled = None, 0, None
 
     @property
     def nbytes(self) -> int:

@@ -737,9 +737,9 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
         elif kind == "clear":
             cache.clear()
         elif kind == "begin":
-            cache.begin(operation[1])
-            assert cache._newest == operation[1] and cache._newest_bytes == sum(
-                entry[1] for entry in cache._pools[2].values() if entry[3] == cache._generation)
+            newest, generation = cache._newest, cache._generation
+            cache.begin(operation[1])  # nothing moves until the pull puts a value of its frame
+            assert (cache._newest, cache._generation) == (newest, generation)
         if taken and (len(taken) + len(operations)) % 3 == 0:  # give some back, later, as a refused grant does
             cache.restore(*taken.pop(0))
         pools = cache._pools
@@ -753,11 +753,12 @@ def test_the_memory_cache_keeps_its_budgets_and_counts_whatever_is_done(operatio
         assert len(cache._ghosts) <= ghosts and sum(cache._ghosts.values()) == cache._ghost_bytes <= frame_budget
 
 
-def test_the_recent_pool_is_2_mib_unless_the_frame_budget_is_small():
+def test_the_recent_pool_takes_its_default_unless_the_frame_budget_is_small():
     from rigraph.cache import RECENT_BYTES
 
-    assert RECENT_BYTES == 2 << 20 and MemoryCache(1 << 30).recent_budget == RECENT_BYTES
-    assert MemoryCache(32 << 20).recent_budget == 1 << 20  # an eighth of the 8 MiB frame budget
+    assert MemoryCache(1 << 30).recent_budget == RECENT_BYTES  # (chosen in benchmarks/bench_skinning.py)
+    small = MemoryCache(8 * RECENT_BYTES)  # a frame budget of 2 recent budgets
+    assert small.recent_budget == small.frame_budget // 8 == RECENT_BYTES // 4
 
 
 def test_a_loop_longer_than_the_recent_pool_plays_from_the_cache_from_its_third_pass():
@@ -826,9 +827,11 @@ def test_a_stateful_node_stepping_to_the_pulled_frame_leaves_that_frame_the_one_
     assert all((entry[3] == cache._generation) == (key[1] == 6.0) for key, entry in recent.items())
 
 
-def test_a_put_that_waited_for_a_clear_counts_into_the_cleared_pools():
+def test_a_clear_that_runs_while_a_put_waits_leaves_that_put_alone_counted_once():
     """clear() runs while a put waits for the lock (forced here: the put's first acquisition
-    clears first): the put's value is then the one entry, counted once."""
+    clears first): the put's value is then the one entry, counted once, and the frame it was
+    put at the newest. (The put reads the counts under the lock, so it cannot hold the ones
+    clear() replaced; this checks what a waiting put finds.)"""
     import threading
 
     from rigraph.cache import ENTRY_OVERHEAD
@@ -872,3 +875,20 @@ def test_pulls_at_the_same_frame_keep_its_values_the_newest_and_a_cleared_cache_
     cache.clear()
     cache.put(("c", 9.0), np.zeros(1), nbytes=100, transient=True)  # no pull since: the put says the frame
     assert cache._newest == 9.0 and ("c", 9.0) in cache
+
+
+def test_a_pull_that_puts_nothing_of_its_frame_leaves_the_frame_pulled_last_whole():
+    """Pulling a bind-time plug (at the rig's first frame, as Rig.pull does by default) between
+    two edits at the frame played last: that frame's intermediates are still there."""
+    graph = lifted_grids(4, frame_cache_bytes=3_000_000)
+    graph.cache.recent_budget = 50_000
+    for frame in range(1, 21):
+        graph.pull("lift3.out", float(frame))
+    graph.pull("grid.mesh", 1.0)  # bind-time: nothing per-frame put
+    counts = graph.compute_counts()
+    graph.set("lift3.envelope", 0.5)
+    graph.pull("lift3.out", 20.0)
+    after = graph.compute_counts()
+    assert [after[f"lift{k}"] - counts[f"lift{k}"] for k in range(4)] == [0, 0, 0, 1]
+    graph.pull("lift3.out", 20.0)  # and pulled again, nothing
+    assert graph.compute_counts() == after
