@@ -225,6 +225,10 @@ class MemoryCache:
                 if key in pools[other]:
                     self._drop(other, key)
             self._insert(key, (value, size) if which != 2 else (value, size, not transient, generation))
+            if not which:
+                kept = getattr(type(value), "_kept_bind_time", None)  # (a mesh: see Mesh._estimated_nbytes)
+                if kept is not None:
+                    kept(value)
             if (counts[2] - self._newest_bytes > self.recent_budget or counts[1] + counts[2] > self.frame_budget
                     or counts[0] + counts[1] + counts[2] > self.budget):
                 self._evict(key)

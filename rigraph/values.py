@@ -117,20 +117,39 @@ class Mesh:
         state.update(points=points, faces=self.faces, primvars=self.primvars, name=self.name, metadata=self.metadata)
         if "_nbytes_but_points" in mine:
             state["_nbytes_but_points"] = mine["_nbytes_but_points"]
-            state["_nbytes_shared"] = mine.get("_nbytes_shared", mine["_nbytes_but_points"])
+            shared = self._nbytes_kept_elsewhere()
+            if shared is not None:
+                state["_nbytes_shared"] = shared
         return mesh
+
+    def _nbytes_kept_elsewhere(self) -> int | None:
+        """What of this mesh's estimate (but its points) a mesh made from it shares with a
+        bind-time value the cache counts: all of it for such a value itself, what it shares for
+        a mesh made from one; None for anything else (a mesh made every frame, whose faces leave
+        the cache with it)."""
+        state = self.__dict__
+        shared = state.get("_nbytes_shared")
+        if shared is None and state.get("_kept_bind_time"):
+            shared = state.get("_nbytes_but_points")
+        return shared
+
+    def _kept_bind_time(self) -> None:
+        """Called by the cache when it keeps this mesh as a bind-time value (see
+        :meth:`_estimated_nbytes`)."""
+        self.__dict__["_kept_bind_time"] = True
 
     def _estimated_nbytes(self, value_nbytes) -> int:
         """The cache's estimate of the memory this mesh adds: its points' bytes plus the rest's.
 
-        Meshes made by :meth:`with_points` and :meth:`with_primvars` share the rest of the mesh
-        they were made from (its faces, its primvars), which was estimated once, when it was
-        made or first put: what they hold of it (``_nbytes_shared``) is counted with that first
-        mesh, not again with each of them. (Every frame of a stack makes such meshes: counted
+        Meshes made by :meth:`with_points` and :meth:`with_primvars` from a mesh the cache
+        keeps as a bind-time value (a reader's bind mesh, marked by :meth:`_kept_bind_time`
+        when it was put), or from one made so, share its faces and primvars: what they hold of
+        it (``_nbytes_shared``) is counted with that mesh, not again in each frame. (Counted
         again, the faces of a 100k-vertex limb took twice its points' bytes in each frame's
-        estimate, and a third as many frames fitted the per-frame budget.) Should that first
-        mesh leave the cache while they stay, what they share goes uncounted: one mesh's faces
-        and primvars, however many frames hold them."""
+        estimate, and a third as many frames fitted the per-frame budget.) Should that mesh
+        leave the cache while they stay, what they share goes uncounted: one bind mesh's faces
+        and primvars, however many frames hold them. Meshes made from a mesh made every frame
+        count everything, as that mesh leaves the cache before the frames kept."""
         state = self.__dict__
         rest = state.get("_nbytes_but_points")
         if rest is None:
@@ -154,8 +173,9 @@ class Mesh:
             mesh.__dict__["_nbytes_but_points"] = rest + sum(value_nbytes(value, 2) for value in added.values()) - replaced
             # (a replaced primvar may have been this mesh's own rather than shared: counting it
             # out of the shared part too errs towards the larger estimate)
-            shared = self.__dict__.get("_nbytes_shared", rest)
-            mesh.__dict__["_nbytes_shared"] = max(0, shared - replaced)
+            shared = self._nbytes_kept_elsewhere()
+            if shared is not None:
+                mesh.__dict__["_nbytes_shared"] = max(0, shared - replaced)
         return mesh
 
     def with_metadata(self, **metadata) -> "Mesh":

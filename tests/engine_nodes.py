@@ -144,3 +144,42 @@ class TestParsedFile(Node):
                 return float(stream.read().split()[0])
 
         return {"out": i.memo("parsed", parse, "path", persist=i.persist) * i.scale}
+
+
+@register_node("test_sequence")
+class TestSequence(Node):
+    """A size by size grid made anew every frame (its own faces, and a velocity primvar), as a
+    mesh sequence reader would."""
+
+    time_dependent = True
+    size = In(int, default=3, ge=2, doc="Points along each side.")
+    mesh = Out(Mesh, doc="The grid at z = frame.")
+
+    def compute(self, i):
+        n = i.size
+        x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+        corner = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+        faces = np.concatenate([np.c_[corner, corner + 1, corner + n], np.c_[corner + 1, corner + n + 1, corner + n]])
+        points = np.c_[x.ravel(), y.ravel(), np.full(n * n, float(i.context.frame))]
+        return {"mesh": Mesh(points, faces, {"velocity": np.ones((n * n, 3))})}
+
+
+def held_bytes(values) -> int:
+    """The bytes the arrays of ``values`` (meshes and arrays) hold, each buffer once."""
+    seen, total = set(), 0
+
+    def count(array):
+        nonlocal total
+        while isinstance(array.base, np.ndarray):
+            array = array.base
+        if id(array) not in seen:
+            seen.add(id(array))
+            total += array.nbytes
+
+    for value in values:
+        if isinstance(value, Mesh):
+            for array in (value.points, value.faces, *value.primvars.values()):
+                count(array)
+        elif isinstance(value, np.ndarray):
+            count(value)
+    return total

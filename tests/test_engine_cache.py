@@ -653,6 +653,27 @@ def _generic_nbytes(value):
     return 64 + sum(value_nbytes(getattr(value, name), 1) for name in type(value).__dataclass_fields__)
 
 
+def test_frames_of_a_mesh_made_every_frame_stay_within_the_frame_budget():
+    """A reader that makes a new mesh every frame (its own faces and primvars: a mesh sequence)
+    under a deformer: the deformed meshes kept with the frames hold their sources' faces and
+    primvars, which must be counted, so the memory the kept frames hold stays near the budget."""
+    from tests.engine_nodes import held_bytes
+
+    for frames, kept in ((60, 0), (20, 20)):  # 60 frames do not fit the budget, 20 do
+        graph = Graph(cache_bytes=100_000_000, frame_cache_bytes=1_000_000)
+        graph.cache.recent_budget = 50_000
+        graph.add_node("sequence", "test_sequence", {"size": 20})  # about 37 kB a frame
+        graph.add_node("lift", "test_lift", {"amount": 0.5})
+        graph.connect("sequence.mesh", "lift.mesh")
+        for _ in range(3):  # from the third pass a loop that fits plays from the frames kept
+            for frame in range(1, frames + 1):
+                graph.pull("lift.out", float(frame))
+        cache = graph.cache
+        assert len(cache._pools[1]) >= kept
+        held = held_bytes(value for pool in cache._pools[1:] for value, *_ in pool.values())
+        assert held <= 1.1 * cache.frame_budget, (frames, held)
+
+
 def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are_estimated_alike():
     from rigraph.cache import value_nbytes
     from rigraph.values import Curve
@@ -660,7 +681,12 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
     mesh = Mesh(np.random.default_rng(0).random((50, 3)), np.zeros((20, 3), np.int64),
                 {"weights": np.ones(50), "st": np.zeros((50, 2))}, "body", {"up_axis": "Y"})
     unestimated = mesh.with_points(np.ones((50, 3)))  # made before its source was estimated
-    assert value_nbytes(mesh) == _generic_nbytes(mesh)  # (as when the engine puts it)
+    every_frame = Mesh(mesh.points, mesh.faces, dict(mesh.primvars))  # never kept as a bind-time value
+    assert value_nbytes(every_frame) == _generic_nbytes(every_frame)
+    MemoryCache(1 << 20).put(("bind mesh", None), mesh)  # kept as a bind-time value: estimated, marked
+    assert value_nbytes(mesh) == _generic_nbytes(mesh)
+    made_every_frame = every_frame.with_points(np.ones((50, 3))).with_primvars(extra=np.ones(50))
+    assert value_nbytes(made_every_frame) == _generic_nbytes(made_every_frame)  # its source leaves with it
     mine = np.ones((50, 3))
     moved = mesh.with_points(mine)
     mine[0, 0] = 7.0  # the caller's array stays the caller's: the mesh took a read-only copy
@@ -678,7 +704,8 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
         own = [p for p in value.primvars.values() if not any(p is q for q in mesh.primvars.values())]
         assert value_nbytes(value) == value_nbytes(value.points) + sum(value_nbytes(p) for p in own)
     assert value_nbytes(unestimated) == _generic_nbytes(unestimated)  # whole: it shares nothing counted
-    assert value_nbytes(unestimated.with_points(np.zeros((50, 3)))) == value_nbytes(unestimated.points)
+    again = unestimated.with_points(np.zeros((50, 3)))  # its source never kept as a bind-time value
+    assert value_nbytes(again) == _generic_nbytes(again)
     for given in (np.zeros((50, 3), np.float32), np.zeros((50, 3), np.int32), np.zeros((50, 3), ">f8")):
         converted = mesh.with_points(given)
         assert converted.points.dtype == np.float64 and converted.points.dtype.isnative
