@@ -568,6 +568,8 @@ class Graph:
             granted = self._grant(entry, in_place, inputs, context, memo)
             if granted is not None:
                 self._grants[id(inputs)] = granted
+        if entry.files:
+            inputs._built = []  # (memos built from its files: checked after the compute)
         started = time.perf_counter()
         try:
             if entry.cls.stateful:
@@ -575,16 +577,13 @@ class Graph:
             else:
                 outputs = node.compute(inputs)
         except ComputeError:
-            if entry.files:
-                self._files_read_intact(entry, inputs)
             raise
         except Exception as error:
-            if entry.files:
-                self._files_read_intact(entry, inputs)
             raise ComputeError(node.name, output, frame, error) from error
         finally:
             if in_place is not None:
                 self._grants.pop(id(inputs), None)
+            intact = not entry.files or self._files_read_intact(entry, inputs)
         elapsed = time.perf_counter() - started
         entry.count += 1  # statistics: a lost increment between threads is harmless
         entry.seconds += elapsed
@@ -594,7 +593,7 @@ class Graph:
         digests, varies, put = entry.digests, entry.varies, self.cache.put
         targets = memo.get(_TARGETS, ())
         fresh = memo.get(_FRESH)
-        if entry.files and not self._files_read_intact(entry, inputs):
+        if not intact:
             put = persistent = None
         for name, value in outputs.items():
             if type(value) is np.ndarray and value.flags.writeable:
@@ -858,6 +857,8 @@ class Graph:
             step_memo: dict = {}
             step_inputs = self._inputs(entry, at, step_memo)
             previous = state if current - 1.0 >= self._start_frame(entry, step_inputs) else None
+            if entry.files:
+                step_inputs._built = []  # (memos built from its files: checked after the step)
             started = time.perf_counter()
             try:
                 outputs, state = node.compute(step_inputs, previous)
@@ -865,12 +866,15 @@ class Graph:
                 raise
             except Exception as error:
                 raise ComputeError(node.name, entry.output_names[0], current, error) from error
+            finally:
+                intact = not entry.files or self._files_read_intact(entry, step_inputs)
             entry.count += 1
             entry.seconds += time.perf_counter() - started
             if type(outputs) is not dict or len(outputs) != len(entry.output_names):
                 self._check_outputs(entry, entry.output_names[0], current, outputs)
             for name, value in outputs.items():  # frames nobody asked for
-                self.cache.put((entry.digests[name], current), value, transient=True)
+                if intact:
+                    self.cache.put((entry.digests[name], current), value, transient=True)
             self._keep_state(entry, states, step_inputs, current, state)
             current += 1.0
         return state
@@ -967,12 +971,11 @@ class Graph:
         elapsed = time.perf_counter() - started
         self.cache.put(key, value)
         persisted = persist and not varies and self.persistent is not None and elapsed >= PERSIST_SECONDS
-        if entry.files and inputs is not None:
+        built = getattr(inputs, "_built", None) if entry.files and inputs is not None else None
+        if built is not None:
             # Built from the node's files, perhaps: kept only if none changed while the compute
-            # ran, and written to disk after that (Graph._compute).
-            built = getattr(inputs, "_built", None)
-            if built is None:
-                built = inputs._built = []
+            # ran, and written to disk after that (_compute and _state_before check them; an
+            # inspection's memos are written at once).
             built.append((key, value if persisted else MISSING))
         elif persisted:
             self.persistent.put(key[0].hex(), value)

@@ -183,3 +183,21 @@ def held_bytes(values) -> int:
         elif isinstance(value, np.ndarray):
             count(value)
     return total
+
+
+@register_node("test_parsed_sum")
+class TestParsedSum(Node):
+    """Adds a text file's first number every frame from frame 1 (a stateful node that reads a
+    file, parsed once per file content and kept on disk)."""
+
+    stateful = True
+    path = In(FilePath, doc="A text file holding a number.")
+    out = Out(float, doc="The running sum.")
+
+    def compute(self, i, previous):
+        def parse():
+            with open(i.path) as stream:
+                return float(stream.read().split()[0])
+
+        total = (0.0 if previous is None else previous) + i.memo("parsed", parse, "path")
+        return {"out": total}, total

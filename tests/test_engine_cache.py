@@ -340,6 +340,32 @@ def test_a_document_parsed_while_its_file_was_saved_leaves_the_cache_when_the_co
     assert graph.pull("read.out") == 1.0
 
 
+def test_memos_of_a_stateful_reader_and_of_an_inspection_reach_the_disk(tmp_path, monkeypatch):
+    """A memo built while a stateful node steps to the frame pulled is checked against the file
+    after the step and then written to disk, as a compute's is; one built by an inspection is
+    written at once."""
+    from rigraph import graph as engine
+
+    monkeypatch.setattr(engine, "PERSIST_SECONDS", 0.0)
+    path = tmp_path / "number.txt"
+    path.write_text("2.0")
+    disk = DiskCache(tmp_path / "cache")
+    graph = Graph(persistent=disk)
+    graph.add_node("sum", "test_parsed_sum", {"path": str(path)})
+    assert graph.pull("sum.out", 5.0) == 10.0  # frames 1 to 4 stepped first
+    assert disk.writes >= 1
+    parses = []
+    monkeypatch.setattr("tests.engine_nodes.open", lambda *args, **kwargs: parses.append(args) or open(*args, **kwargs),
+                        raising=False)
+    again = Graph(persistent=DiskCache(tmp_path / "cache"))
+    again.add_node("sum", "test_parsed_sum", {"path": str(path)})
+    assert again.pull("sum.out", 3.0) == 6.0 and parses == []  # the parse came from disk
+    inspected = Graph(persistent=DiskCache(tmp_path / "other"))
+    inspected.add_node("read", "test_parsed_file", {"path": str(path), "persist": True})
+    i = inspected.inspection_inputs("read", 1.0)
+    assert i.memo("parsed", lambda: 7.0, "path") == 7.0 and inspected.persistent.writes == 1
+
+
 def test_discard_forgets_a_key_in_whichever_pool_holds_it_and_its_remembered_size():
     cache = MemoryCache(1 << 20, frame_budget=1 << 16, recent_budget=0)
     cache.put(("bind", None), np.zeros(1), nbytes=100)
