@@ -200,3 +200,34 @@ def test_bad_usd_files_name_the_file(tmp_path):
     write_outputs(empty, [1.0], 24.0, {"m": frames_of_meshes(1)})
     with pytest.raises(ValueError, match="no skinned mesh"):
         run_node(UsdMesh, path=str(empty))
+
+
+def test_a_usd_file_edited_between_two_pulls_is_read_again(tmp_path):
+    """The engine keeps the parsed stage of the file's first bytes; Sdf's registry would hand
+    that stage's layer back for the path, so an edited file must be opened afresh."""
+    import shutil
+
+    from rigraph.graph import Graph
+    from tests.test_hostile_files import small_gltf, write_glb
+
+    document, binary = small_gltf()
+    write_glb(tmp_path / "a.glb", document, binary)
+    turned = np.array([[0, 0, 0, 1], [0.7071068, 0, 0, 0.7071068], [0, 0, 0, 1]], np.float32).tobytes()
+    rotations = document["bufferViews"][document["accessors"][7]["bufferView"]]["byteOffset"]
+    write_glb(tmp_path / "b.glb", document, binary[:rotations] + turned + binary[rotations + len(turned):])
+    for name in "ab":
+        usdskel_from_gltf(tmp_path / f"{name}.glb", tmp_path / f"{name}.usda", "linear")
+
+    def pose_of(name):
+        graph = Graph(persistent=False)
+        graph.add_node("anim", "usd_animation", {"path": str(tmp_path / f"{name}.usda")})
+        return graph.pull("anim.pose", 12.0).matrices
+
+    assert not np.allclose(pose_of("a"), pose_of("b"))  # the two files differ at frame 12
+    path = tmp_path / "edited.usda"
+    shutil.copyfile(tmp_path / "a.usda", path)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(path)})
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, pose_of("a"))
+    shutil.copyfile(tmp_path / "b.usda", path)  # saved over, while the first stage is cached
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, pose_of("b"))

@@ -86,6 +86,17 @@ def _pxr():
     return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 
+def _open_stage(path):
+    """A stage of the file at ``path`` as its bytes are now. ``Usd.Stage.Open(path)`` hands back
+    the layer Sdf's registry still holds for the path (a stage of the file's earlier bytes that
+    the engine's cache keeps alive holds it), so an edited file would be read as it was; the
+    root layer is opened afresh instead, as an anonymous layer (its sublayers and references
+    still resolve beside the file, through the registry)."""
+    _, Sdf, Usd, _, _, _ = _pxr()
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    return None if layer is None else Usd.Stage.Open(layer)
+
+
 def _columns(rows) -> np.ndarray:
     """Gf row-vector matrices (#N by 4 by 4 as numpy) to column-vector matrices."""
     return np.ascontiguousarray(np.swapaxes(np.asarray(rows, dtype=np.float64), -1, -2))
@@ -105,7 +116,7 @@ class UsdSkelFile:
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
         self.path = Path(path)
         try:
-            self.stage = Usd.Stage.Open(str(path))
+            self.stage = _open_stage(path)
         except Exception as error:
             raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
         if self.stage is None:
@@ -354,7 +365,7 @@ def read_usd_mesh(path) -> Mesh:
     _, _, Usd, UsdGeom, _, _ = _pxr()
     file_key(path, UsdError, "USD")
     try:
-        stage = Usd.Stage.Open(str(path))
+        stage = _open_stage(path)
     except Exception as error:
         raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
     if stage is None:
