@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigraph.values import Curve, readonly  # noqa: F401  (Curve lives in the core; re-exported)
+from rigraph.values import Curve, is_frozen, readonly  # noqa: F401  (Curve lives in the core; re-exported)
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,10 +71,10 @@ class Pose:
         constructor would make them), with bind matrices of the matrices' shape, the pose holds
         them as they are without the constructor's conversions; anything else goes through it."""
         if (type(names) is tuple and type(matrices) is np.ndarray and matrices.dtype == np.float64
-                and readonly(matrices) is matrices
+                and is_frozen(matrices)
                 and (bind_matrices is None or (type(bind_matrices) is np.ndarray and bind_matrices.dtype == np.float64
                                                and bind_matrices.shape == matrices.shape
-                                               and readonly(bind_matrices) is bind_matrices))):
+                                               and is_frozen(bind_matrices)))):
             pose = object.__new__(cls)
             pose.__dict__.update(names=names, matrices=matrices, bind_matrices=bind_matrices)
             return pose

@@ -41,6 +41,12 @@ def frozen(array) -> np.ndarray:
     return array
 
 
+def is_frozen(array) -> bool:
+    """Whether ``array`` is a numpy array that nobody can write to: neither it nor any array it
+    is a view of (what :func:`readonly` returns as it is)."""
+    return isinstance(array, np.ndarray) and _frozen_all_the_way(array)
+
+
 def _frozen_all_the_way(array) -> bool:
     """Whether neither ``array`` nor any array it is a view of can be written."""
     while isinstance(array, np.ndarray):

@@ -301,7 +301,8 @@ def posed_world_matrices(rest_local, translation, rotation, scale, animated, par
     world = np.array(rest_local, dtype=np.float64)
     if world.ndim != 3 or world.shape[1:] != (4, 4) or len(parents) != len(world) or len(order) != len(world):
         raise ValueError(f"posed_world_matrices needs #N by 4 by 4 rest matrices, #N parents and an order of all "
-                         f"#N nodes, got {world.shape}, {len(parents)} parents and {len(order)} in the order")
+                         f"#N nodes, got {world.shape}, {len(parents)} parents and {len(order)} in the order: give "
+                         f"every node once, parents first (np.concatenate(hierarchy_levels(parents)))")
     _trs_into(np.ascontiguousarray(translation, dtype=np.float64), np.ascontiguousarray(rotation, dtype=np.float64),
               np.ascontiguousarray(scale, dtype=np.float64), np.asarray(animated, dtype=np.int64), world)
     _compose_in_place(np.asarray(parents, dtype=np.int64), np.asarray(order, dtype=np.int64), world)
