@@ -153,5 +153,6 @@ class ResculptorApply(Deformer):
                                   where=f"resculptor apply (mesh {mesh.name!r})", threaded=threaded,
                                   working=lambda: working_points(i, copy=lambda p: copy_points(p, threaded)))
         stem = weight_primvar_stem(self.name)
-        return {"out": mesh.with_points(points).with_primvars(**{f"{stem}_weight": binding.weights,
-                                                                 f"{stem}_volume_weight": binding.volume_weights})}
+        # (the bind's own arrays, the same every frame: counted with the bind)
+        return {"out": mesh.with_points(points).with_bind_primvars(**{f"{stem}_weight": binding.weights,
+                                                                      f"{stem}_volume_weight": binding.volume_weights})}

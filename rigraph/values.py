@@ -184,6 +184,19 @@ class Mesh:
                 mesh.__dict__["_nbytes_shared"] = max(0, shared - replaced)
         return mesh
 
+    def with_bind_primvars(self, **primvars) -> "Mesh":
+        """:meth:`with_primvars` of arrays that a bind-time value holds and that every frame's
+        mesh gets again (a resculptor's weights, from its bind): the cache counts them with that
+        value, not in each frame's mesh (see :meth:`_estimated_nbytes`)."""
+        mesh = self.with_primvars(**primvars)
+        state = mesh.__dict__
+        if "_nbytes_but_points" in state:
+            from .cache import value_nbytes
+
+            added = sum(value_nbytes(mesh.primvars[name], 2) for name in primvars)
+            state["_nbytes_shared"] = state.get("_nbytes_shared", 0) + added
+        return mesh
+
     def with_metadata(self, **metadata) -> "Mesh":
         """The same mesh with ``metadata`` entries added (or replaced)."""
         return Mesh(self.points, self.faces, self.primvars, self.name, {**self.metadata, **metadata})

@@ -21,6 +21,7 @@ from rigraph.graph import CHECKPOINT_EVERY
 from rigraph.node import Node
 from rigraph.plugs import In, Out
 from rigraph.registry import register_node
+from rigraph.values import readonly
 
 from .helpers import ROOT
 
@@ -732,6 +733,11 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
     assert value_nbytes(unestimated) == _generic_nbytes(unestimated)  # whole: it shares nothing counted
     again = unestimated.with_points(np.zeros((50, 3)))  # its source never kept as a bind-time value
     assert value_nbytes(again) == _generic_nbytes(again)
+    weights = readonly(np.ones(50))  # a bind's array, given to every frame's mesh
+    for source in (moved, again):
+        tagged = source.with_bind_primvars(bound=weights).with_points(np.ones((50, 3)))
+        assert value_nbytes(tagged) == value_nbytes(source.with_points(np.ones((50, 3))))  # the bind counts it
+        assert tagged.primvars["bound"] is weights
     for given in (np.zeros((50, 3), np.float32), np.zeros((50, 3), np.int32), np.zeros((50, 3), ">f8")):
         converted = mesh.with_points(given)
         assert converted.points.dtype == np.float64 and converted.points.dtype.isnative
