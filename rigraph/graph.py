@@ -1055,6 +1055,12 @@ class Graph:
         write lock)."""
         for entry in self._changed_files():
             self._stale.add(entry.node.name)
+            # What the node parsed of the files' old bytes leaves now rather than when it ages
+            # out: a parsed USD stage holds its layers in Sdf's registry, where a new parse of
+            # the same paths would find them, old bytes and all.
+            for memo_key, varies in entry.memo_keys.values():
+                if not varies:
+                    self.cache.discard((memo_key, None))
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:

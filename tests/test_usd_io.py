@@ -202,32 +202,66 @@ def test_bad_usd_files_name_the_file(tmp_path):
         run_node(UsdMesh, path=str(empty))
 
 
-def test_a_usd_file_edited_between_two_pulls_is_read_again(tmp_path):
-    """The engine keeps the parsed stage of the file's first bytes; Sdf's registry would hand
-    that stage's layer back for the path, so an edited file must be opened afresh."""
-    import shutil
-
+def two_usdskel_files(folder):
+    """a.usda and b.usda: one UsdSkel character whose animation differs at frame 12; and the
+    pose each gives there."""
     from rigraph.graph import Graph
     from tests.test_hostile_files import small_gltf, write_glb
 
     document, binary = small_gltf()
-    write_glb(tmp_path / "a.glb", document, binary)
+    write_glb(folder / "a.glb", document, binary)
     turned = np.array([[0, 0, 0, 1], [0.7071068, 0, 0, 0.7071068], [0, 0, 0, 1]], np.float32).tobytes()
     rotations = document["bufferViews"][document["accessors"][7]["bufferView"]]["byteOffset"]
-    write_glb(tmp_path / "b.glb", document, binary[:rotations] + turned + binary[rotations + len(turned):])
+    write_glb(folder / "b.glb", document, binary[:rotations] + turned + binary[rotations + len(turned):])
+    poses = {}
     for name in "ab":
-        usdskel_from_gltf(tmp_path / f"{name}.glb", tmp_path / f"{name}.usda", "linear")
-
-    def pose_of(name):
+        usdskel_from_gltf(folder / f"{name}.glb", folder / f"{name}.usda", "linear")
         graph = Graph(persistent=False)
-        graph.add_node("anim", "usd_animation", {"path": str(tmp_path / f"{name}.usda")})
-        return graph.pull("anim.pose", 12.0).matrices
+        graph.add_node("anim", "usd_animation", {"path": str(folder / f"{name}.usda")})
+        poses[name] = graph.pull("anim.pose", 12.0).matrices
+    assert not np.allclose(poses["a"], poses["b"])
+    return poses
 
-    assert not np.allclose(pose_of("a"), pose_of("b"))  # the two files differ at frame 12
-    path = tmp_path / "edited.usda"
-    shutil.copyfile(tmp_path / "a.usda", path)
+
+@pytest.mark.parametrize("edited", ["root", "sublayer"])
+def test_a_usd_file_or_its_sublayer_edited_between_two_pulls_is_read_again(tmp_path, edited):
+    """The engine keeps the parsed stage of the files' first bytes; Sdf's registry would hand
+    that stage's layers back for their paths. An edited root file is opened afresh; an edited
+    sublayer (one of the node's files too) is read again once the old stage has left."""
+    import shutil
+
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    if edited == "root":
+        path, saved = tmp_path / "edited.usda", tmp_path / "edited.usda"
+    else:
+        path, saved = tmp_path / "root.usda", tmp_path / "layers" / "character.usda"
+        path.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    shutil.copyfile(tmp_path / "a.usda", saved)
     graph = Graph(persistent=False)
     graph.add_node("anim", "usd_animation", {"path": str(path)})
-    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, pose_of("a"))
-    shutil.copyfile(tmp_path / "b.usda", path)  # saved over, while the first stage is cached
-    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, pose_of("b"))
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    shutil.copyfile(tmp_path / "b.usda", saved)  # saved over, while the first stage is cached
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
+
+
+@pytest.mark.parametrize("composition", ["sublayer", "reference"])
+def test_a_usd_file_s_relative_layers_resolve_beside_it_from_any_working_folder(tmp_path, monkeypatch, composition):
+    from nodes.io.usd import read_usd_mesh
+
+    (tmp_path / "layers").mkdir()
+    (tmp_path / "layers" / "content.usda").write_text(
+        '#usda 1.0\ndef Xform "Character"\n{\n    def Mesh "Body"\n    {\n'
+        '        point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]\n'
+        '        int[] faceVertexCounts = [3]\n        int[] faceVertexIndices = [0, 1, 2]\n    }\n}\n')
+    (tmp_path / "layers" / "nested.usda").write_text('#usda 1.0\n(\n    subLayers = [@./content.usda@]\n)\n')
+    if composition == "sublayer":
+        (tmp_path / "root.usda").write_text('#usda 1.0\n(\n    subLayers = [@./layers/nested.usda@]\n)\n')
+    else:
+        (tmp_path / "root.usda").write_text(
+            '#usda 1.0\ndef "Character" (\n    prepend references = @./layers/content.usda@</Character>\n)\n{\n}\n')
+    monkeypatch.chdir("/")  # not the file's folder
+    mesh = read_usd_mesh(tmp_path / "root.usda")
+    assert mesh.vertex_count == 3 and mesh.faces.tolist() == [[0, 1, 2]]

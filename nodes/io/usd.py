@@ -90,11 +90,17 @@ def _open_stage(path):
     """A stage of the file at ``path`` as its bytes are now. ``Usd.Stage.Open(path)`` hands back
     the layer Sdf's registry still holds for the path (a stage of the file's earlier bytes that
     the engine's cache keeps alive holds it), so an edited file would be read as it was; the
-    root layer is opened afresh instead, as an anonymous layer (its sublayers and references
-    still resolve beside the file, through the registry)."""
+    root layer is opened afresh instead, as an anonymous layer. An anonymous layer's relative
+    asset paths would resolve from the working folder: a resolver context searching the file's
+    folder resolves them beside the file, as for the file itself. (Its sublayers and
+    references are opened through the registry.)"""
+    from pxr import Ar
+
     _, Sdf, Usd, _, _, _ = _pxr()
     layer = Sdf.Layer.OpenAsAnonymous(str(path))
-    return None if layer is None else Usd.Stage.Open(layer)
+    if layer is None:
+        return None
+    return Usd.Stage.Open(layer, Ar.DefaultResolverContext([str(Path(path).resolve().parent)]))
 
 
 def _columns(rows) -> np.ndarray:
