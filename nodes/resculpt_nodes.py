@@ -153,6 +153,7 @@ class ResculptorApply(Deformer):
                                   where=f"resculptor apply (mesh {mesh.name!r})", threaded=threaded,
                                   working=lambda: working_points(i, copy=lambda p: copy_points(p, threaded)))
         stem = weight_primvar_stem(self.name)
-        # (the bind's own arrays, the same every frame: counted with the bind)
-        return {"out": mesh.with_points(points).with_bind_primvars(**{f"{stem}_weight": binding.weights,
-                                                                      f"{stem}_volume_weight": binding.volume_weights})}
+        moved = mesh.with_points(points)
+        # (a bind that does not vary keeps these very arrays: counted with it, not every frame)
+        attach = moved.with_primvars if i.varies("binding") else moved.with_bind_primvars
+        return {"out": attach(**{f"{stem}_weight": binding.weights, f"{stem}_volume_weight": binding.volume_weights})}

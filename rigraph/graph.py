@@ -619,6 +619,8 @@ class Graph:
             self._stale.add(entry.node.name)
             for key, _ in built:
                 self.cache.discard(key)
+            if entry.states is not None:  # states stepped from those bytes: none is kept (see _rehash)
+                entry.states.digest = b""
             return False
         if self.persistent is not None:
             for key, value in built:

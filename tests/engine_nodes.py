@@ -201,3 +201,18 @@ class TestParsedSum(Node):
 
         total = (0.0 if previous is None else previous) + i.memo("parsed", parse, "path")
         return {"out": total}, total
+
+
+@register_node("test_reading_sum")
+class TestReadingSum(Node):
+    """Adds a text file's first number every frame from frame 1, reading the file at each step
+    (a stateful node that reads a file)."""
+
+    stateful = True
+    path = In(FilePath, doc="A text file holding a number.")
+    out = Out(float, doc="The running sum.")
+
+    def compute(self, i, previous):
+        with open(i.path) as stream:
+            total = (0.0 if previous is None else previous) + float(stream.read().split()[0])
+        return {"out": total}, total

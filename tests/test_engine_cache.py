@@ -367,6 +367,30 @@ def test_memos_of_a_stateful_reader_and_of_an_inspection_reach_the_disk(tmp_path
     assert i.memo("parsed", lambda: 7.0, "path") == 7.0 and inspected.persistent.writes == 1
 
 
+def test_states_stepped_while_a_file_was_saved_are_not_kept(tmp_path, monkeypatch):
+    """A running sum that reads its file at every step, the file saved while it steps from 1
+    to 5 and then saved back: the states of the steps after the save belong to no hash, and
+    frames 5 and 6 give the old bytes' sums."""
+    from tests.engine_nodes import TestReadingSum
+
+    path = tmp_path / "number.txt"
+    path.write_text("2.0")
+    original = TestReadingSum.compute
+
+    def saved_at_frame_3(self, i, previous):
+        if i.context.frame == 3.0:
+            path.write_text("5.0")
+        return original(self, i, previous)
+
+    monkeypatch.setattr(TestReadingSum, "compute", saved_at_frame_3)
+    graph = Graph()
+    graph.add_node("sum", "test_reading_sum", {"path": str(path)})
+    assert graph.pull("sum.out", 5.0) == 2.0 + 2.0 + 5.0 + 5.0 + 5.0
+    monkeypatch.setattr(TestReadingSum, "compute", original)
+    path.write_text("2.0")
+    assert graph.pull("sum.out", 6.0) == 12.0 and graph.pull("sum.out", 5.0) == 10.0
+
+
 def test_discard_forgets_a_key_in_whichever_pool_holds_it_and_its_remembered_size():
     cache = MemoryCache(1 << 20, frame_budget=1 << 16, recent_budget=0)
     cache.put(("bind", None), np.zeros(1), nbytes=100)

@@ -616,3 +616,15 @@ def test_obj_and_curve_special_files(tmp_path, error, suffix):
     refused(tmp_path / f"pipe{suffix}", "FIFO", error=error)
     refused(tmp_path, "folder", error=error)
     refused(Path("/dev/zero"), "is a device", error=error)
+
+
+def test_a_gltf_whose_image_buffer_is_missing_still_gives_its_mesh_and_clip(tmp_path):
+    """The buffers accessors read are read with the file; one that only images use is not read
+    at all (textures can be big, and none of the nodes' outputs need them)."""
+    def with_textures(document):
+        document["buffers"].append({"uri": "textures.bin", "byteLength": 1000})
+        document["bufferViews"].append({"buffer": len(document["buffers"]) - 1, "byteLength": 1000})
+        document["images"] = [{"bufferView": len(document["bufferViews"]) - 1, "mimeType": "image/png"}]
+
+    loaded, results = read_everything(write_gltf(tmp_path, with_textures))  # no textures.bin beside it
+    assert results and results[0].vertex_count > 0 and loaded.clip_names()

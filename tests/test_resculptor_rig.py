@@ -254,3 +254,35 @@ def test_setting_a_wiring_param_says_to_edit_the_file():
         rig.set("first.wrap_to", "kinematic")
     with pytest.raises(rigraph.GraphError, match="did you mean 'falloff_distance'"):
         rig.set("first.falloff_distanc", 0.2)
+
+
+@pytest.mark.parametrize("falloff", ["0.3", "{keys: [[1, 0.25], [10, 0.35]]}"])
+def test_the_weights_a_resculptor_attaches_count_in_each_frame_only_when_its_bind_varies(falloff):
+    """The weights primvars are the bind's own arrays: with a bind that does not vary they are
+    counted with it, not in every frame's mesh; a keyframed falloff rebinds every frame, and
+    each frame's mesh then holds weights nothing else counts."""
+    from rigraph.cache import value_nbytes
+
+    rig = rigraph.loads(textwrap.dedent(f"""
+        rigraph: 1
+        name: weights
+        nodes:
+          tube: {{type: capsule_character, params: {{radius: 0.1, length: 1.0, joints: 2, rings: 24, segments: 12}}}}
+          anim: {{type: pose, inputs: {{skeleton: tube.skeleton}}, params: {{keyframes: {{joint_1: {{rotate: [[1, [0, 0, 0]], [10, [0, 0, 40]]]}}}}}}}}
+          side: {{type: curve, params: {{points: [[0.1, 0.3, 0], [0.1, 0.45, 0], [0.1, 0.55, 0], [0.1, 0.7, 0]]}}}}
+        stacks:
+          body:
+            mesh: tube.mesh
+            deformers:
+              - skin: {{type: skin, inputs: {{binding: tube.binding, pose: anim.pose}}}}
+              - ridge:
+                  type: resculptor
+                  inputs: {{curve: side.out}}
+                  methods: [{{type: curve_sculpt, params: {{offsets: [[0, 0, 0], [0.04, 0, 0], [0.04, 0, 0], [0, 0, 0]]}}}}]
+                  params: {{falloff_distance: {falloff}, volume_distance: 0.2, wrap_to: input}}
+        outputs: {{mesh: body.out}}
+        """), persistent=False)
+    mesh = rig.evaluate(5)["mesh"]
+    weights = value_nbytes(mesh.primvars["ridge_weight"]) + value_nbytes(mesh.primvars["ridge_volume_weight"])
+    counted = value_nbytes(mesh) - value_nbytes(mesh.points)
+    assert counted >= weights if "keys" in falloff else counted < weights

@@ -141,10 +141,11 @@ class GltfFile:
         self._clips: dict = {}
         self._bind_poses: dict = {}
         self._read_nodes()
-        # Every buffer a view uses is read now, with the file: what the document gives later
-        # (meshes, clips, lazily) then comes from the bytes of one moment, the one the engine
-        # checks against the file's hash after the compute that parsed it.
-        for index in sorted({view.buffer for view in self.document.bufferViews or [] if isinstance(view.buffer, int)}):
+        # Every buffer an accessor reads is read now, with the file: what the document gives
+        # later (meshes, clips, lazily) then comes from the bytes of one moment, the one the
+        # engine checks against the file's hash after the compute that parsed it. (Buffers of
+        # images alone stay unread: textures can be big, and none of the nodes' outputs.)
+        for index in self._accessor_buffers():
             self._buffer(index)
         self.instances = [
             SkinnedInstance(self.order_of[n], node.mesh, node.skin)
@@ -227,6 +228,18 @@ class GltfFile:
         return Skeleton(self.node_names, self.parents, self.rest_local)
 
     # -- buffers and accessors -----------------------------------------------------------------
+
+    def _accessor_buffers(self) -> list[int]:
+        """The buffers that accessors (and their sparse parts) read, by way of their views."""
+        views = self.document.bufferViews or []
+        used = set()
+        for accessor in self.document.accessors or []:
+            sparse = getattr(accessor, "sparse", None)
+            for view in (accessor.bufferView, getattr(getattr(sparse, "indices", None), "bufferView", None),
+                         getattr(getattr(sparse, "values", None), "bufferView", None)):
+                if isinstance(view, int) and 0 <= view < len(views) and isinstance(views[view].buffer, int):
+                    used.add(views[view].buffer)
+        return sorted(used)
 
     def _buffer(self, index: int) -> bytes:
         """The bytes of buffer ``index``: at least its ``byteLength`` (only that many are read
