@@ -165,7 +165,9 @@ class MemoryCache:
         # entries are (value, size, asked, generation)), and the bytes of that frame's recent
         # entries, which the recent budget does not count.
         self._newest, self._generation, self._newest_bytes = None, 0, 0
-        self._pulled = None  # the frame of the pull under way, once pulls say it (begin)
+        # Per thread: (the frame of the pull under way, which clear() it began after), once
+        # pulls say it (begin); another thread's pulls say nothing of this thread's.
+        self._pulls, self._clears = threading.local(), 0
         self._newest_intermediates = OrderedDict()  # that frame's recent transient keys, oldest first
         self._warned_too_big = False
         self._bytes = [0, 0, 0]
@@ -210,8 +212,9 @@ class MemoryCache:
             generation = self._generation
             if which:
                 if key[1] != self._newest:
-                    pulled = self._pulled
-                    if pulled is not None and key[1] != pulled:  # another frame's, on the way to the pull's
+                    pulled = getattr(self._pulls, "frame", None)
+                    if pulled is not None and pulled[1] == self._clears and key[1] != pulled[0]:
+                        # another frame's value, on the way to the pull's
                         generation -= 1
                     else:
                         self._start_frame(key[1])
@@ -240,7 +243,7 @@ class MemoryCache:
         to. A pull that puts nothing of its frame (a bind-time plug pulled, every value a hit)
         leaves the frame put last as it was. Without a ``begin`` (a cache used directly), the
         frame of each per-frame value put is the frame put last."""
-        self._pulled = frame
+        self._pulls.frame = (frame, self._clears)
 
     def _start_frame(self, frame) -> None:
         """``frame`` becomes the frame put last (under the lock): the values put before count
@@ -397,7 +400,8 @@ class MemoryCache:
             self._newest_intermediates.clear()
             self._ghost_bytes = 0
             self._bytes[:] = [0, 0, 0]
-            self._newest, self._newest_bytes, self._pulled = None, 0, None
+            self._newest, self._newest_bytes = None, 0
+            self._clears += 1  # (the pulls begun before say nothing any more)
 
     @property
     def nbytes(self) -> int:

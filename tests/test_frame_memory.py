@@ -877,14 +877,35 @@ def test_pulls_at_the_same_frame_keep_its_values_the_newest_and_a_cleared_cache_
     assert cache._newest == 9.0 and ("c", 9.0) in cache
 
 
-def test_a_pull_that_puts_nothing_of_its_frame_leaves_the_frame_pulled_last_whole():
+@pytest.mark.parametrize("puller", ["this thread", "another thread"])
+def test_a_pull_that_puts_nothing_of_its_frame_leaves_the_frame_pulled_last_whole(puller, monkeypatch):
     """Pulling a bind-time plug (at the rig's first frame, as Rig.pull does by default) between
-    two edits at the frame played last: that frame's intermediates are still there."""
+    two edits at the frame played last: that frame's intermediates are still there. From
+    another thread (a viewer's) it happens while the frame is pulled, before its first value
+    is put: the other thread's pull says nothing of this one's frame."""
+    import threading
+
+    from tests.engine_nodes import TestClock
+
     graph = lifted_grids(4, frame_cache_bytes=3_000_000)
     graph.cache.recent_budget = 50_000
-    for frame in range(1, 21):
+    for frame in range(1, 20):
         graph.pull("lift3.out", float(frame))
-    graph.pull("grid.mesh", 1.0)  # bind-time: nothing per-frame put
+    if puller == "another thread":
+        clock = TestClock.compute
+
+        def meanwhile(self, i):
+            if i.context.frame == 20.0:
+                viewer = threading.Thread(target=lambda: graph.pull("grid.mesh", 1.0))
+                viewer.start()
+                viewer.join()
+            return clock(self, i)
+
+        monkeypatch.setattr(TestClock, "compute", meanwhile)
+    graph.pull("lift3.out", 20.0)
+    monkeypatch.undo()
+    if puller == "this thread":
+        graph.pull("grid.mesh", 1.0)  # bind-time: nothing per-frame put
     counts = graph.compute_counts()
     graph.set("lift3.envelope", 0.5)
     graph.pull("lift3.out", 20.0)

@@ -265,3 +265,15 @@ def test_a_usd_file_s_relative_layers_resolve_beside_it_from_any_working_folder(
     monkeypatch.chdir("/")  # not the file's folder
     mesh = read_usd_mesh(tmp_path / "root.usda")
     assert mesh.vertex_count == 3 and mesh.faces.tolist() == [[0, 1, 2]]
+
+
+def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):
+    from nodes.io.usd import UsdError, read_usd_mesh
+
+    path = tmp_path / "syntax.usda"
+    path.write_text('#usda 1.0\ndef Xform "A"\n{\n    double3 x = (1, 2\n}\n')
+    with pytest.raises(UsdError) as caught:
+        read_usd_mesh(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: not a readable USD file: {path}:5:") and "parse error" in message
+    assert "\n" not in message and "pxrInternal" not in message

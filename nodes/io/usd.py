@@ -124,7 +124,7 @@ class UsdSkelFile:
         try:
             self.stage = _open_stage(path)
         except Exception as error:
-            raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
+            raise UsdError(f"{path}: not a readable USD file: {_usd_reason(error)}") from None
         if self.stage is None:
             raise UsdError(f"{path}: not a readable USD file")
         self.cache = UsdSkel.Cache()
@@ -373,7 +373,7 @@ def read_usd_mesh(path) -> Mesh:
     try:
         stage = _open_stage(path)
     except Exception as error:
-        raise UsdError(f"{path}: not a readable USD file: {str(error).strip().splitlines()[-1]}") from None
+        raise UsdError(f"{path}: not a readable USD file: {_usd_reason(error)}") from None
     if stage is None:
         raise UsdError(f"{path}: not a readable USD file")
     for prim in stage.Traverse():
@@ -676,10 +676,13 @@ def _define_character(stage, path: str, baked) -> None:
 
 
 def _usd_reason(error) -> str:
-    """The human part of a usd-core error (its messages end "... : 'Unable to open ...'")."""
+    """The human part of a usd-core error (its messages end "... : 'Unable to open ...'"), on
+    one line (a parse error's spans several), without pxr's internal namespace, within 300
+    characters."""
     text = str(error).strip()
     reason = text.rsplit(" : '", 1)[-1] if " : '" in text else (text.splitlines() or ["unknown error"])[-1]
-    return reason.rstrip("'").strip() or "unknown error"
+    reason = re.sub(r"pxrInternal_v\d+_\d+_\d+__pxrReserved__::", "", " ".join(reason.split())).rstrip("'").strip()
+    return (reason[:297] + "...") if len(reason) > 300 else (reason or "unknown error")
 
 
 def write_usd(path, frames, fps, outputs) -> None:
