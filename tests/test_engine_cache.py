@@ -23,6 +23,8 @@ from rigraph.plugs import In, Out
 from rigraph.registry import register_node
 from rigraph.values import readonly
 
+from nodes.io.gltf import load_gltf
+
 from .helpers import ROOT
 
 NAMES = [f"n{k}" for k in range(6)]
@@ -262,6 +264,28 @@ def test_a_parsed_gltf_is_a_snapshot_of_its_file_and_external_buffers(tmp_path):
     data[0:4] = np.float32(before + 10.0).tobytes()  # the first vertex's x, saved after the parse
     (tmp_path / "strip.bin").write_bytes(bytes(data))
     assert document.mesh(0).points[0, 0] == before
+
+
+def test_a_parsed_gltf_holds_the_bytes_of_every_buffer_its_accessors_read(tmp_path):
+    """Two external buffers, the second holding every view but the first (the animation's
+    among them), saved over after the parse: the document still gives the first bytes."""
+    from .test_hostile_files import read_everything, small_gltf, write_gltf
+
+    _, binary = small_gltf()
+
+    def two_buffers(document):
+        document["buffers"].append({"uri": "second.bin", "byteLength": len(binary)})
+        for view in document["bufferViews"][1:]:
+            view["buffer"] = 1
+
+    (tmp_path / "second.bin").write_bytes(binary)
+    path = write_gltf(tmp_path, two_buffers)
+    parsed, expected = read_everything(path)  # (read while the bytes are the first ones)
+    document = load_gltf(path)
+    (tmp_path / "second.bin").write_bytes(bytes(len(binary)))  # zeros, saved after the parse
+    got = [document.mesh(0), document.binding(0, 0)] + [document.pose(0, t) for t in (-1.0, 0.0, 0.3, 0.75, 2.0)]
+    assert np.array_equal(got[0].points, expected[0].points)
+    assert all(np.array_equal(a.matrices, b.matrices) for a, b in zip(got[2:], expected[-5:]))
 
 
 def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):
@@ -799,3 +823,13 @@ def test_a_poses_size_estimate_counts_its_arrays_and_about_its_names():
     for pose in (bare, bound, Pose(names[:3], matrices[:3])):
         generic = _generic_nbytes(pose)
         assert 0.8 * generic <= value_nbytes(pose) <= 1.25 * generic, (value_nbytes(pose), generic)
+
+
+def test_is_frozen_looks_through_views_to_the_memory_they_share():
+    from rigraph.values import frozen, is_frozen
+
+    base = np.zeros(4)
+    view = base[:2]
+    view.flags.writeable = False
+    assert not is_frozen(base) and not is_frozen(view)  # its base can still be written
+    assert is_frozen(frozen(np.zeros(4))) and not is_frozen([0.0]) and not is_frozen(None)
