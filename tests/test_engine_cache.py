@@ -412,7 +412,37 @@ def test_states_stepped_while_a_file_was_saved_are_not_kept(tmp_path, monkeypatc
     assert graph.pull("sum.out", 5.0) == 2.0 + 2.0 + 5.0 + 5.0 + 5.0
     monkeypatch.setattr(TestReadingSum, "compute", original)
     path.write_text("2.0")
+    assert graph.pull("sum.out", 4.0) == 8.0  # (the steps' outputs were not kept either)
     assert graph.pull("sum.out", 6.0) == 12.0 and graph.pull("sum.out", 5.0) == 10.0
+
+
+def test_a_memo_a_stateful_step_parsed_from_a_saved_file_leaves_both_caches(tmp_path, monkeypatch):
+    """The file saved before the first step of a re-simulation parses it: that parse is dropped,
+    never written to disk; the old bytes saved back give their sums, here and in another
+    process reading the same disk cache."""
+    from rigraph import graph as engine
+    from tests.engine_nodes import TestParsedSum
+
+    monkeypatch.setattr(engine, "PERSIST_SECONDS", 0.0)
+    path = tmp_path / "number.txt"
+    path.write_text("2.0")
+    original = TestParsedSum.compute
+
+    def saved_at_frame_1(self, i, previous):
+        if i.context.frame == 1.0:
+            path.write_text("5.0")  # before the first step parses it
+        return original(self, i, previous)
+
+    monkeypatch.setattr(TestParsedSum, "compute", saved_at_frame_1)
+    graph = Graph(persistent=DiskCache(tmp_path / "cache"))
+    graph.add_node("sum", "test_parsed_sum", {"path": str(path)})
+    assert graph.pull("sum.out", 3.0) == 15.0
+    monkeypatch.setattr(TestParsedSum, "compute", original)
+    path.write_text("2.0")
+    assert graph.pull("sum.out", 3.0) == 6.0
+    again = Graph(persistent=DiskCache(tmp_path / "cache"))
+    again.add_node("sum", "test_parsed_sum", {"path": str(path)})
+    assert again.pull("sum.out", 2.0) == 4.0
 
 
 def test_discard_forgets_a_key_in_whichever_pool_holds_it_and_its_remembered_size():
