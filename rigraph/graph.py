@@ -796,7 +796,18 @@ class Graph:
                     inputs[plug] = payload(context.frame)
             inputs["context"] = context
             inputs._engine = (self, entry, context)
+            if entry.files:
+                inputs._built = []  # (memos built from its files: checked by inspection_done)
             return inputs
+
+    def inspection_done(self, name: str, inputs: Inputs) -> None:
+        """After an inspect of node ``name`` with ``inputs`` (from :meth:`inspection_inputs`):
+        the memos it built from the node's files are kept, and written to disk, only if the
+        files did not change meanwhile, as after a compute."""
+        with self._lock.reading():
+            entry = self._entry(name)
+            if entry.files:
+                self._files_read_intact(entry, inputs)
 
     # -- stateful nodes
 
@@ -976,8 +987,8 @@ class Graph:
         built = getattr(inputs, "_built", None) if entry.files and inputs is not None else None
         if built is not None:
             # Built from the node's files, perhaps: kept only if none changed while the compute
-            # ran, and written to disk after that (_compute and _state_before check them; an
-            # inspection's memos are written at once).
+            # ran, and written to disk after that (_compute, _state_before and inspection_done
+            # check them).
             built.append((key, value if persisted else MISSING))
         elif persisted:
             self.persistent.put(key[0].hex(), value)

@@ -197,12 +197,15 @@ def inspect_nodes(graph: Graph, built: Built, names, excluded=frozenset()):
             continue
         cls = type(graph.node(name))
         upstream = {plug: facts[split_plug(source)] for plug, source in sources.items() if split_plug(source) in facts}
+        inputs = graph.inspection_inputs(name, first_frame)
         try:
-            found = cls.inspect(graph.inspection_inputs(name, first_frame), upstream, rig)
+            found = cls.inspect(inputs, upstream, rig)
         except ValueError as error:
             problems.append((name, "", str(error)))
             skipped.add(name)
             continue
+        finally:
+            graph.inspection_done(name, inputs)
         if found is None:
             continue
         for output, output_facts in (found.facts or {}).items():

@@ -388,7 +388,14 @@ def test_memos_of_a_stateful_reader_and_of_an_inspection_reach_the_disk(tmp_path
     inspected = Graph(persistent=DiskCache(tmp_path / "other"))
     inspected.add_node("read", "test_parsed_file", {"path": str(path), "persist": True})
     i = inspected.inspection_inputs("read", 1.0)
-    assert i.memo("parsed", lambda: 7.0, "path") == 7.0 and inspected.persistent.writes == 1
+    assert i.memo("parsed", lambda: 7.0, "path") == 7.0 and inspected.persistent.writes == 0
+    inspected.inspection_done("read", i)  # the file left alone meanwhile: to disk
+    assert inspected.persistent.writes == 1
+    i = inspected.inspection_inputs("read", 1.0)
+    i.memo("parsed", lambda: 8.0, "path", shared=True)  # another entry, built...
+    path.write_text("9.0")  # ...while the file was saved
+    inspected.inspection_done("read", i)
+    assert inspected.persistent.writes == 1 and len(i._built) == 1 and i._built[0][0] not in inspected.cache
 
 
 def test_states_stepped_while_a_file_was_saved_are_not_kept(tmp_path, monkeypatch):
