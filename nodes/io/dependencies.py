@@ -48,10 +48,15 @@ def gltf_dependencies(path) -> list[str]:
 
 
 def usd_dependencies(path) -> list[str]:
-    """The layers and assets a USD layer's sublayers, references and payloads name."""
-    from pxr import Sdf
+    """The layers and assets a USD layer's sublayers, references and payloads name, read from
+    its bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
+    earlier bytes while anything in the process still holds one (a cached stage)."""
+    from pxr import Ar, Sdf
 
-    layer = Sdf.Layer.FindOrOpen(os.fspath(path))
+    path = os.fspath(path)
+    layer = Sdf.Layer.OpenAsAnonymous(path)
     if layer is None:
         return []
-    return [layer.ComputeAbsolutePath(asset) for asset in layer.GetCompositionAssetDependencies() if asset]
+    resolver = Ar.GetResolver()
+    anchor = Ar.ResolvedPath(os.path.abspath(path))
+    return [resolver.CreateIdentifier(asset, anchor) for asset in layer.GetCompositionAssetDependencies() if asset]
