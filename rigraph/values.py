@@ -132,12 +132,13 @@ class Mesh:
         """What of this mesh's estimate (but its points) a mesh made from it shares with a
         bind-time value the cache counts: all of it for such a value itself, what it shares for
         a mesh made from one; None for anything else (a mesh made every frame, whose faces leave
-        the cache with it)."""
+        the cache with it). A kept mesh that was itself made from one (a deformer of bind-time
+        inputs adding a primvar) leaves all of it too: what it does not share with its source,
+        it holds itself."""
         state = self.__dict__
-        shared = state.get("_nbytes_shared")
-        if shared is None and state.get("_kept_bind_time"):
-            shared = state.get("_nbytes_but_points")
-        return shared
+        if state.get("_kept_bind_time"):
+            return state.get("_nbytes_but_points")
+        return state.get("_nbytes_shared")
 
     def _kept_bind_time(self) -> None:
         """Called by the cache when it keeps this mesh as a bind-time value (see

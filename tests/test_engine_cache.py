@@ -848,6 +848,24 @@ def test_meshes_and_curves_made_by_with_points_share_what_did_not_change_and_are
         curve.with_points(np.zeros((4, 3)))
 
 
+def test_a_frame_made_from_a_kept_mesh_made_from_another_adds_only_its_points():
+    """A bind-time deformer's output (its inputs all bind-time: kept with the reader's mesh)
+    holds its own primvar; the meshes made from it every frame share it and add their points."""
+    from rigraph.cache import value_nbytes
+
+    count = 1000
+    cache = MemoryCache(1 << 30)
+    read = Mesh(np.random.default_rng(0).random((count, 3)), np.zeros((2 * count, 3), np.int64))
+    cache.put(("reader", None), read)
+    bound = read.with_points(read.points + 1.0).with_primvars(rest_normals=np.ones((count, 3)))
+    cache.put(("bind-time deformer", None), bound)
+    assert value_nbytes(bound) == value_nbytes(bound.points) + value_nbytes(bound.primvars["rest_normals"])
+    for frame in (bound.with_points(bound.points * 2.0), bound.with_points(bound.points * 2.0).with_points(bound.points)):
+        assert value_nbytes(frame) == value_nbytes(frame.points)
+    painted = bound.with_points(bound.points * 2.0).with_primvars(weights=np.ones(count))
+    assert value_nbytes(painted) == value_nbytes(painted.points) + value_nbytes(painted.primvars["weights"])
+
+
 def test_a_poses_size_estimate_counts_its_arrays_and_about_its_names():
     from nodes.values import Pose
     from rigraph.cache import value_nbytes
