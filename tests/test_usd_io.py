@@ -247,60 +247,22 @@ def test_a_usd_file_or_its_sublayer_edited_between_two_pulls_is_read_again(tmp_p
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
 
 
-@pytest.mark.parametrize("composition", ["sublayer", "nested sublayer", "reference"])
-def test_an_edited_layer_is_read_again_while_another_graph_holds_its_old_stage(tmp_path, composition):
-    """A second graph in the process (a viewer beside a script) keeps its stage of the files'
-    first bytes, and with it their layers in Sdf's registry: a stage opened through the
-    registry would get the layer of the old bytes back, under the new bytes' hash. Each stage
-    opens its own copy of every layer it composes instead."""
-    import shutil
-
-    from rigraph.graph import Graph
-
-    poses = two_usdskel_files(tmp_path)
-    (tmp_path / "layers").mkdir()
-    character = tmp_path / "layers" / "character.usda"
-    shutil.copyfile(tmp_path / "a.usda", character)
-    root = tmp_path / "root.usda"
-    if composition == "sublayer":
-        root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
-    elif composition == "nested sublayer":
-        (tmp_path / "layers" / "middle.usda").write_text('#usda 1.0\n(\n    subLayers = [@character.usda@]\n)\n')
-        root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/middle.usda@]\n)\n')
-    else:
-        root.write_text('#usda 1.0\ndef "Character" (\n    prepend references = @./layers/character.usda@</Character>\n)\n'
-                        '{\n}\n')
-    graphs = [Graph(persistent=False) for _ in range(2)]
-    for graph in graphs:
-        graph.add_node("anim", "usd_animation", {"path": str(root)})
-        assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
-    shutil.copyfile(tmp_path / "b.usda", character)  # saved over, while both graphs hold a stage of a
-    assert np.allclose(graphs[0].pull("anim.pose", 12.0).matrices, poses["b"])  # graphs[1] still holds a's
-    assert np.allclose(graphs[1].pull("anim.pose", 12.0).matrices, poses["b"])
-    shutil.copyfile(tmp_path / "a.usda", character)  # and back
-    assert np.allclose(graphs[1].pull("anim.pose", 12.0).matrices, poses["a"])
-    assert np.allclose(graphs[0].pull("anim.pose", 12.0).matrices, poses["a"])
-
-
-def test_a_layer_s_dependencies_are_its_bytes_now_while_a_stage_holds_its_old_ones(tmp_path):
-    """The files a layer names (part of its hash) are read from its bytes now, not from a
-    layer of its old bytes that a stage keeps in Sdf's registry."""
-    from nodes.io.dependencies import usd_dependencies
-    from nodes.io.usd import read_usd_mesh
-
-    mesh = ('#usda 1.0\ndef Mesh "Body"\n{\n    point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]\n'
-            '    int[] faceVertexCounts = [3]\n    int[] faceVertexIndices = [0, 1, 2]\n}\n')
-    (tmp_path / "one.usda").write_text(mesh)
-    (tmp_path / "two.usda").write_text(mesh)
-    layer = tmp_path / "layer.usda"
-    layer.write_text('#usda 1.0\n(\n    subLayers = [@./one.usda@]\n)\n')
+def test_a_layer_s_dependencies_are_its_bytes_now_while_something_holds_its_old_ones(tmp_path):
+    """The files a layer names (part of its hash) are read from its bytes now, not from the
+    layer of its old bytes that Sdf's registry hands back while anything holds it."""
     from pxr import Sdf
 
-    held = Sdf.Layer.FindOrOpen(str(layer))  # another holder of the layer of these bytes
+    from nodes.io.dependencies import usd_dependencies
+
+    layer = tmp_path / "layer.usda"
+    layer.write_text('#usda 1.0\n(\n    subLayers = [@./one.usda@]\n)\n')
+    held = Sdf.Layer.FindOrOpen(str(layer))  # a stage of these bytes, say, kept by another graph
     assert usd_dependencies(layer) == [str(tmp_path / "one.usda")]
-    layer.write_text('#usda 1.0\n(\n    subLayers = [@./two.usda@, @./one.usda@]\n)\n')
-    assert sorted(usd_dependencies(layer)) == [str(tmp_path / "one.usda"), str(tmp_path / "two.usda")]
-    assert read_usd_mesh(layer).vertex_count == 3 and held.subLayerPaths == ["./one.usda"]
+    layer.write_text('#usda 1.0\n(\n    subLayers = [@./two.usda@, @./layers/../one.usda@]\n)\n'
+                     'def "A" (\n    prepend references = @/elsewhere/three.usda@\n)\n{\n}\n')
+    assert sorted(usd_dependencies(layer)) == ["/elsewhere/three.usda", str(tmp_path / "one.usda"),
+                                               str(tmp_path / "two.usda")]
+    assert held.subLayerPaths == ["./one.usda"]  # the held layer is left as it was
 
 
 @pytest.mark.parametrize("composition", ["sublayer", "reference"])

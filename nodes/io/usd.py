@@ -87,64 +87,23 @@ def _pxr():
 
 
 def _open_stage(path):
-    """A stage of the file at ``path`` and of every layer it composes, as their bytes are now.
-
-    ``Usd.Stage.Open(path)`` takes each layer from Sdf's registry, which hands back a layer that
-    anything in the process still holds (a stage of earlier bytes that the engine's cache, or
-    another graph, keeps), so an edited file would be read as it was, under its new bytes'
-    hash. Each layer is opened afresh instead, as an anonymous copy that this stage alone holds
-    (:func:`_private_layers`)."""
+    """A stage of the file at ``path`` as its bytes are now. ``Usd.Stage.Open(path)`` hands back
+    the layer Sdf's registry still holds for the path (a stage of the file's earlier bytes that
+    the engine's cache keeps alive holds it), so an edited file would be read as it was; the
+    root layer is opened afresh instead, as an anonymous layer. An anonymous layer's relative
+    asset paths would resolve from the working folder: a resolver context searching the file's
+    folder resolves them beside the file, as for the file itself. Its sublayers and
+    references are opened through the registry, so one that another holder in the process
+    keeps (another graph's stage) is composed with that holder's bytes. (Private anonymous
+    copies of every layer were tried: they lose sublayer time offsets and the anchors of
+    relative asset paths, and open files USD never composes.)"""
     from pxr import Ar
 
-    _, _, Usd, _, _, _ = _pxr()
-    # (the folder searched for assets named by a bare file name not found beside the layer
-    # naming it: the file's, as for the file itself)
-    context = Ar.DefaultResolverContext([str(Path(path).resolve().parent)])
-    with Ar.ResolverContextBinder(context):
-        layers = _private_layers(path)
-    if layers is None:
+    _, Sdf, Usd, _, _, _ = _pxr()
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    if layer is None:
         return None
-    stage = Usd.Stage.Open(layers[0], context)
-    stage.rigraph_layers = layers  # the stage holds them as long as it composes; kept for its life anyway
-    return stage
-
-
-def _private_layers(path) -> list | None:
-    """Anonymous copies of the layer at ``path`` and of the layers its sublayers, references
-    and payloads name, recursively (each file once: shared and cyclic arcs end at the same
-    copy), with those arcs pointing at the copies; the root's first. None where ``path`` is
-    not a layer. An arc to a file that is missing or not a layer is left as it is (the stage
-    warns of a missing one and goes on, as USD does); a layer that does not parse raises, with
-    its file, line and column."""
-    from pxr import Ar, UsdUtils
-
-    _, Sdf, _, _, _, _ = _pxr()
-    resolver = Ar.GetResolver()
-    copies: dict[str, object] = {}
-
-    def copy_of(real):
-        layer = Sdf.Layer.OpenAsAnonymous(real, False, real)  # (tagged: USD's messages name the file)
-        if layer is None:
-            return None
-        copies[real] = layer
-        UsdUtils.ModifyAssetPaths(layer, lambda asset: _to_copy(asset, real))
-        return layer
-
-    def _to_copy(asset, anchor):
-        if not asset or asset.startswith("anon:"):
-            return asset
-        found = str(resolver.Resolve(resolver.CreateIdentifier(asset, Ar.ResolvedPath(anchor))))
-        if (not found or not os.path.isfile(found)
-                or Sdf.FileFormat.FindByExtension(os.path.splitext(found)[1][1:]) is None):
-            return asset
-        found = os.path.realpath(found)
-        if found not in copies:
-            copy_of(found)
-        layer = copies.get(found)
-        return asset if layer is None else layer.identifier
-
-    root = copy_of(os.path.realpath(os.fspath(path)))
-    return None if root is None else list(copies.values())
+    return Usd.Stage.Open(layer, Ar.DefaultResolverContext([str(Path(path).resolve().parent)]))
 
 
 def _columns(rows) -> np.ndarray:
