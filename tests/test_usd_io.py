@@ -285,6 +285,112 @@ def test_a_usd_file_s_relative_layers_resolve_beside_it_from_any_working_folder(
     assert mesh.vertex_count == 3 and mesh.faces.tolist() == [[0, 1, 2]]
 
 
+_MESH = ('def Mesh "Body" {{\n    point3f[] points.timeSamples = {{ 0: [({x}, 0, 0), (1, 0, 0), (0, 1, 0)], '
+         '10: [({x}, 5, 0), (1, 0, 0), (0, 1, 0)] }}\n    int[] faceVertexCounts = [3]\n'
+         '    int[] faceVertexIndices = [0, 1, 2]\n}}\n')
+
+
+def _composition_cases(folder):
+    """Root files that exercise what composing a stage involves, by name: time offsets of
+    sublayers, payloads, variants, references (internal, with prim paths), nested relative,
+    ``../`` and absolute paths, bare names found beside the root, asset attributes, a binary
+    layer, a symlinked root whose folder holds other files than its target's."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    def write(relative, text):
+        path = folder / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("#usda 1.0\n" + text)
+        return path
+
+    write("offsets/sub.usda", _MESH.format(x=1))
+    write("offsets/root.usda", '(\n subLayers = [@./sub.usda@ (offset = 10; scale = 2)]\n timeCodesPerSecond = 30\n'
+                               ' upAxis = "Z"\n metersPerUnit = 0.01\n)\n')
+    write("payload/geo/p.usda", '(defaultPrim = "Body")\n' + _MESH.format(x=2))
+    write("payload/root.usda", 'def "A" (\n prepend payload = @./geo/p.usda@\n) {}\n'
+                               'def "B" (\n prepend payload = @./geo/p.usda@</Body> (offset = 5)\n) {}\n')
+    write("variants/a.usda", '(defaultPrim = "Body")\n' + _MESH.format(x=3))
+    write("variants/b/b.usda", '(defaultPrim = "Body")\n' + _MESH.format(x=4))
+    write("variants/root.usda", 'def "C" (\n variants = { string look = "b" }\n prepend variantSets = "look"\n) {\n'
+                                ' variantSet "look" = {\n  "a" ( prepend references = @./a.usda@ ) {}\n'
+                                '  "b" ( prepend references = @./b/b.usda@ ) {}\n }\n}\n')
+    write("references/lib.usda", 'def "Lib" {\n' + _MESH.format(x=5) + '}\n')
+    write("references/root.usda", 'def "Src" {\n int x = 3\n}\ndef "Inst" ( prepend references = </Src> ) {}\n'
+                                  'def "Ext" ( prepend references = @./lib.usda@</Lib/Body> (offset = -2) ) {}\n')
+    write("nested/c/y.usda", 'def "Y" {\n int y = 1\n}\n')
+    write("nested/a/b/z.usda", 'def "Z" {\n int z = 1\n}\n')
+    write("nested/a/b/x.usda", '(\n subLayers = [@../../c/y.usda@, @./z.usda@]\n)\n')
+    write("nested/abs.usda", 'def "Abs" {\n int a = 1\n}\n')
+    write("nested/root.usda", f'(\n subLayers = [@./a/b/x.usda@, @{folder}/nested/abs.usda@]\n)\n')
+    write("bare/shared.usda", 'def "Shared" {\n int s = 1\n}\n')
+    write("bare/sub/mid.usda", 'def "M" ( prepend references = @shared.usda@ ) {}\n')
+    write("bare/root.usda", '(\n subLayers = [@sub/mid.usda@]\n)\n')
+    (folder / "assets/sub/tex").mkdir(parents=True)
+    (folder / "assets/sub/tex/a.png").write_bytes(b"png")
+    (folder / "assets/tex").mkdir()
+    (folder / "assets/tex/r.png").write_bytes(b"png")
+    write("assets/sub/look.usda", 'def Shader "Tex" {\n asset inputs:file = @./tex/a.png@\n'
+                                  ' asset[] inputs:files = [@./tex/a.png@, @./missing.png@]\n}\n')
+    write("assets/root.usda", '(\n subLayers = [@./sub/look.usda@]\n)\ndef Shader "Root" {\n'
+                              ' asset inputs:file = @./tex/r.png@\n}\n')
+    (folder / "binary").mkdir()
+    layer = Sdf.Layer.CreateNew(str(folder / "binary/geo.usdc"))
+    stage = Usd.Stage.Open(layer)
+    points = UsdGeom.Mesh.Define(stage, "/Body").GetPointsAttr()
+    points.Set(Vt.Vec3fArray([(7, 0, 0), (1, 0, 0), (0, 1, 0)]), 0.0)
+    points.Set(Vt.Vec3fArray([(7, 3, 0), (1, 0, 0), (0, 1, 0)]), 4.0)
+    layer.Save()
+    write("binary/root.usda", '(\n subLayers = [@./geo.usdc@ (offset = 2)]\n)\n')
+    write("linked/real/root.usda", '(\n subLayers = [@./sub.usda@]\n)\n')
+    write("linked/real/sub.usda", 'def "BesideTheTarget" {}\n')
+    write("linked/here/sub.usda", 'def "BesideTheLink" {}\n')
+    (folder / "linked/here/root.usda").symlink_to(folder / "linked/real/root.usda")
+    return {name: folder / name / ("here/root.usda" if name == "linked" else "root.usda")
+            for name in ("offsets", "payload", "variants", "references", "nested", "bare", "assets", "binary", "linked")}
+
+
+def _composed(stage):
+    """Everything a reader could read of ``stage``: each prim's type and attributes (values,
+    time samples, assets' resolved paths) and the stage's metadata."""
+    from pxr import Sdf
+
+    found = {}
+    for prim in stage.TraverseAll():
+        values = {"type": str(prim.GetTypeName())}
+        for attribute in prim.GetAttributes():
+            times = attribute.GetTimeSamples()
+            value = attribute.Get()
+            if isinstance(value, Sdf.AssetPath):
+                value = (value.path, value.resolvedPath)
+            elif value is not None and not isinstance(value, (int, float, str)):
+                value = str(value)
+            values[attribute.GetName()] = (value, tuple(times), tuple(str(attribute.Get(t)) for t in times))
+        found[str(prim.GetPath())] = values
+    for key in ("upAxis", "metersPerUnit", "timeCodesPerSecond", "startTimeCode", "endTimeCode"):
+        found[key] = str(stage.GetMetadata(key))
+    return found
+
+
+def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_path, monkeypatch):
+    """The reader opens the root layer afresh (an edited file is never read as it was) but
+    must compose exactly what Usd.Stage.Open does, and from the folders the file's hash covers."""
+    from pxr import Usd
+
+    from nodes.io.dependencies import usd_dependencies
+    from nodes.io.usd import _open_stage
+
+    cases = _composition_cases(tmp_path)
+    monkeypatch.chdir("/")  # not the files' folder
+    for name, path in cases.items():
+        expected = _composed(Usd.Stage.Open(str(path)))
+        assert _composed(_open_stage(path)) == expected, name
+    assert _composed(_open_stage(cases["linked"]))["/BesideTheLink"]
+    assert usd_dependencies(cases["linked"]) == [str(tmp_path / "linked/here/sub.usda")]  # what is composed
+    offsets = _composed(_open_stage(cases["offsets"]))["/Body"]["points"][1]
+    # the sublayer's samples at 0 and 10: offset by 10, scaled by 2 and by 30 / 24 time codes a second
+    assert offsets == (10.0, 35.0)
+
+
 def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):
     from nodes.io.usd import UsdError, read_usd_mesh
 

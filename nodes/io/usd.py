@@ -92,9 +92,11 @@ def _open_stage(path):
     the engine's cache keeps alive holds it), so an edited file would be read as it was; the
     root layer is opened afresh instead, as an anonymous layer. An anonymous layer's relative
     asset paths would resolve from the working folder: a resolver context searching the file's
-    folder resolves them beside the file, as for the file itself. Its sublayers and
-    references are opened through the registry, so one that another holder in the process
-    keeps (another graph's stage) is composed with that holder's bytes. (Private anonymous
+    folder resolves them beside the file, as for the file itself (the folder of the path as
+    given, a symlink's and not its target's: USD anchors there, and the file's hash covers the
+    files there). Its sublayers and references are opened through the registry, so one that
+    another holder in the process keeps (another graph's stage) is composed with that
+    holder's bytes. (Private anonymous
     copies of every layer were tried: they lose sublayer time offsets and the anchors of
     relative asset paths, and open files USD never composes.)"""
     from pxr import Ar
@@ -103,7 +105,7 @@ def _open_stage(path):
     layer = Sdf.Layer.OpenAsAnonymous(str(path))
     if layer is None:
         return None
-    return Usd.Stage.Open(layer, Ar.DefaultResolverContext([str(Path(path).resolve().parent)]))
+    return Usd.Stage.Open(layer, Ar.DefaultResolverContext([os.path.dirname(os.path.abspath(path))]))
 
 
 def _columns(rows) -> np.ndarray:
