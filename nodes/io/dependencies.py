@@ -21,7 +21,8 @@ _MAX_JSON = 64 << 20
 
 
 def gltf_dependencies(path) -> list[str]:
-    """The external buffers and images a .gltf or .glb names by relative or absolute path."""
+    """The external buffers and images a .gltf or .glb names by relative or absolute path, as
+    absolute paths."""
     path = Path(path)
     if path.stat().st_size > _MAX_JSON * 4:
         return []
@@ -43,14 +44,17 @@ def gltf_dependencies(path) -> list[str]:
         for item in document.get(group) or []:
             uri = item.get("uri") if isinstance(item, dict) else None
             if isinstance(uri, str) and uri and not uri.startswith("data:") and ":" not in uri.split("/")[0]:
-                found.append(str(path.parent / urllib.parse.unquote(uri)))
+                found.append(os.path.abspath(path.parent / urllib.parse.unquote(uri)))
     return found
 
 
 def usd_dependencies(path) -> list[str]:
     """The layers and assets a USD layer's sublayers, references and payloads name, read from
     its bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
-    earlier bytes while anything in the process still holds one (a cached stage)."""
+    earlier bytes while anything in the process still holds one (a cached stage). Each is
+    anchored at the layer (absolute), but for a bare name that is not beside it, which the
+    reader looks up beside the file it opened (see ``nodes.io.usd._open_stage``): that one is
+    returned as it is, a relative path, for the hash to look up there too."""
     from pxr import Ar, Sdf
 
     path = os.fspath(path)
