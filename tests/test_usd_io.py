@@ -395,6 +395,36 @@ def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_p
     assert offsets == (10.0, 35.0)
 
 
+def test_the_value_clips_a_layer_names_are_part_of_its_hash(tmp_path):
+    """Value clips are read through a layer's prims, not its composition arcs: editing one,
+    even one named inside a variant, changes the hash of what reads the layer."""
+    import shutil
+
+    from rigraph.graph import Graph
+
+    two_usdskel_files(tmp_path)
+    clip = ('#usda 1.0\ndef "Clipped" {\n double x.timeSamples = {0: %d, 24: 2}\n}\n')
+    (tmp_path / "clips").mkdir()
+    for name in ("clip", "manifest", "in_variant"):
+        (tmp_path / "clips" / f"{name}.usda").write_text(clip % 1)
+    shutil.copyfile(tmp_path / "a.usda", tmp_path / "character.usda")
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./character.usda@]\n)\ndef "Clipped" (\n    clips = {\n'
+                    '        dictionary default = {\n            asset[] assetPaths = [@./clips/clip.usda@]\n'
+                    '            asset manifestAssetPath = @./clips/manifest.usda@\n            string primPath = "/Clipped"\n'
+                    '            double2[] active = [(0, 0)]\n        }\n    }\n    variants = { string v = "x" }\n'
+                    '    prepend variantSets = "v"\n) {\n    variantSet "v" = {\n        "x" (\n            clips = {\n'
+                    '                dictionary other = { asset[] assetPaths = [@clips/in_variant.usda@] }\n'
+                    '            }\n        ) {}\n    }\n}\n')
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    seen = {graph.output_hash("anim.pose")}
+    for name in ("clip", "manifest", "in_variant"):
+        (tmp_path / "clips" / f"{name}.usda").write_text(clip % 3)
+        seen.add(graph.output_hash("anim.pose"))
+    assert len(seen) == 4
+
+
 def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):
     from nodes.io.usd import UsdError, read_usd_mesh
 

@@ -49,8 +49,9 @@ def gltf_dependencies(path) -> list[str]:
 
 
 def usd_dependencies(path) -> list[str]:
-    """The layers and assets a USD layer's sublayers, references and payloads name, read from
-    its bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
+    """The layers and assets a USD layer's sublayers, references, payloads and value clips
+    (their asset paths and manifests; template clips are not expanded) name, read from its
+    bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
     earlier bytes while anything in the process still holds one (a cached stage). Each is
     anchored at the layer (absolute), but for a bare name that is not beside it, which the
     reader looks up beside the file it opened (see ``nodes.io.usd._open_stage``): that one is
@@ -63,4 +64,34 @@ def usd_dependencies(path) -> list[str]:
         return []
     resolver = Ar.GetResolver()
     anchor = Ar.ResolvedPath(os.path.abspath(path))
-    return [resolver.CreateIdentifier(asset, anchor) for asset in layer.GetCompositionAssetDependencies() if asset]
+    named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer)
+    found = []
+    for asset in named:
+        if asset:
+            identifier = resolver.CreateIdentifier(asset, anchor)
+            if identifier not in found:
+                found.append(identifier)
+    return found
+
+
+def _clip_assets(layer) -> list[str]:
+    """The asset paths of the value clips that ``layer``'s prims (variants' included) name:
+    each clip set's ``assetPaths`` and ``manifestAssetPath``, as authored."""
+    from pxr import Sdf
+
+    named = []
+
+    def visit(spec_path):
+        if not (spec_path.IsPrimPath() or spec_path.IsPrimVariantSelectionPath()):
+            return
+        spec = layer.GetPrimAtPath(spec_path)
+        if spec is None or not spec.HasInfo("clips"):
+            return
+        for clip_set in dict(spec.GetInfo("clips")).values():
+            if not isinstance(clip_set, dict):
+                continue
+            assets = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
+            named.extend(a.path for a in assets if isinstance(a, Sdf.AssetPath) and a.path)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return named
