@@ -169,18 +169,14 @@ _companions: dict = {}
 
 def register_file_dependencies(suffixes, find) -> None:
     """Make the hash of a file plug naming a ``suffixes`` file cover the files ``find(path)``
-    lists too (paths; missing ones are hashed as missing), so editing one of them misses. A
-    relative path it lists is a bare name that the file's reader looks up beside the file the
-    plug names (a USD search-path asset found neither beside its layer nor anywhere else)."""
+    lists too (paths; missing ones are hashed as missing), so editing one of them misses."""
     for suffix in ([suffixes] if isinstance(suffixes, str) else suffixes):
         _companions[suffix.lower()] = find
 
 
 def file_and_companions(path: str) -> list[str]:
     """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`)."""
-    path = os.fspath(path)
-    beside = os.path.dirname(os.path.abspath(path))
-    found, queue = [], [path]
+    found, queue = [], [os.fspath(path)]
     while queue and len(found) < 10_000:
         current = queue.pop(0)
         if current in found:
@@ -189,7 +185,7 @@ def file_and_companions(path: str) -> list[str]:
         find = _companions.get(os.path.splitext(current)[1].lower())
         if find is not None and os.path.isfile(current):
             try:
-                queue.extend(p if os.path.isabs(p) else os.path.join(beside, p) for p in map(os.fspath, find(current)))
+                queue.extend(os.fspath(p) for p in find(current))
             except Exception:  # an unreadable file: its reader reports it; its bytes are hashed
                 pass
     return found

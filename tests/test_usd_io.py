@@ -322,7 +322,7 @@ def _composition_cases(folder):
     write("nested/a/b/x.usda", '(\n subLayers = [@../../c/y.usda@, @./z.usda@]\n)\n')
     write("nested/abs.usda", 'def "Abs" {\n int a = 1\n}\n')
     write("nested/root.usda", f'(\n subLayers = [@./a/b/x.usda@, @{folder}/nested/abs.usda@]\n)\n')
-    write("bare/shared.usda", '(defaultPrim = "Shared")\ndef "Shared" {\n int s = 1\n}\n')
+    write("bare/shared.usda", 'def "Shared" {\n int s = 1\n}\n')
     write("bare/sub/mid.usda", 'def "M" ( prepend references = @shared.usda@ ) {}\n')
     write("bare/root.usda", '(\n subLayers = [@sub/mid.usda@]\n)\n')
     (folder / "assets/sub/tex").mkdir(parents=True)
@@ -378,7 +378,6 @@ def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_p
 
     from nodes.io.dependencies import usd_dependencies
     from nodes.io.usd import _open_stage
-    from rigraph.hashing import file_and_companions
 
     cases = _composition_cases(tmp_path)
     monkeypatch.chdir("/")  # not the files' folder
@@ -387,9 +386,6 @@ def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_p
         assert _composed(_open_stage(path)) == expected, name
     assert _composed(_open_stage(cases["linked"]))["/BesideTheLink"]
     assert usd_dependencies(cases["linked"]) == [str(tmp_path / "linked/here/sub.usda")]  # what is composed
-    # a bare name in a nested layer, found beside the root: composed from there, and hashed there
-    assert _composed(_open_stage(cases["bare"]))["/M"]["s"][0] == 1
-    assert file_and_companions(str(cases["bare"]))[2:] == [str(tmp_path / "bare/shared.usda")]
     offsets = _composed(_open_stage(cases["offsets"]))["/Body"]["points"][1]
     # the sublayer's samples at 0 and 10: offset by 10, scaled by 2 and by 30 / 24 time codes a second
     assert offsets == (10.0, 35.0)

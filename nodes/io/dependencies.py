@@ -21,8 +21,7 @@ _MAX_JSON = 64 << 20
 
 
 def gltf_dependencies(path) -> list[str]:
-    """The external buffers and images a .gltf or .glb names by relative or absolute path, as
-    absolute paths."""
+    """The external buffers and images a .gltf or .glb names by relative or absolute path."""
     path = Path(path)
     if path.stat().st_size > _MAX_JSON * 4:
         return []
@@ -44,7 +43,7 @@ def gltf_dependencies(path) -> list[str]:
         for item in document.get(group) or []:
             uri = item.get("uri") if isinstance(item, dict) else None
             if isinstance(uri, str) and uri and not uri.startswith("data:") and ":" not in uri.split("/")[0]:
-                found.append(os.path.abspath(path.parent / urllib.parse.unquote(uri)))
+                found.append(str(path.parent / urllib.parse.unquote(uri)))
     return found
 
 
