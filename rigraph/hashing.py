@@ -169,14 +169,32 @@ _companions: dict = {}
 
 def register_file_dependencies(suffixes, find) -> None:
     """Make the hash of a file plug naming a ``suffixes`` file cover the files ``find(path)``
-    lists too (paths; missing ones are hashed as missing), so editing one of them misses."""
+    lists too (paths, relative ones to the working folder; missing ones are hashed as missing),
+    so editing one of them misses. A :class:`SearchedName` in the list is a file its reader
+    looks for in several folders."""
     for suffix in ([suffixes] if isinstance(suffixes, str) else suffixes):
         _companions[suffix.lower()] = find
 
 
+class SearchedName(str):
+    """A relative file name that a reader looks for in the working folder, then beside the
+    file the plug names, then in ``folders``, taking the first that exists (a USD search-path
+    asset, which Ar's default resolver looks up so). Its hash covers each place up to and
+    including that one, so that creating the file in an earlier place misses too."""
+
+    folders: tuple = ()
+
+    def __new__(cls, name, folders=()):
+        searched = super().__new__(cls, name)
+        searched.folders = tuple(folders)
+        return searched
+
+
 def file_and_companions(path: str) -> list[str]:
     """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`)."""
-    found, queue = [], [os.fspath(path)]
+    path = os.fspath(path)
+    beside = os.path.dirname(os.path.abspath(path))
+    found, queue = [], [path]
     while queue and len(found) < 10_000:
         current = queue.pop(0)
         if current in found:
@@ -185,7 +203,15 @@ def file_and_companions(path: str) -> list[str]:
         find = _companions.get(os.path.splitext(current)[1].lower())
         if find is not None and os.path.isfile(current):
             try:
-                queue.extend(os.fspath(p) for p in find(current))
+                for companion in find(current):
+                    if isinstance(companion, SearchedName):
+                        for folder in ("", beside, *companion.folders):
+                            place = os.path.join(folder, companion) if folder else str(companion)
+                            queue.append(place)
+                            if os.path.isfile(place):
+                                break
+                    else:
+                        queue.append(os.fspath(companion))
             except Exception:  # an unreadable file: its reader reports it; its bytes are hashed
                 pass
     return found

@@ -322,7 +322,7 @@ def _composition_cases(folder):
     write("nested/a/b/x.usda", '(\n subLayers = [@../../c/y.usda@, @./z.usda@]\n)\n')
     write("nested/abs.usda", 'def "Abs" {\n int a = 1\n}\n')
     write("nested/root.usda", f'(\n subLayers = [@./a/b/x.usda@, @{folder}/nested/abs.usda@]\n)\n')
-    write("bare/shared.usda", 'def "Shared" {\n int s = 1\n}\n')
+    write("bare/shared.usda", '(defaultPrim = "Shared")\ndef "Shared" {\n int s = 1\n}\n')
     write("bare/sub/mid.usda", 'def "M" ( prepend references = @shared.usda@ ) {}\n')
     write("bare/root.usda", '(\n subLayers = [@sub/mid.usda@]\n)\n')
     (folder / "assets/sub/tex").mkdir(parents=True)
@@ -373,19 +373,35 @@ def _composed(stage):
 
 def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_path, monkeypatch):
     """The reader opens the root layer afresh (an edited file is never read as it was) but
-    must compose exactly what Usd.Stage.Open does, and from the folders the file's hash covers."""
+    must compose exactly what Usd.Stage.Open does, from the folders the file's hash covers:
+    from a working folder without the files' names, and from one that holds each of them
+    (another version of the character, say), where only bare names may be taken from it."""
     from pxr import Usd
 
     from nodes.io.dependencies import usd_dependencies
     from nodes.io.usd import _open_stage
+    from rigraph.hashing import file_and_companions
 
-    cases = _composition_cases(tmp_path)
-    monkeypatch.chdir("/")  # not the files' folder
-    for name, path in cases.items():
-        expected = _composed(Usd.Stage.Open(str(path)))
-        assert _composed(_open_stage(path)) == expected, name
-    assert _composed(_open_stage(cases["linked"]))["/BesideTheLink"]
-    assert usd_dependencies(cases["linked"]) == [str(tmp_path / "linked/here/sub.usda")]  # what is composed
+    cases = _composition_cases(tmp_path / "cases")
+    decoys = tmp_path / "elsewhere"
+    for name in ("sub.usda", "geo/p.usda", "a.usda", "b/b.usda", "lib.usda", "a/b/x.usda", "sub/mid.usda",
+                 "shared.usda", "sub/look.usda", "geo.usdc", "tex/r.png"):
+        (decoys / name).parent.mkdir(parents=True, exist_ok=True)
+        (decoys / name).write_text('#usda 1.0\n(defaultPrim = "Decoy")\ndef "Decoy" {\n int decoy = 1\n}\n')
+    for folder in ("/", decoys):
+        monkeypatch.chdir(folder)
+        for name, path in cases.items():
+            expected = _composed(Usd.Stage.Open(str(path)))
+            assert _composed(_open_stage(path)) == expected, (folder, name)
+        assert _composed(_open_stage(cases["linked"]))["/BesideTheLink"]
+        assert usd_dependencies(cases["linked"]) == [str(tmp_path / "cases/linked/here/sub.usda")]  # as composed
+    # a bare name not beside the layer naming it: the working folder's file where there is one
+    # (USD's first choice), else the one beside the root; hashed where it was found, and before
+    assert _composed(_open_stage(cases["bare"]))["/M"]["decoy"][0] == 1
+    assert file_and_companions(str(cases["bare"]))[2:] == ["shared.usda"]
+    monkeypatch.chdir("/")
+    assert _composed(_open_stage(cases["bare"]))["/M"]["s"][0] == 1
+    assert file_and_companions(str(cases["bare"]))[2:] == ["shared.usda", str(tmp_path / "cases/bare/shared.usda")]
     offsets = _composed(_open_stage(cases["offsets"]))["/Body"]["points"][1]
     # the sublayer's samples at 0 and 10: offset by 10, scaled by 2 and by 30 / 24 time codes a second
     assert offsets == (10.0, 35.0)

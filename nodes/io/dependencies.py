@@ -15,6 +15,8 @@ import struct
 import urllib.parse
 from pathlib import Path
 
+from rigraph.hashing import SearchedName
+
 #: Files larger than this are not opened to look for the files they name (their bytes are
 #: still hashed): JSON of that size is not a character file.
 _MAX_JSON = 64 << 20
@@ -52,9 +54,9 @@ def usd_dependencies(path) -> list[str]:
     (their asset paths and manifests; template clips are not expanded) name, read from its
     bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
     earlier bytes while anything in the process still holds one (a cached stage). Each is
-    anchored at the layer (absolute), but for a bare name that is not beside it, which the
-    reader looks up beside the file it opened (see ``nodes.io.usd._open_stage``): that one is
-    returned as it is, a relative path, for the hash to look up there too."""
+    anchored at the layer (absolute), but for a bare name that is not beside it: that one is a
+    :class:`rigraph.hashing.SearchedName`, looked up as Ar's default resolver does (the working
+    folder, the root file's folder, then ``PXR_AR_DEFAULT_SEARCH_PATH``)."""
     from pxr import Ar, Sdf
 
     path = os.fspath(path)
@@ -68,9 +70,16 @@ def usd_dependencies(path) -> list[str]:
     for asset in named:
         if asset:
             identifier = resolver.CreateIdentifier(asset, anchor)
+            if not os.path.isabs(identifier):  # a bare name that is not beside the layer
+                identifier = SearchedName(identifier, _default_search_path())
             if identifier not in found:
                 found.append(identifier)
     return found
+
+
+def _default_search_path() -> list[str]:
+    """The folders Ar's default resolver searches after the root layer's (``PXR_AR_DEFAULT_SEARCH_PATH``)."""
+    return [folder for folder in os.environ.get("PXR_AR_DEFAULT_SEARCH_PATH", "").split(os.pathsep) if folder]
 
 
 def _clip_assets(layer) -> list[str]:

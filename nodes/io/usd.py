@@ -87,25 +87,30 @@ def _pxr():
 
 
 def _open_stage(path):
-    """A stage of the file at ``path`` as its bytes are now. ``Usd.Stage.Open(path)`` hands back
-    the layer Sdf's registry still holds for the path (a stage of the file's earlier bytes that
-    the engine's cache keeps alive holds it), so an edited file would be read as it was; the
-    root layer is opened afresh instead, as an anonymous layer. An anonymous layer's relative
-    asset paths would resolve from the working folder: a resolver context searching the file's
-    folder resolves them beside the file, as for the file itself (the folder of the path as
-    given, a symlink's and not its target's: USD anchors there, and the file's hash covers the
-    files there). Its sublayers and references are opened through the registry, so one that
+    """A stage of the file at ``path`` as its bytes are now, composed as ``Usd.Stage.Open``
+    composes it. ``Usd.Stage.Open(path)`` itself hands back the layer Sdf's registry still holds
+    for the path (a stage of the file's earlier bytes that the engine's cache keeps alive holds
+    it), so an edited file would be read as it was. The root layer is opened under a file
+    format argument naming the file's signature (size, modification time, inode) instead: new
+    bytes are a new layer, the same bytes share one, and it is anchored at the file, so its
+    relative arcs and assets resolve beside it as USD resolves them (an anonymous copy has no
+    anchor: its relative paths were looked up in the working folder first).
+
+    Its sublayers, references and payloads are opened through the registry, so one that
     another holder in the process keeps (another graph's stage) is composed with that
-    holder's bytes. (Private anonymous
-    copies of every layer were tried: they lose sublayer time offsets and the anchors of
-    relative asset paths, and open files USD never composes.)"""
-    from pxr import Ar
+    holder's bytes. (Private anonymous copies of every layer were tried: they lose sublayer
+    time offsets and the anchors of relative asset paths, and open files USD never composes.)"""
+    from rigraph.hashing import file_signature
 
     _, Sdf, Usd, _, _, _ = _pxr()
-    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    real = os.path.abspath(os.fspath(path))
+    signature = file_signature(real)
+    if signature is None:
+        return None
+    layer = Sdf.Layer.FindOrOpen(real, {"rigraph_read": "-".join(str(part) for part in signature)})
     if layer is None:
         return None
-    return Usd.Stage.Open(layer, Ar.DefaultResolverContext([os.path.dirname(os.path.abspath(path))]))
+    return Usd.Stage.Open(layer)
 
 
 def _columns(rows) -> np.ndarray:
