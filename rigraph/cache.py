@@ -33,6 +33,7 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -581,9 +582,41 @@ def _decode(data: bytes):
     if len(payload) != length or zlib.crc32(payload) != checksum:
         return MISSING
     try:
-        return pickle.loads(payload)
+        value = pickle.loads(payload)
     except Exception:
         return MISSING
+    _freeze_loaded(value)
+    return value
+
+
+def _freeze_loaded(value, depth: int = 0) -> None:
+    """Make the arrays of a value just unpickled read-only, in place: nobody else holds them,
+    and values are immutable. (Unpickling restores a dataclass's fields without its
+    ``__post_init__``, so a binding came back with writable arrays, which ``readonly`` then
+    copied in every frame that passed them on.)"""
+    if depth > 16:
+        return
+    if isinstance(value, np.ndarray):
+        array = value
+        while isinstance(array, np.ndarray):  # (and the arrays it views: unpickled arrays view one)
+            array.flags.writeable = False
+            array = array.base
+        if value.dtype == object:
+            for item in value.flat:
+                _freeze_loaded(item, depth + 1)
+        return
+    if isinstance(value, (str, bytes, int, float, bool)) or value is None:
+        return
+    if isinstance(value, (list, tuple, set, frozenset)):
+        items = value
+    elif isinstance(value, (dict, MappingProxyType)):
+        items = value.values()
+    elif hasattr(value, "__dict__"):
+        items = vars(value).values()
+    else:
+        items = [getattr(value, name) for name in getattr(type(value), "__slots__", ()) if hasattr(value, name)]
+    for item in items:
+        _freeze_loaded(item, depth + 1)
 
 
 def open_disk_cache(enabled: bool = True) -> DiskCache | None:

@@ -194,7 +194,9 @@ class Mesh:
         if "_nbytes_but_points" in state:
             from .cache import value_nbytes
 
-            added = sum(value_nbytes(mesh.primvars[name], 2) for name in primvars)
+            # (an array someone could still write was copied: that copy is this mesh's own)
+            added = sum(value_nbytes(mesh.primvars[name], 2) for name in primvars
+                        if mesh.primvars[name] is primvars[name])
             state["_nbytes_shared"] = state.get("_nbytes_shared", 0) + added
         return mesh
 

@@ -7,6 +7,7 @@ import sys
 import textwrap
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -743,6 +744,40 @@ def test_disk_cache_prunes_the_least_recently_used_entries(tmp_path):
     kept = sorted(path.stem for path, _, _ in cache.entries())
     assert sum(size for _, size, _ in cache.entries()) <= 10_000
     assert kept == [f"{k:032x}" for k in range(8)][-len(kept):]
+
+
+@dataclass(frozen=True)
+class _BindLike:
+    """A node library's bind value: arrays in fields, a tuple and a mapping of them."""
+
+    weights: np.ndarray
+    rows: tuple
+    named: dict
+
+
+def test_values_read_back_from_the_disk_cache_hold_only_read_only_arrays(tmp_path):
+    """Unpickling restores a dataclass's fields without its __post_init__: the arrays of a
+    bind value read from disk were writable, so readonly() copied them into every frame's mesh
+    that a resculptor gave them to, and the cache counted those copies as the bind's."""
+    from rigraph.cache import value_nbytes
+    from rigraph.values import is_frozen
+
+    count = 500
+    cache = DiskCache(tmp_path)
+    weights = np.linspace(0.0, 1.0, count)
+    assert cache.put("ab" * 16, _BindLike(weights, (np.ones(3), [np.zeros(2)]), {"v": np.arange(4)}))
+    read = cache.get("ab" * 16)
+    arrays = [read.weights, read.rows[0], read.rows[1][0], read.named["v"]]
+    assert all(is_frozen(array) for array in arrays) and np.array_equal(read.weights, weights)
+    mesh = Mesh(np.zeros((count, 3)), np.zeros((0, 3), np.int64))
+    MemoryCache(1 << 20).put(("bind mesh", None), mesh)
+    painted = mesh.with_bind_primvars(weights=read.weights)
+    assert painted.primvars["weights"] is read.weights  # shared, not copied
+    assert value_nbytes(painted.with_points(np.ones((count, 3)))) == value_nbytes(np.ones((count, 3)))
+    writable = np.linspace(0.0, 1.0, count)  # an array its owner may still write: copied, so counted
+    copied = mesh.with_bind_primvars(weights=writable)
+    assert copied.primvars["weights"] is not writable
+    assert value_nbytes(copied) == value_nbytes(copied.points) + value_nbytes(copied.primvars["weights"], 2)
 
 
 def test_a_value_that_cannot_be_hashed_by_content_says_what_it_is():
