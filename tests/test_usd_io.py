@@ -437,6 +437,34 @@ def test_the_value_clips_a_layer_names_are_part_of_its_hash(tmp_path):
     assert len(seen) == 4
 
 
+@pytest.mark.parametrize("template, start, end, stride", [
+    ("./clips/c.#.usda", 1, 3, 1), ("./clips/d.###.usda", 1, 2, 1), ("./clips/e.#.##.usda", 1, 2, 0.25),
+    ("clips/f.##.usda", 0, 10, 5)])
+def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template, start, end, stride):
+    """A template clip set (per-frame caches: ``cache.###.usd``) names its files by pattern:
+    they are the files USD composes (Usd.ClipsAPI), and editing one misses."""
+    from pxr import Usd
+
+    from nodes.io.dependencies import usd_dependencies
+    from rigraph.hashing import file_and_companions, file_digest
+
+    (tmp_path / "clips").mkdir()
+    names = ["c.1", "c.2", "c.3", "d.001", "d.002", "e.1.00", "e.1.25", "e.1.50", "e.1.75", "e.2.00", "f.00", "f.05", "f.10"]
+    for name in names:
+        (tmp_path / "clips" / f"{name}.usda").write_text('#usda 1.0\ndef "A" {\n double x = 1\n}\n')
+    root = tmp_path / "root.usda"
+    root.write_text(f'#usda 1.0\ndef "A" (\n clips = {{\n  dictionary default = {{\n   string templateAssetPath = "{template}"\n'
+                    f'   double templateStartTime = {start}\n   double templateEndTime = {end}\n'
+                    f'   double templateStride = {stride}\n   string primPath = "/A"\n  }}\n }}\n)\n{{\n double x\n}}\n')
+    stage = Usd.Stage.Open(str(root))
+    composed = [p.resolvedPath for p in Usd.ClipsAPI(stage.GetPrimAtPath("/A")).ComputeClipAssetPaths()]
+    assert len(composed) >= 2 and usd_dependencies(root) == composed
+    before = [file_digest(path) for path in file_and_companions(str(root))]
+    with open(composed[-1], "a") as clip:
+        clip.write('def "B" {\n}\n')
+    assert [file_digest(path) for path in file_and_companions(str(root))] != before
+
+
 def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):
     from nodes.io.usd import UsdError, read_usd_mesh
 

@@ -65,7 +65,7 @@ def usd_dependencies(path) -> list[str]:
         return []
     resolver = Ar.GetResolver()
     anchor = Ar.ResolvedPath(os.path.abspath(path))
-    named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer)
+    named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer, path)
     found = []
     for asset in named:
         if asset:
@@ -82,11 +82,18 @@ def _default_search_path() -> list[str]:
     return [folder for folder in os.environ.get("PXR_AR_DEFAULT_SEARCH_PATH", "").split(os.pathsep) if folder]
 
 
-def _clip_assets(layer) -> list[str]:
-    """The asset paths of the value clips that ``layer``'s prims (variants' included) name:
-    each clip set's ``assetPaths`` and ``manifestAssetPath``, as authored."""
+def _clip_assets(layer, path) -> list[str]:
+    """The asset paths of the value clips that ``layer``'s prims (variants' included) name, as
+    authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and the files its
+    ``templateAssetPath`` names from ``templateStartTime`` to ``templateEndTime``. A text
+    layer (``path``, its file) without the word is not walked: the walk visits every spec in
+    Python (0.45 s for 100k prims)."""
     from pxr import Sdf
 
+    with open(path, "rb") as stream:
+        head = stream.read(6)
+    if head == b"#usda " and b"clips" not in Path(path).read_bytes():
+        return []
     named = []
 
     def visit(spec_path):
@@ -100,6 +107,45 @@ def _clip_assets(layer) -> list[str]:
                 continue
             assets = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
             named.extend(a.path for a in assets if isinstance(a, Sdf.AssetPath) and a.path)
+            named.extend(_template_clip_paths(clip_set))
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return named
+
+
+#: Most files a clip template is expanded to (a template over a longer range is not a cache
+#: anyone keeps in one folder).
+_MAX_TEMPLATE_CLIPS = 100_000
+
+
+def _template_clip_paths(clip_set) -> list[str]:
+    """The files a clip set's ``templateAssetPath`` names (USD's rule: a run of ``#`` is the
+    time's integer part zero-padded to its length, ``#.##`` adds that many decimals), one per
+    stride from the start time to the end time; none without a template."""
+    import math
+    import re
+
+    template = clip_set.get("templateAssetPath")
+    if not isinstance(template, str) or not template:
+        return []
+    folder, name = os.path.split(template)
+    pattern = None
+    for pattern in re.finditer(r"(#+)(?:\.(#+))?", name):
+        pass  # the last run is the time's
+    start, end = clip_set.get("templateStartTime"), clip_set.get("templateEndTime")
+    stride = clip_set.get("templateStride")
+    if pattern is None or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (start, end, stride)):
+        return []
+    if stride <= 0 or end < start or (end - start) / stride > _MAX_TEMPLATE_CLIPS:
+        return []
+    whole, decimals = len(pattern.group(1)), len(pattern.group(2) or "")
+    paths = []
+    for step in range(int(math.floor((end - start) / stride + 1e-9)) + 1):
+        time = start + step * stride
+        if time < 0:
+            continue
+        text = str(int(time)).zfill(whole)
+        if decimals:
+            text += "." + str(int(round((time - int(time)) * 10 ** decimals))).zfill(decimals)
+        paths.append(os.path.join(folder, name[:pattern.start()] + text + name[pattern.end():]))
+    return paths
