@@ -265,6 +265,43 @@ def test_a_layer_s_dependencies_are_its_bytes_now_while_something_holds_its_old_
     assert held.subLayerPaths == ["./one.usda"]  # the held layer is left as it was
 
 
+@pytest.mark.parametrize("composition", ["sublayer", "nested sublayer", "reference"])
+def test_a_layer_another_graph_holds_from_before_its_edit_is_refused_not_cached(tmp_path, composition):
+    """A second graph in the process (a viewer beside a script) keeps a stage of a layer's
+    first bytes, and Sdf's registry hands that layer to any stage opened meanwhile: composed,
+    the old bytes would be cached under the new bytes' hash (and kept on disk). The reader
+    refuses, saying which graph to pull first; once that one has read the new bytes, so does
+    the other. Editing back works the same way round."""
+    import shutil
+
+    from rigraph.errors import ComputeError
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    character = tmp_path / "layers" / "character.usda"
+    shutil.copyfile(tmp_path / "a.usda", character)
+    root = tmp_path / "root.usda"
+    if composition == "sublayer":
+        root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    elif composition == "nested sublayer":
+        (tmp_path / "layers" / "middle.usda").write_text('#usda 1.0\n(\n    subLayers = [@character.usda@]\n)\n')
+        root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/middle.usda@]\n)\n')
+    else:
+        root.write_text('#usda 1.0\ndef "Character" (\n    prepend references = @./layers/character.usda@</Character>\n)\n'
+                        '{\n}\n')
+    graphs = [Graph(persistent=False) for _ in range(2)]
+    for graph in graphs:
+        graph.add_node("anim", "usd_animation", {"path": str(root)})
+        assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    for saved, first, second, frame in (("b", 0, 1, 5.0), ("a", 1, 0, 6.0)):
+        shutil.copyfile(tmp_path / f"{saved}.usda", character)  # while both graphs hold a stage of the other bytes
+        with pytest.raises(ComputeError, match="character.usda changed on disk.*another graph"):
+            graphs[first].pull("anim.pose", frame)  # (a frame not cached from these bytes' first reading)
+        assert np.allclose(graphs[second].pull("anim.pose", 12.0).matrices, poses[saved])
+        assert np.allclose(graphs[first].pull("anim.pose", 12.0).matrices, poses[saved])
+
+
 @pytest.mark.parametrize("composition", ["sublayer", "reference"])
 def test_a_usd_file_s_relative_layers_resolve_beside_it_from_any_working_folder(tmp_path, monkeypatch, composition):
     from nodes.io.usd import read_usd_mesh

@@ -86,6 +86,12 @@ def _pxr():
     return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 
+#: identifier -> the file's signature when a stage this module opened loaded that layer (its
+#: sublayers, references, payloads): how a layer another holder keeps is known to be stale.
+_loaded_at: dict[str, tuple] = {}
+_loaded_lock = threading.Lock()
+
+
 def _open_stage(path):
     """A stage of the file at ``path`` as its bytes are now, composed as ``Usd.Stage.Open``
     composes it. ``Usd.Stage.Open(path)`` itself hands back the layer Sdf's registry still holds
@@ -96,10 +102,12 @@ def _open_stage(path):
     relative arcs and assets resolve beside it as USD resolves them (an anonymous copy has no
     anchor: its relative paths were looked up in the working folder first).
 
-    Its sublayers, references and payloads are opened through the registry, so one that
-    another holder in the process keeps (another graph's stage) is composed with that
-    holder's bytes. (Private anonymous copies of every layer were tried: they lose sublayer
-    time offsets and the anchors of relative asset paths, and open files USD never composes.)"""
+    Its sublayers, references and payloads are opened through the registry, which hands back
+    the layer another holder in the process keeps (another graph's stage). Where that layer is
+    one a stage of this module loaded before its file changed, composing it would cache the
+    old bytes under the new bytes' hash: a :class:`UsdError` says so instead. (Private
+    anonymous copies of every layer were tried: they lose sublayer time offsets and the
+    anchors of relative asset paths, and open files USD never composes.)"""
     from rigraph.hashing import file_signature
 
     _, Sdf, Usd, _, _, _ = _pxr()
@@ -110,7 +118,22 @@ def _open_stage(path):
     layer = Sdf.Layer.FindOrOpen(real, {"rigraph_read": "-".join(str(part) for part in signature)})
     if layer is None:
         return None
-    return Usd.Stage.Open(layer)
+    with _loaded_lock:
+        held = {loaded.identifier for loaded in Sdf.Layer.GetLoadedLayers()}
+        for gone in [identifier for identifier in _loaded_at if identifier not in held]:
+            del _loaded_at[gone]  # released since: loaded afresh next time
+        stage = Usd.Stage.Open(layer)
+        for used in stage.GetUsedLayers():
+            if used.anonymous or not used.realPath or used.identifier == layer.identifier:
+                continue
+            now = file_signature(used.realPath)
+            if used.identifier not in held:
+                _loaded_at[used.identifier] = now
+            elif _loaded_at.get(used.identifier, now) != now:
+                raise UsdError(f"{real}: {used.realPath} changed on disk, but another stage in this process (another "
+                               f"graph reading the same files) still holds its earlier content, which USD would "
+                               f"compose again: pull that graph first, or release it, then pull this one again")
+    return stage
 
 
 def _columns(rows) -> np.ndarray:
@@ -133,6 +156,8 @@ class UsdSkelFile:
         self.path = Path(path)
         try:
             self.stage = _open_stage(path)
+        except UsdError:
+            raise
         except Exception as error:
             raise UsdError(f"{path}: not a readable USD file: {_usd_reason(error)}") from None
         if self.stage is None:
@@ -382,6 +407,8 @@ def read_usd_mesh(path) -> Mesh:
     file_key(path, UsdError, "USD")
     try:
         stage = _open_stage(path)
+    except UsdError:
+        raise
     except Exception as error:
         raise UsdError(f"{path}: not a readable USD file: {_usd_reason(error)}") from None
     if stage is None:
