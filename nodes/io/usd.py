@@ -86,8 +86,9 @@ def _pxr():
     return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 
-#: identifier -> the file's signature when a stage this module opened loaded that layer (its
-#: sublayers, references, payloads): how a layer another holder keeps is known to be stale.
+#: identifier -> the file's signature when a stage of this module last found that layer (its
+#: sublayers, references, payloads) loaded from, or checked against, its file: a held layer
+#: whose file has another signature now is compared with the file.
 _loaded_at: dict[str, tuple] = {}
 _loaded_lock = threading.Lock()
 
@@ -103,9 +104,10 @@ def _open_stage(path):
     anchor: its relative paths were looked up in the working folder first).
 
     Its sublayers, references and payloads are opened through the registry, which hands back
-    the layer another holder in the process keeps (another graph's stage). Where that layer is
-    one a stage of this module loaded before its file changed, composing it would cache the
-    old bytes under the new bytes' hash: a :class:`UsdError` says so instead. (Private
+    the layer another holder in the process keeps (another graph's stage, the user's code).
+    Where that layer was loaded at another signature of its file than today's (or by someone
+    else) and holds other content than the file (compared as text), composing it would cache
+    that content under the file's hash: a :class:`UsdError` says so instead. (Private
     anonymous copies of every layer were tried: they lose sublayer time offsets and the
     anchors of relative asset paths, and open files USD never composes.)"""
     from rigraph.hashing import file_signature
@@ -127,13 +129,25 @@ def _open_stage(path):
             if used.anonymous or not used.realPath or used.identifier == layer.identifier:
                 continue
             now = file_signature(used.realPath)
-            if used.identifier not in held:
-                _loaded_at[used.identifier] = now
-            elif _loaded_at.get(used.identifier, now) != now:
-                raise UsdError(f"{real}: {used.realPath} changed on disk, but another stage in this process (another "
-                               f"graph reading the same files) still holds its earlier content, which USD would "
-                               f"compose again: pull that graph first, or release it, then pull this one again")
+            if (used.identifier in held and (used.dirty or _loaded_at.get(used.identifier) != now)
+                    and not _as_on_disk(used)):
+                raise UsdError(f"{real}: {used.realPath} is held in this process with other content than its file's "
+                               f"(another graph's stage of its earlier bytes, or your own code's layer, edited or not "
+                               f"reloaded), which USD would compose again: pull that graph first or release it, or "
+                               f"reload or save the layer, then pull again")
+            _loaded_at[used.identifier] = now
     return stage
+
+
+def _as_on_disk(layer) -> bool:
+    """Whether ``layer`` (held by another holder, loaded at an unknown signature of its file)
+    holds what its file holds now: compared with a fresh read, both exported as text."""
+    _, Sdf, _, _, _, _ = _pxr()
+    try:
+        fresh = Sdf.Layer.OpenAsAnonymous(layer.realPath)
+    except Exception:
+        return False
+    return fresh is not None and fresh.ExportToString() == layer.ExportToString()
 
 
 def _columns(rows) -> np.ndarray:
