@@ -14,6 +14,7 @@ across processes and machines, so they also key the persistent cache.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import os
@@ -21,6 +22,7 @@ import pickle
 import struct
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -177,35 +179,50 @@ def register_file_dependencies(suffixes, find) -> None:
 
 
 class SearchedName(str):
-    """A relative file name that a reader looks for in the working folder, then beside the
-    file the plug names, then in ``folders``, taking the first that exists (a USD search-path
-    asset, which Ar's default resolver looks up so). Its hash covers each place up to and
-    including that one, so that creating the file in an earlier place misses too."""
+    """A relative file name that a reader looks for in the folders ``before``, the working
+    folder, beside the file the plug names, then the folders ``after``, taking the first where
+    it exists (a USD search-path asset, which Ar's default resolver looks up so). Its hash
+    covers each place up to and including that one, so that creating the file in an earlier
+    place misses too."""
 
-    folders: tuple = ()
+    before: tuple = ()
+    after: tuple = ()
 
-    def __new__(cls, name, folders=()):
+    def __new__(cls, name, before=(), after=()):
         searched = super().__new__(cls, name)
-        searched.folders = tuple(folders)
+        searched.before, searched.after = tuple(before), tuple(after)
         return searched
+
+    def __reduce__(self):
+        return (SearchedName, (str(self), self.before, self.after))
+
+
+#: Most files one file plug's hash covers (a clip template's folder can hold a cache of
+#: thousands); past it the rest are not watched, and a warning says so.
+MAX_COMPANIONS = 100_000
 
 
 def file_and_companions(path: str) -> list[str]:
     """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`)."""
     path = os.fspath(path)
     beside = os.path.dirname(os.path.abspath(path))
-    found, queue = [], [path]
-    while queue and len(found) < 10_000:
-        current = queue.pop(0)
+    found: dict[str, None] = {}
+    queue = collections.deque([path])
+    while queue:
+        current = queue.popleft()
         if current in found:
             continue
-        found.append(current)
+        if len(found) == MAX_COMPANIONS:
+            warnings.warn(f"{path}: it reads more than {MAX_COMPANIONS} files; edits to the others are not noticed",
+                          stacklevel=2)
+            break
+        found[current] = None
         find = _companions.get(os.path.splitext(current)[1].lower())
         if find is not None and os.path.isfile(current):
             try:
                 for companion in find(current):
                     if isinstance(companion, SearchedName):
-                        for folder in ("", beside, *companion.folders):
+                        for folder in (*companion.before, "", beside, *companion.after):
                             place = os.path.join(folder, companion) if folder else str(companion)
                             queue.append(place)
                             if os.path.isfile(place):
@@ -214,7 +231,7 @@ def file_and_companions(path: str) -> list[str]:
                         queue.append(os.fspath(companion))
             except Exception:  # an unreadable file: its reader reports it; its bytes are hashed
                 pass
-    return found
+    return list(found)
 
 
 _code_digests: dict[str, bytes] = {}

@@ -296,10 +296,51 @@ def test_a_layer_another_graph_holds_from_before_its_edit_is_refused_not_cached(
         assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
     for saved, first, second, frame in (("b", 0, 1, 5.0), ("a", 1, 0, 6.0)):
         shutil.copyfile(tmp_path / f"{saved}.usda", character)  # while both graphs hold a stage of the other bytes
-        with pytest.raises(ComputeError, match="character.usda changed on disk.*another graph"):
+        with pytest.raises(ComputeError, match="character.usda is held in this process with other content.*another graph"):
             graphs[first].pull("anim.pose", frame)  # (a frame not cached from these bytes' first reading)
         assert np.allclose(graphs[second].pull("anim.pose", 12.0).matrices, poses[saved])
         assert np.allclose(graphs[first].pull("anim.pose", 12.0).matrices, poses[saved])
+
+
+def test_a_layer_held_elsewhere_is_composed_when_it_holds_what_its_file_holds(tmp_path):
+    """The refusal compares content, not dates: a layer your code opened after the edit, one
+    it edited and saved, and a file touched without a change all compose; one your code holds
+    from before the edit, or edited without saving, is refused whoever holds it."""
+    import os
+    import shutil
+
+    from pxr import Sdf
+
+    from nodes.io.usd import UsdError, load_usd_skel
+
+    poses = two_usdskel_files(tmp_path)
+    character = tmp_path / "character.usda"
+    shutil.copyfile(tmp_path / "a.usda", character)
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./character.usda@]\n)\n')
+
+    def pose():
+        document = load_usd_skel(root)
+        return document.pose(document.meshes[0].skel_path, 12 / document.fps).matrices
+
+    assert np.allclose(pose(), poses["a"])
+    held = Sdf.Layer.FindOrOpen(str(character))  # your code's layer of a
+    shutil.copyfile(tmp_path / "b.usda", character)
+    with pytest.raises(UsdError, match="character.usda is held in this process with other content"):
+        pose()
+    held.Reload()
+    assert np.allclose(pose(), poses["b"])
+    os.utime(character)  # touched, same bytes
+    assert np.allclose(pose(), poses["b"])
+    held.GetPrimAtPath("/Character").SetInfo("documentation", "edited, not saved")
+    with pytest.raises(UsdError, match="held in this process with other content"):
+        pose()
+    held.Save()
+    pose()
+    del held
+    shutil.copyfile(tmp_path / "a.usda", character)
+    opened_after = Sdf.Layer.FindOrOpen(str(character))  # your code's layer of the new bytes
+    assert np.allclose(pose(), poses["a"]) and opened_after.realPath == str(character)
 
 
 @pytest.mark.parametrize("composition", ["sublayer", "reference"])
@@ -435,10 +476,12 @@ def test_a_usd_file_is_composed_as_usd_composes_it_from_any_working_folder(tmp_p
     # a bare name not beside the layer naming it: the working folder's file where there is one
     # (USD's first choice), else the one beside the root; hashed where it was found, and before
     assert _composed(_open_stage(cases["bare"]))["/M"]["decoy"][0] == 1
-    assert file_and_companions(str(cases["bare"]))[2:] == ["shared.usda"]
+    beside_its_layer = str(tmp_path / "cases/bare/sub/shared.usda")  # Ar's first place: hashed, missing
+    assert file_and_companions(str(cases["bare"]))[2:] == [beside_its_layer, "shared.usda"]
     monkeypatch.chdir("/")
     assert _composed(_open_stage(cases["bare"]))["/M"]["s"][0] == 1
-    assert file_and_companions(str(cases["bare"]))[2:] == ["shared.usda", str(tmp_path / "cases/bare/shared.usda")]
+    assert file_and_companions(str(cases["bare"]))[2:] == [beside_its_layer, "shared.usda",
+                                                           str(tmp_path / "cases/bare/shared.usda")]
     offsets = _composed(_open_stage(cases["offsets"]))["/Body"]["points"][1]
     # the sublayer's samples at 0 and 10: offset by 10, scaled by 2 and by 30 / 24 time codes a second
     assert offsets == (10.0, 35.0)
@@ -476,17 +519,21 @@ def test_the_value_clips_a_layer_names_are_part_of_its_hash(tmp_path):
 
 @pytest.mark.parametrize("template, start, end, stride", [
     ("./clips/c.#.usda", 1, 3, 1), ("./clips/d.###.usda", 1, 2, 1), ("./clips/e.#.##.usda", 1, 2, 0.25),
-    ("clips/f.##.usda", 0, 10, 5)])
+    ("clips/f.##.usda", 0, 10, 5), ("./clips/g.###.usda", -2, 0, 1), ("./clips/h.##.#.usda", 1.9, 2.5, 0.33)])
 def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template, start, end, stride):
     """A template clip set (per-frame caches: ``cache.###.usd``) names its files by pattern:
-    they are the files USD composes (Usd.ClipsAPI), and editing one misses."""
+    the files USD composes (Usd.ClipsAPI) are hashed, whatever their number's formatting, and
+    editing one, adding one or removing one misses."""
+    import os
+
     from pxr import Usd
 
     from nodes.io.dependencies import usd_dependencies
     from rigraph.hashing import file_and_companions, file_digest
 
     (tmp_path / "clips").mkdir()
-    names = ["c.1", "c.2", "c.3", "d.001", "d.002", "e.1.00", "e.1.25", "e.1.50", "e.1.75", "e.2.00", "f.00", "f.05", "f.10"]
+    names = ["c.1", "c.2", "c.3", "d.001", "d.002", "e.1.00", "e.1.25", "e.1.50", "e.1.75", "e.2.00", "f.00", "f.05",
+             "f.10", "g.-02", "g.-01", "g.000", "h.01.9", "h.02.2", "h.02.5"]
     for name in names:
         (tmp_path / "clips" / f"{name}.usda").write_text('#usda 1.0\ndef "A" {\n double x = 1\n}\n')
     root = tmp_path / "root.usda"
@@ -495,11 +542,21 @@ def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template,
                     f'   double templateStride = {stride}\n   string primPath = "/A"\n  }}\n }}\n)\n{{\n double x\n}}\n')
     stage = Usd.Stage.Open(str(root))
     composed = [p.resolvedPath for p in Usd.ClipsAPI(stage.GetPrimAtPath("/A")).ComputeClipAssetPaths()]
-    assert len(composed) >= 2 and usd_dependencies(root) == composed
-    before = [file_digest(path) for path in file_and_companions(str(root))]
+    named = usd_dependencies(root)
+    assert len(composed) >= 2 and set(composed) <= set(named) and str(tmp_path / "clips") in named
+    assert not any(os.path.basename(other).startswith(("i.", "x")) for other in named)
+
+    def hashed():
+        return [file_digest(path) for path in file_and_companions(str(root))]
+
+    before = hashed()
     with open(composed[-1], "a") as clip:
         clip.write('def "B" {\n}\n')
-    assert [file_digest(path) for path in file_and_companions(str(root))] != before
+    edited = hashed()
+    (tmp_path / "clips" / "x.usda").write_text("#usda 1.0\n")  # a file of another name: no clip
+    assert edited != before and hashed() != edited  # (the folder's listing changed)
+    os.remove(composed[0])
+    assert hashed() != edited
 
 
 def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):

@@ -51,12 +51,12 @@ def gltf_dependencies(path) -> list[str]:
 
 def usd_dependencies(path) -> list[str]:
     """The layers and assets a USD layer's sublayers, references, payloads and value clips
-    (their asset paths and manifests; template clips are not expanded) name, read from its
+    (their asset paths, manifests and templates' files) name, read from its
     bytes now: opened as an anonymous copy, since Sdf's registry hands back a layer of its
     earlier bytes while anything in the process still holds one (a cached stage). Each is
     anchored at the layer (absolute), but for a bare name that is not beside it: that one is a
-    :class:`rigraph.hashing.SearchedName`, looked up as Ar's default resolver does (the working
-    folder, the root file's folder, then ``PXR_AR_DEFAULT_SEARCH_PATH``)."""
+    :class:`rigraph.hashing.SearchedName`, looked up as Ar's default resolver does (beside the
+    layer, in the working folder, the root file's folder, then ``PXR_AR_DEFAULT_SEARCH_PATH``)."""
     from pxr import Ar, Sdf
 
     path = os.fspath(path)
@@ -66,15 +66,15 @@ def usd_dependencies(path) -> list[str]:
     resolver = Ar.GetResolver()
     anchor = Ar.ResolvedPath(os.path.abspath(path))
     named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer, path)
-    found = []
+    found: dict[str, None] = {}  # (ordered, and a set: a template names thousands of files)
+    beside = os.path.dirname(os.path.abspath(path))
     for asset in named:
         if asset:
             identifier = resolver.CreateIdentifier(asset, anchor)
-            if not os.path.isabs(identifier):  # a bare name that is not beside the layer
-                identifier = SearchedName(identifier, _default_search_path())
-            if identifier not in found:
-                found.append(identifier)
-    return found
+            if not os.path.isabs(identifier):  # a bare name not beside the layer: Ar looks there first
+                identifier = SearchedName(identifier, before=[beside], after=_default_search_path())
+            found.setdefault(identifier)
+    return list(found)
 
 
 def _default_search_path() -> list[str]:
@@ -84,8 +84,8 @@ def _default_search_path() -> list[str]:
 
 def _clip_assets(layer, path) -> list[str]:
     """The asset paths of the value clips that ``layer``'s prims (variants' included) name, as
-    authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and the files its
-    ``templateAssetPath`` names from ``templateStartTime`` to ``templateEndTime``. A text
+    authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and what its
+    ``templateAssetPath`` names (:func:`_template_clip_paths`, absolute). A text
     layer (``path``, its file) without the word is not walked: the walk visits every spec in
     Python (0.45 s for 100k prims)."""
     from pxr import Sdf
@@ -107,45 +107,33 @@ def _clip_assets(layer, path) -> list[str]:
                 continue
             assets = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
             named.extend(a.path for a in assets if isinstance(a, Sdf.AssetPath) and a.path)
-            named.extend(_template_clip_paths(clip_set))
+            named.extend(_template_clip_paths(clip_set, os.path.dirname(os.path.abspath(path))))
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return named
 
 
-#: Most files a clip template is expanded to (a template over a longer range is not a cache
-#: anyone keeps in one folder).
-_MAX_TEMPLATE_CLIPS = 100_000
-
-
-def _template_clip_paths(clip_set) -> list[str]:
-    """The files a clip set's ``templateAssetPath`` names (USD's rule: a run of ``#`` is the
-    time's integer part zero-padded to its length, ``#.##`` adds that many decimals), one per
-    stride from the start time to the end time; none without a template."""
-    import math
+def _template_clip_paths(clip_set, layer_folder) -> list[str]:
+    """What a clip set's ``templateAssetPath`` (``./cache.###.usd``) makes its stage read: the
+    folder it names (its listing changes when a clip file is added or removed) and every file
+    there that the pattern matches, a signed number with or without decimals where the ``#``
+    run is (what USD composes are those of its times from ``templateStartTime`` to
+    ``templateEndTime``: a subset, whatever its number formatting); none without a template."""
     import re
 
     template = clip_set.get("templateAssetPath")
     if not isinstance(template, str) or not template:
         return []
     folder, name = os.path.split(template)
-    pattern = None
-    for pattern in re.finditer(r"(#+)(?:\.(#+))?", name):
+    run = None
+    for run in re.finditer(r"#+(?:\.#+)?", name):
         pass  # the last run is the time's
-    start, end = clip_set.get("templateStartTime"), clip_set.get("templateEndTime")
-    stride = clip_set.get("templateStride")
-    if pattern is None or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (start, end, stride)):
+    if run is None:
         return []
-    if stride <= 0 or end < start or (end - start) / stride > _MAX_TEMPLATE_CLIPS:
-        return []
-    whole, decimals = len(pattern.group(1)), len(pattern.group(2) or "")
-    paths = []
-    for step in range(int(math.floor((end - start) / stride + 1e-9)) + 1):
-        time = start + step * stride
-        if time < 0:
-            continue
-        text = str(int(time)).zfill(whole)
-        if decimals:
-            text += "." + str(int(round((time - int(time)) * 10 ** decimals))).zfill(decimals)
-        paths.append(os.path.join(folder, name[:pattern.start()] + text + name[pattern.end():]))
-    return paths
+    pattern = re.compile(re.escape(name[:run.start()]) + r"-?\d+(?:\.\d+)?" + re.escape(name[run.end():]) + r"\Z")
+    where = os.path.normpath(os.path.join(layer_folder, folder))
+    try:
+        names = sorted(entry for entry in os.listdir(where) if pattern.match(entry))
+    except OSError:
+        names = []
+    return [where] + [os.path.join(where, entry) for entry in names]
