@@ -28,6 +28,7 @@ import struct
 import sys
 import threading
 import time
+import types
 import warnings
 import zlib
 from collections import OrderedDict
@@ -589,34 +590,36 @@ def _decode(data: bytes):
     return value
 
 
-def _freeze_loaded(value, depth: int = 0) -> None:
+def _freeze_loaded(value) -> None:
     """Make the arrays of a value just unpickled read-only, in place: nobody else holds them,
     and values are immutable. (Unpickling restores a dataclass's fields without its
     ``__post_init__``, so a binding came back with writable arrays, which ``readonly`` then
-    copied in every frame that passed them on.)"""
-    if depth > 16:
-        return
-    if isinstance(value, np.ndarray):
-        array = value
-        while isinstance(array, np.ndarray):  # (and the arrays it views: unpickled arrays view one)
-            array.flags.writeable = False
-            array = array.base
-        if value.dtype == object:
-            for item in value.flat:
-                _freeze_loaded(item, depth + 1)
-        return
-    if isinstance(value, (str, bytes, int, float, bool)) or value is None:
-        return
-    if isinstance(value, (list, tuple, set, frozenset)):
-        items = value
-    elif isinstance(value, (dict, MappingProxyType)):
-        items = value.values()
-    elif hasattr(value, "__dict__"):
-        items = vars(value).values()
-    else:
-        items = [getattr(value, name) for name in getattr(type(value), "__slots__", ()) if hasattr(value, name)]
-    for item in items:
-        _freeze_loaded(item, depth + 1)
+    copied in every frame that passed them on.) Walks containers and instances once each;
+    classes, modules and functions a value refers to are left alone (they are the process's)."""
+    seen, pending = set(), [value]
+    while pending:
+        item = pending.pop()
+        if id(item) in seen or item is None or isinstance(item, (str, bytes, int, float, complex, bool)):
+            continue
+        seen.add(id(item))
+        if isinstance(item, np.ndarray):
+            array = item
+            while isinstance(array, np.ndarray):  # (and the arrays it views: unpickled arrays view one)
+                array.flags.writeable = False
+                array = array.base
+            if item.dtype == object:
+                pending.extend(item.flat)
+        elif isinstance(item, (list, tuple, set, frozenset)):
+            pending.extend(item)
+        elif isinstance(item, (dict, MappingProxyType)):
+            pending.extend(item.values())
+        elif not isinstance(item, (type, types.ModuleType, types.FunctionType, types.BuiltinFunctionType,
+                                   types.MethodType)):
+            pending.extend(getattr(item, "__dict__", {}).values())
+            for cls in type(item).__mro__:
+                for name in getattr(cls, "__slots__", ()):
+                    if isinstance(name, str) and hasattr(item, name):
+                        pending.append(getattr(item, name))
 
 
 def open_disk_cache(enabled: bool = True) -> DiskCache | None:

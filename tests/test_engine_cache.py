@@ -765,10 +765,20 @@ def test_values_read_back_from_the_disk_cache_hold_only_read_only_arrays(tmp_pat
     count = 500
     cache = DiskCache(tmp_path)
     weights = np.linspace(0.0, 1.0, count)
-    assert cache.put("ab" * 16, _BindLike(weights, (np.ones(3), [np.zeros(2)]), {"v": np.arange(4)}))
+    shared = [np.zeros(2)]
+    cyclic = {"v": np.arange(4)}
+    cyclic["itself"] = cyclic
+    deep = np.full(2, 7.0)
+    for _ in range(40):
+        deep = [deep]
+    assert cache.put("ab" * 16, _BindLike(weights, (np.ones(3), shared, shared, deep, _BindLike), cyclic))
     read = cache.get("ab" * 16)
-    arrays = [read.weights, read.rows[0], read.rows[1][0], read.named["v"]]
+    nested = read.rows[3]
+    while isinstance(nested, list):
+        nested = nested[0]
+    arrays = [read.weights, read.rows[0], read.rows[1][0], read.named["v"], nested]
     assert all(is_frozen(array) for array in arrays) and np.array_equal(read.weights, weights)
+    assert read.rows[4] is _BindLike and read.named["itself"] is read.named  # (a class it names: left alone)
     mesh = Mesh(np.zeros((count, 3)), np.zeros((0, 3), np.int64))
     MemoryCache(1 << 20).put(("bind mesh", None), mesh)
     painted = mesh.with_bind_primvars(weights=read.weights)
