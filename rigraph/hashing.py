@@ -17,8 +17,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
+import math
 import os
 import pickle
+import re
 import struct
 import sys
 import threading
@@ -137,7 +139,11 @@ def file_signature(path: str) -> tuple | None:
 
 def file_digest(path: str) -> bytes:
     """The digest of ``path``'s bytes (a missing or unreadable file has its own digest, so the
-    reading node is computed and reports the problem)."""
+    reading node is computed and reports the problem). A :class:`FolderListing`'s digest is
+    that of the names it lists."""
+    if isinstance(path, FolderListing):
+        return digest(b"listing", path.encode("utf-8", "surrogatepass"), path.pattern.encode(),
+                      *(name.encode("utf-8", "surrogatepass") for name in path.names()))
     path = os.fspath(path)
     signature = file_signature(path)
     if signature is None:
@@ -197,6 +203,47 @@ class SearchedName(str):
         return (SearchedName, (str(self), self.before, self.after))
 
 
+class FolderListing(str):
+    """A folder of which a reader reads the files whose names match ``pattern`` (a regular
+    expression with a group ``number``, kept where that number is within ``low`` to ``high``):
+    a USD clip template's frames. Its hash is those names (other files in the folder change
+    nothing, nor does where the folder is on a disk); the folder's signature tells the engine
+    when to look again. A relative one is looked for where :class:`SearchedName` says (the
+    first place that is a folder), and each name it lists is a companion file too."""
+
+    pattern: str = ""
+    low: float = -math.inf
+    high: float = math.inf
+    before: tuple = ()
+    after: tuple = ()
+
+    def __new__(cls, folder, pattern, low=-math.inf, high=math.inf, before=(), after=()):
+        listing = super().__new__(cls, folder)
+        listing.pattern, listing.low, listing.high = pattern, float(low), float(high)
+        listing.before, listing.after = tuple(before), tuple(after)
+        return listing
+
+    def __reduce__(self):
+        return (FolderListing, (str(self), self.pattern, self.low, self.high, self.before, self.after))
+
+    def at(self, folder: str) -> "FolderListing":
+        return FolderListing(folder, self.pattern, self.low, self.high)
+
+    def names(self) -> list[str]:
+        """The matching names in the folder now, sorted (none where it is not a folder)."""
+        matcher = re.compile(self.pattern)
+        try:
+            entries = os.listdir(self)
+        except OSError:
+            return []
+        kept = []
+        for entry in entries:
+            found = matcher.fullmatch(entry)
+            if found is not None and self.low <= float(found.group("number")) <= self.high:
+                kept.append(entry)
+        return sorted(kept)
+
+
 #: Most files one file plug's hash covers (a clip template's folder can hold a cache of
 #: thousands); past it the rest are not watched, and a warning says so.
 MAX_COMPANIONS = 100_000
@@ -221,7 +268,17 @@ def file_and_companions(path: str) -> list[str]:
         if find is not None and os.path.isfile(current):
             try:
                 for companion in find(current):
-                    if isinstance(companion, SearchedName):
+                    if isinstance(companion, FolderListing):
+                        places = [str(companion)] if os.path.isabs(companion) else [
+                            os.path.join(folder, companion) if folder else str(companion)
+                            for folder in (*companion.before, "", beside, *companion.after)]
+                        for place in places:
+                            listing = companion.at(place)
+                            queue.append(listing)
+                            if os.path.isdir(place):
+                                queue.extend(os.path.join(place, name) for name in listing.names())
+                                break
+                    elif isinstance(companion, SearchedName):
                         for folder in (*companion.before, "", beside, *companion.after):
                             place = os.path.join(folder, companion) if folder else str(companion)
                             queue.append(place)

@@ -523,12 +523,13 @@ def test_the_value_clips_a_layer_names_are_part_of_its_hash(tmp_path):
 def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template, start, end, stride):
     """A template clip set (per-frame caches: ``cache.###.usd``) names its files by pattern:
     the files USD composes (Usd.ClipsAPI) are hashed, whatever their number's formatting, and
-    editing one, adding one or removing one misses."""
+    editing, adding or removing one misses; other files in the folder, and frames far out of
+    the template's range, change nothing (a farm's staging folder beside the rig, say)."""
     import os
+    import re
 
     from pxr import Usd
 
-    from nodes.io.dependencies import usd_dependencies
     from rigraph.hashing import file_and_companions, file_digest
 
     (tmp_path / "clips").mkdir()
@@ -542,21 +543,58 @@ def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template,
                     f'   double templateStride = {stride}\n   string primPath = "/A"\n  }}\n }}\n)\n{{\n double x\n}}\n')
     stage = Usd.Stage.Open(str(root))
     composed = [p.resolvedPath for p in Usd.ClipsAPI(stage.GetPrimAtPath("/A")).ComputeClipAssetPaths()]
-    named = usd_dependencies(root)
-    assert len(composed) >= 2 and set(composed) <= set(named) and str(tmp_path / "clips") in named
-    assert not any(os.path.basename(other).startswith(("i.", "x")) for other in named)
+    companions = file_and_companions(str(root))
+    assert len(composed) >= 2 and set(composed) <= set(companions)
 
     def hashed():
         return [file_digest(path) for path in file_and_companions(str(root))]
 
     before = hashed()
+    far = re.sub(r"#+(?:\.#+)?", "999", os.path.basename(template))  # the pattern, far out of the range
+    for unrelated in (far, "x.usda", far + ".bak"):
+        (tmp_path / "clips" / unrelated).write_text("#usda 1.0\n")
+    (tmp_path / "clips" / "staging").mkdir()
+    assert hashed() == before and str(tmp_path / "clips" / far) not in file_and_companions(str(root))
     with open(composed[-1], "a") as clip:
         clip.write('def "B" {\n}\n')
     edited = hashed()
-    (tmp_path / "clips" / "x.usda").write_text("#usda 1.0\n")  # a file of another name: no clip
-    assert edited != before and hashed() != edited  # (the folder's listing changed)
+    assert edited != before
     os.remove(composed[0])
     assert hashed() != edited
+
+
+def test_a_file_that_reads_too_many_files_says_which_it_stops_watching(tmp_path, monkeypatch):
+    import rigraph.hashing
+
+    monkeypatch.setattr(rigraph.hashing, "MAX_COMPANIONS", 3)
+    layer = tmp_path / "root.usda"
+    layer.write_text('#usda 1.0\n(\n    subLayers = [@./a.usda@, @./b.usda@, @./c.usda@]\n)\n')
+    with pytest.warns(UserWarning, match="root.usda: it reads more than 3 files; edits to the others are not noticed"):
+        assert len(rigraph.hashing.file_and_companions(str(layer))) == 3
+
+
+def test_a_clip_template_s_bare_folder_is_hashed_where_usd_finds_it(tmp_path, monkeypatch):
+    """A template whose folder is a bare name (``clips/c.#.usda``) is looked for as a bare
+    asset is: here in the working folder, where USD finds the clips."""
+    import os
+
+    from pxr import Usd
+
+    from rigraph.hashing import file_and_companions
+
+    (tmp_path / "rig").mkdir()
+    (tmp_path / "shot" / "clips").mkdir(parents=True)
+    for frame in (1, 2):
+        (tmp_path / "shot" / "clips" / f"c.{frame}.usda").write_text('#usda 1.0\ndef "A" {\n double x = 1\n}\n')
+    root = tmp_path / "rig" / "root.usda"
+    root.write_text('#usda 1.0\ndef "A" (\n clips = {\n  dictionary default = {\n   string templateAssetPath = "clips/c.#.usda"\n'
+                    '   double templateStartTime = 1\n   double templateEndTime = 2\n   double templateStride = 1\n'
+                    '   string primPath = "/A"\n  }\n }\n)\n{\n double x\n}\n')
+    monkeypatch.chdir(tmp_path / "shot")
+    stage = Usd.Stage.Open(str(root))
+    composed = [p.resolvedPath for p in Usd.ClipsAPI(stage.GetPrimAtPath("/A")).ComputeClipAssetPaths()]
+    assert len(composed) == 2
+    assert {os.path.abspath(path) for path in file_and_companions(str(root))} >= set(composed)
 
 
 def test_a_usd_syntax_error_says_where_on_one_line(tmp_path):

@@ -15,7 +15,7 @@ import struct
 import urllib.parse
 from pathlib import Path
 
-from rigraph.hashing import SearchedName
+from rigraph.hashing import FolderListing, SearchedName
 
 #: Files larger than this are not opened to look for the files they name (their bytes are
 #: still hashed): JSON of that size is not a character file.
@@ -69,7 +69,9 @@ def usd_dependencies(path) -> list[str]:
     found: dict[str, None] = {}  # (ordered, and a set: a template names thousands of files)
     beside = os.path.dirname(os.path.abspath(path))
     for asset in named:
-        if asset:
+        if isinstance(asset, FolderListing):
+            found.setdefault(asset)
+        elif asset:
             identifier = resolver.CreateIdentifier(asset, anchor)
             if not os.path.isabs(identifier):  # a bare name not beside the layer: Ar looks there first
                 identifier = SearchedName(identifier, before=[beside], after=_default_search_path())
@@ -85,7 +87,7 @@ def _default_search_path() -> list[str]:
 def _clip_assets(layer, path) -> list[str]:
     """The asset paths of the value clips that ``layer``'s prims (variants' included) name, as
     authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and what its
-    ``templateAssetPath`` names (:func:`_template_clip_paths`, absolute). A text
+    ``templateAssetPath`` names (:func:`_template_clip_paths`). A text
     layer (``path``, its file) without the word is not walked: the walk visits every spec in
     Python (0.45 s for 100k prims)."""
     from pxr import Sdf
@@ -113,12 +115,15 @@ def _clip_assets(layer, path) -> list[str]:
     return named
 
 
-def _template_clip_paths(clip_set, layer_folder) -> list[str]:
-    """What a clip set's ``templateAssetPath`` (``./cache.###.usd``) makes its stage read: the
-    folder it names (its listing changes when a clip file is added or removed) and every file
-    there that the pattern matches, a signed number with or without decimals where the ``#``
-    run is (what USD composes are those of its times from ``templateStartTime`` to
-    ``templateEndTime``: a subset, whatever its number formatting); none without a template."""
+def _template_clip_paths(clip_set, layer_folder) -> list:
+    """What a clip set's ``templateAssetPath`` (``./cache.###.usd``) makes its stage read, as
+    a :class:`rigraph.hashing.FolderListing` of the folder it names: the files there whose
+    names match the pattern with a signed number, with or without decimals, where the ``#``
+    run is, and whose number is within a stride of ``templateStartTime`` to
+    ``templateEndTime`` (what USD composes are some of those, whatever its number
+    formatting). A folder named without ``./``, ``../`` or ``/`` is searched as a bare name is
+    (beside the layer first). None without a template."""
+    import math
     import re
 
     template = clip_set.get("templateAssetPath")
@@ -130,10 +135,11 @@ def _template_clip_paths(clip_set, layer_folder) -> list[str]:
         pass  # the last run is the time's
     if run is None:
         return []
-    pattern = re.compile(re.escape(name[:run.start()]) + r"-?\d+(?:\.\d+)?" + re.escape(name[run.end():]) + r"\Z")
-    where = os.path.normpath(os.path.join(layer_folder, folder))
-    try:
-        names = sorted(entry for entry in os.listdir(where) if pattern.match(entry))
-    except OSError:
-        names = []
-    return [where] + [os.path.join(where, entry) for entry in names]
+    pattern = re.escape(name[:run.start()]) + r"(?P<number>-?\d+(?:\.\d+)?)" + re.escape(name[run.end():])
+    start, end, stride = (clip_set.get(key) for key in ("templateStartTime", "templateEndTime", "templateStride"))
+    low, high = -math.inf, math.inf
+    if all(isinstance(v, (int, float)) and math.isfinite(v) for v in (start, end, stride)) and stride > 0:
+        low, high = min(start, end) - stride, max(start, end) + stride
+    if os.path.isabs(folder) or folder.startswith(("./", "../")) or folder in (".", ".."):
+        return [FolderListing(os.path.normpath(os.path.join(layer_folder, folder)), pattern, low, high)]
+    return [FolderListing(folder or ".", pattern, low, high, before=[layer_folder], after=_default_search_path())]
