@@ -754,6 +754,15 @@ class _BindLike:
     rows: tuple
     named: dict
 
+    table = np.zeros(3)  # the class's own: never frozen by reading a value back
+
+
+class _Slotted:
+    __slots__ = ("array",)
+
+    def __init__(self, array):
+        self.array = array
+
 
 def test_values_read_back_from_the_disk_cache_hold_only_read_only_arrays(tmp_path):
     """Unpickling restores a dataclass's fields without its __post_init__: the arrays of a
@@ -771,12 +780,14 @@ def test_values_read_back_from_the_disk_cache_hold_only_read_only_arrays(tmp_pat
     deep = np.full(2, 7.0)
     for _ in range(40):
         deep = [deep]
-    assert cache.put("ab" * 16, _BindLike(weights, (np.ones(3), shared, shared, deep, _BindLike), cyclic))
+    assert cache.put("ab" * 16, _BindLike(weights, (np.ones(3), shared, shared, deep, _BindLike, _Slotted(np.ones(2))),
+                                          cyclic))
     read = cache.get("ab" * 16)
     nested = read.rows[3]
     while isinstance(nested, list):
         nested = nested[0]
-    arrays = [read.weights, read.rows[0], read.rows[1][0], read.named["v"], nested]
+    arrays = [read.weights, read.rows[0], read.rows[1][0], read.named["v"], nested, read.rows[5].array]
+    assert _BindLike.table.flags.writeable
     assert all(is_frozen(array) for array in arrays) and np.array_equal(read.weights, weights)
     assert read.rows[4] is _BindLike and read.named["itself"] is read.named  # (a class it names: left alone)
     mesh = Mesh(np.zeros((count, 3)), np.zeros((0, 3), np.int64))

@@ -125,17 +125,26 @@ def _open_stage(path):
         for gone in [identifier for identifier in _loaded_at if identifier not in held]:
             del _loaded_at[gone]  # released since: loaded afresh next time
         stage = Usd.Stage.Open(layer)
+        seen, suspects = {}, []
         for used in stage.GetUsedLayers():
             if used.anonymous or not used.realPath or used.identifier == layer.identifier:
                 continue
-            now = file_signature(used.realPath)
-            if (used.identifier in held and (used.dirty or _loaded_at.get(used.identifier) != now)
-                    and not _as_on_disk(used)):
-                raise UsdError(f"{real}: {used.realPath} is held in this process with other content than its file's "
-                               f"(another graph's stage of its earlier bytes, or your own code's layer, edited or not "
-                               f"reloaded), which USD would compose again: pull that graph first or release it, or "
-                               f"reload or save the layer, then pull again")
-            _loaded_at[used.identifier] = now
+            now = seen[used.identifier] = file_signature(used.realPath)
+            if used.identifier in held and (used.dirty or _loaded_at.get(used.identifier) != now):
+                suspects.append(used)
+            else:
+                _loaded_at[used.identifier] = now
+    # (outside the lock: the comparison parses the file again, seconds for a big binary layer)
+    for used in suspects:
+        if not _as_on_disk(used):
+            raise UsdError(f"{real}: {used.realPath} is held in this process with other content than its file's "
+                           f"(another graph's stage of its earlier bytes, or your own code's layer, edited or not "
+                           f"reloaded), which USD would compose again: pull that graph first or release it, or "
+                           f"reload or save the layer, then pull again")
+    with _loaded_lock:
+        for used in suspects:
+            if not used.dirty:
+                _loaded_at[used.identifier] = seen[used.identifier]
     return stage
 
 
