@@ -207,9 +207,9 @@ class FolderListing(str):
     """A folder of which a reader reads the files whose names match ``pattern`` (a regular
     expression with a group ``number``, kept where that number is within ``low`` to ``high``):
     a USD clip template's frames. Its hash is those names (other files in the folder change
-    nothing, nor does where the folder is on a disk); the folder's signature tells the engine
-    when to look again. A relative one is looked for where :class:`SearchedName` says (the
-    first place that is a folder), and each name it lists is a companion file too."""
+    nothing); the folder's signature tells the engine when to look again. A relative one is
+    looked for in every place :class:`SearchedName` names (each clip is found on its own, in
+    the first of them that holds it), and each name listed is a companion file too."""
 
     pattern: str = ""
     low: float = -math.inf
@@ -225,6 +225,18 @@ class FolderListing(str):
 
     def __reduce__(self):
         return (FolderListing, (str(self), self.pattern, self.low, self.high, self.before, self.after))
+
+    def _identity(self):
+        return (str(self), self.pattern, self.low, self.high, self.before, self.after)
+
+    def __eq__(self, other):  # (two templates in one folder are two listings)
+        return isinstance(other, FolderListing) and self._identity() == other._identity()
+
+    def __ne__(self, other):
+        return not self == other
+
+    def __hash__(self):
+        return hash(("listing",) + self._identity())
 
     def at(self, folder: str) -> "FolderListing":
         return FolderListing(folder, self.pattern, self.low, self.high)
@@ -272,12 +284,10 @@ def file_and_companions(path: str) -> list[str]:
                         places = [str(companion)] if os.path.isabs(companion) else [
                             os.path.join(folder, companion) if folder else str(companion)
                             for folder in (*companion.before, "", beside, *companion.after)]
-                        for place in places:
+                        for place in places:  # (each clip is looked for on its own: every place counts)
                             listing = companion.at(place)
                             queue.append(listing)
-                            if os.path.isdir(place):
-                                queue.extend(os.path.join(place, name) for name in listing.names())
-                                break
+                            queue.extend(os.path.join(place, name) for name in listing.names())
                     elif isinstance(companion, SearchedName):
                         for folder in (*companion.before, "", beside, *companion.after):
                             place = os.path.join(folder, companion) if folder else str(companion)

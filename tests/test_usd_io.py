@@ -523,8 +523,8 @@ def test_the_value_clips_a_layer_names_are_part_of_its_hash(tmp_path):
 def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template, start, end, stride):
     """A template clip set (per-frame caches: ``cache.###.usd``) names its files by pattern:
     the files USD composes (Usd.ClipsAPI) are hashed, whatever their number's formatting, and
-    editing, adding or removing one misses; other files in the folder, and frames far out of
-    the template's range, change nothing (a farm's staging folder beside the rig, say)."""
+    editing, adding or removing one misses; other files in the folder change nothing (a farm's
+    staging folder beside the rig, say)."""
     import os
     import re
 
@@ -551,16 +551,69 @@ def test_template_value_clips_are_hashed_as_usd_expands_them(tmp_path, template,
 
     before = hashed()
     far = re.sub(r"#+(?:\.#+)?", "999", os.path.basename(template))  # the pattern, far out of the range
-    for unrelated in (far, "x.usda", far + ".bak"):
+    for unrelated in ("x.usda", far + ".bak"):
         (tmp_path / "clips" / unrelated).write_text("#usda 1.0\n")
     (tmp_path / "clips" / "staging").mkdir()
-    assert hashed() == before and str(tmp_path / "clips" / far) not in file_and_companions(str(root))
+    assert hashed() == before
+    (tmp_path / "clips" / far).write_text("#usda 1.0\n")  # (a stronger layer may set the range: hashed)
+    assert hashed() != before
+    before = hashed()
     with open(composed[-1], "a") as clip:
         clip.write('def "B" {\n}\n')
     edited = hashed()
     assert edited != before
     os.remove(composed[0])
     assert hashed() != edited
+
+
+def test_clip_templates_sharing_a_folder_or_split_over_folders_are_all_hashed(tmp_path, monkeypatch):
+    """Two templates in one folder are two listings; a bare-name template's clips are found
+    one by one, so each place's are hashed (a clips folder beside the layer holding none)."""
+    from rigraph.hashing import file_and_companions, file_digest
+
+    (tmp_path / "rig" / "clips").mkdir(parents=True)
+    (tmp_path / "rig" / "clips" / "README").write_text("not a clip")
+    (tmp_path / "shot" / "clips").mkdir(parents=True)
+    for name in ("body.1", "body.2", "face.1", "face.2"):
+        (tmp_path / "shot" / "clips" / f"{name}.usda").write_text('#usda 1.0\ndef "A" {\n double x = 1\n}\n')
+    sets = "".join(f'  dictionary {part} = {{\n   string templateAssetPath = "clips/{part}.#.usda"\n'
+                   f'   double templateStartTime = 1\n   double templateEndTime = 2\n   double templateStride = 1\n'
+                   f'   string primPath = "/A"\n  }}\n' for part in ("body", "face"))
+    root = tmp_path / "rig" / "root.usda"
+    root.write_text('#usda 1.0\ndef "A" (\n clips = {\n' + sets + ' }\n)\n{\n double x\n}\n')
+    monkeypatch.chdir(tmp_path / "shot")
+    hashed = [path for path in file_and_companions(str(root)) if path.endswith(".usda")]
+    assert sorted(hashed)[1:] == [f"clips/{name}.usda" for name in ("body.1", "body.2", "face.1", "face.2")]
+    before = [file_digest(path) for path in file_and_companions(str(root))]
+    with open(tmp_path / "shot" / "clips" / "face.2.usda", "a") as clip:
+        clip.write('def "B" {\n}\n')
+    assert [file_digest(path) for path in file_and_companions(str(root))] != before
+
+
+def test_a_file_written_beside_a_template_s_clips_keeps_what_was_parsed(tmp_path, monkeypatch):
+    """The folder's listing is looked at again, its hash is the same: the parsed stage stays
+    (a farm writing its staging folder beside the rig does not make a live session parse
+    again); a clip added is noticed by the live graph."""
+    import nodes.kinematics
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "clips").mkdir()
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./a.usda@]\n)\ndef "A" (\n clips = {\n  dictionary d = {\n'
+                    '   string templateAssetPath = "./clips/c.#.usda"\n   string primPath = "/A"\n  }\n }\n)\n{\n}\n')
+    parsed = []
+    real = nodes.kinematics.load_usd_skel
+    monkeypatch.setattr(nodes.kinematics, "load_usd_skel", lambda path: parsed.append(path) or real(path))
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    first = graph.output_hash("anim.pose")
+    (tmp_path / "clips" / "notes.txt").write_text("staging")
+    graph.pull("anim.pose", 13.0)
+    assert len(parsed) == 1 and graph.output_hash("anim.pose") == first
+    (tmp_path / "clips" / "c.1.usda").write_text("#usda 1.0\n")
+    assert graph.output_hash("anim.pose") != first
 
 
 def test_a_file_that_reads_too_many_files_says_which_it_stops_watching(tmp_path, monkeypatch):

@@ -119,11 +119,10 @@ def _template_clip_paths(clip_set, layer_folder) -> list:
     """What a clip set's ``templateAssetPath`` (``./cache.###.usd``) makes its stage read, as
     a :class:`rigraph.hashing.FolderListing` of the folder it names: the files there whose
     names match the pattern with a signed number, with or without decimals, where the ``#``
-    run is, and whose number is within a stride of ``templateStartTime`` to
-    ``templateEndTime`` (what USD composes are some of those, whatever its number
-    formatting). A folder named without ``./``, ``../`` or ``/`` is searched as a bare name is
-    (beside the layer first). None without a template."""
-    import math
+    run is (what USD composes are some of those, whatever its number formatting). Whatever
+    their times: a stronger layer may set the template's start and end times, which this
+    layer cannot see. A folder named without ``./``, ``../`` or ``/`` is searched as a bare
+    name is (beside the layer first). None without a template."""
     import re
 
     template = clip_set.get("templateAssetPath")
@@ -136,10 +135,6 @@ def _template_clip_paths(clip_set, layer_folder) -> list:
     if run is None:
         return []
     pattern = re.escape(name[:run.start()]) + r"(?P<number>-?\d+(?:\.\d+)?)" + re.escape(name[run.end():])
-    start, end, stride = (clip_set.get(key) for key in ("templateStartTime", "templateEndTime", "templateStride"))
-    low, high = -math.inf, math.inf
-    if all(isinstance(v, (int, float)) and math.isfinite(v) for v in (start, end, stride)) and stride > 0:
-        low, high = min(start, end) - stride, max(start, end) + stride
     if os.path.isabs(folder) or folder.startswith(("./", "../")) or folder in (".", ".."):
-        return [FolderListing(os.path.normpath(os.path.join(layer_folder, folder)), pattern, low, high)]
-    return [FolderListing(folder or ".", pattern, low, high, before=[layer_folder], after=_default_search_path())]
+        return [FolderListing(os.path.normpath(os.path.join(layer_folder, folder)), pattern)]
+    return [FolderListing(folder or ".", pattern, before=[layer_folder], after=_default_search_path())]
