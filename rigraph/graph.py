@@ -1066,9 +1066,14 @@ class Graph:
     def _refresh(self) -> None:
         """Bring hashes up to date with edits and with the files that file plugs name (under the
         write lock)."""
-        changed = [(entry, dict(entry.input_digests), list(entry.memo_keys.values())) for entry in self._changed_files()]
-        for entry, _, _ in changed:
+        for entry in self._changed_files():
             self._stale.add(entry.node.name)
+            # What the node parsed of the files' old bytes leaves now rather than when it ages
+            # out: a parsed USD stage holds its layers in Sdf's registry, where a new parse of
+            # the same paths would find them, old bytes and all.
+            for memo_key, varies in entry.memo_keys.values():
+                if not varies:
+                    self.cache.discard((memo_key, None))
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:
@@ -1088,16 +1093,6 @@ class Graph:
         for name in self._order:
             if name in affected:
                 self._rehash(self._entries[name])
-        for entry, digests_before, memo_keys in changed:
-            # What the node parsed of the files' old bytes leaves now rather than when it ages
-            # out: a parsed USD stage holds its layers in Sdf's registry, where a new parse of
-            # the same paths would find them, old bytes and all. Where the files' hashes did not
-            # change (a file written beside a clip template's clips: its folder's listing was
-            # looked at again), what was parsed still holds and stays.
-            if entry.input_digests != digests_before:
-                for memo_key, varies in memo_keys:
-                    if not varies:
-                        self.cache.discard((memo_key, None))
         self._stale = set()
         self._structure_stale = False
         self._file_list = [e for e in self._entries.values() if e.files]
