@@ -284,10 +284,17 @@ def file_and_companions(path: str) -> list[str]:
                         places = [str(companion)] if os.path.isabs(companion) else [
                             os.path.join(folder, companion) if folder else str(companion)
                             for folder in (*companion.before, "", beside, *companion.after)]
+                        taken, looked = set(), set()
                         for place in places:  # (each clip is looked for on its own: every place counts)
+                            if os.path.abspath(place) in looked:
+                                continue  # (the working folder is the layer's, say)
+                            looked.add(os.path.abspath(place))
                             listing = companion.at(place)
                             queue.append(listing)
-                            queue.extend(os.path.join(place, name) for name in listing.names())
+                            for name in listing.names():
+                                if name not in taken:  # (found in an earlier place: read from there)
+                                    taken.add(name)
+                                    queue.append(os.path.join(place, name))
                     elif isinstance(companion, SearchedName):
                         for folder in (*companion.before, "", beside, *companion.after):
                             place = os.path.join(folder, companion) if folder else str(companion)
