@@ -17,7 +17,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
-import math
 import os
 import pickle
 import re
@@ -204,30 +203,27 @@ class SearchedName(str):
 
 
 class FolderListing(str):
-    """A folder of which a reader reads the files whose names match ``pattern`` (a regular
-    expression with a group ``number``, kept where that number is within ``low`` to ``high``):
-    a USD clip template's frames. Its hash is those names (other files in the folder change
-    nothing); the folder's signature tells the engine when to look again. A relative one is
+    """A folder of which a reader reads the files whose whole names match ``pattern`` (a
+    regular expression): a USD clip template's frames. Its hash is those names (other files in
+    the folder change nothing); the folder's signature tells the engine when to look again. A relative one is
     looked for in every place :class:`SearchedName` names (each clip is found on its own, in
     the first of them that holds it), and each name listed is a companion file too."""
 
     pattern: str = ""
-    low: float = -math.inf
-    high: float = math.inf
     before: tuple = ()
     after: tuple = ()
 
-    def __new__(cls, folder, pattern, low=-math.inf, high=math.inf, before=(), after=()):
+    def __new__(cls, folder, pattern, before=(), after=()):
         listing = super().__new__(cls, folder)
-        listing.pattern, listing.low, listing.high = pattern, float(low), float(high)
+        listing.pattern = pattern
         listing.before, listing.after = tuple(before), tuple(after)
         return listing
 
     def __reduce__(self):
-        return (FolderListing, (str(self), self.pattern, self.low, self.high, self.before, self.after))
+        return (FolderListing, (str(self), self.pattern, self.before, self.after))
 
     def _identity(self):
-        return (str(self), self.pattern, self.low, self.high, self.before, self.after)
+        return (str(self), self.pattern, self.before, self.after)
 
     def __eq__(self, other):  # (two templates in one folder are two listings)
         return isinstance(other, FolderListing) and self._identity() == other._identity()
@@ -239,7 +235,7 @@ class FolderListing(str):
         return hash(("listing",) + self._identity())
 
     def at(self, folder: str) -> "FolderListing":
-        return FolderListing(folder, self.pattern, self.low, self.high)
+        return FolderListing(folder, self.pattern)
 
     def names(self) -> list[str]:
         """The matching names in the folder now, sorted (none where it is not a folder)."""
@@ -251,7 +247,7 @@ class FolderListing(str):
         kept = []
         for entry in entries:
             found = matcher.fullmatch(entry)
-            if found is not None and self.low <= float(found.group("number")) <= self.high:
+            if found is not None:
                 kept.append(entry)
         return sorted(kept)
 

@@ -134,7 +134,7 @@ def _template_clip_paths(clip_set, layer_folder) -> list:
         pass  # the last run is the time's
     if run is None:
         return []
-    pattern = re.escape(name[:run.start()]) + r"(?P<number>-?\d+(?:\.\d+)?)" + re.escape(name[run.end():])
+    pattern = re.escape(name[:run.start()]) + r"-?\d+(?:\.\d+)?" + re.escape(name[run.end():])
     if os.path.isabs(folder) or folder.startswith(("./", "../")) or folder in (".", ".."):
         return [FolderListing(os.path.normpath(os.path.join(layer_folder, folder)), pattern)]
     return [FolderListing(folder or ".", pattern, before=[layer_folder], after=_default_search_path())]
