@@ -34,7 +34,6 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
-from types import MappingProxyType
 
 import numpy as np
 
@@ -611,7 +610,7 @@ def _freeze_loaded(value) -> None:
                 pending.extend(item.flat)
         elif isinstance(item, (list, tuple, set, frozenset)):
             pending.extend(item)
-        elif isinstance(item, (dict, MappingProxyType)):
+        elif isinstance(item, (dict, types.MappingProxyType)):
             pending.extend(item.values())
         elif not isinstance(item, (type, types.ModuleType, types.FunctionType, types.BuiltinFunctionType,
                                    types.MethodType)):

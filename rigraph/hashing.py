@@ -205,9 +205,10 @@ class SearchedName(str):
 class FolderListing(str):
     """A folder of which a reader reads the files whose whole names match ``pattern`` (a
     regular expression): a USD clip template's frames. Its hash is those names (other files in
-    the folder change nothing); the folder's signature tells the engine when to look again. A relative one is
-    looked for in every place :class:`SearchedName` names (each clip is found on its own, in
-    the first of them that holds it), and each name listed is a companion file too."""
+    the folder change nothing); the folder's signature tells the engine when to look again. A
+    relative one is looked for in every place :class:`SearchedName` names (each clip is found
+    on its own, in the first of them that holds it), and each name listed is a companion file
+    too."""
 
     pattern: str = ""
     before: tuple = ()
@@ -241,20 +242,23 @@ class FolderListing(str):
         """The matching names in the folder now, sorted (none where it is not a folder)."""
         matcher = re.compile(self.pattern)
         try:
-            entries = os.listdir(self)
+            return sorted(entry for entry in os.listdir(self) if matcher.fullmatch(entry))
         except OSError:
             return []
-        kept = []
-        for entry in entries:
-            found = matcher.fullmatch(entry)
-            if found is not None:
-                kept.append(entry)
-        return sorted(kept)
 
 
 #: Most files one file plug's hash covers (a clip template's folder can hold a cache of
 #: thousands); past it the rest are not watched, and a warning says so.
 MAX_COMPANIONS = 100_000
+
+
+def _places(name, beside: str) -> list[str]:
+    """Where a :class:`SearchedName` or :class:`FolderListing` ``name`` is looked for, in order:
+    its ``before`` folders, the working folder, ``beside`` (the folder of the file the plug
+    names), its ``after`` folders; only itself when it is absolute."""
+    if os.path.isabs(name):
+        return [str(name)]
+    return [os.path.join(folder, name) if folder else str(name) for folder in (*name.before, "", beside, *name.after)]
 
 
 def file_and_companions(path: str) -> list[str]:
@@ -277,11 +281,8 @@ def file_and_companions(path: str) -> list[str]:
             try:
                 for companion in find(current):
                     if isinstance(companion, FolderListing):
-                        places = [str(companion)] if os.path.isabs(companion) else [
-                            os.path.join(folder, companion) if folder else str(companion)
-                            for folder in (*companion.before, "", beside, *companion.after)]
                         taken, looked = set(), set()
-                        for place in places:  # (each clip is looked for on its own: every place counts)
+                        for place in _places(companion, beside):  # (each clip is looked for on its own)
                             if os.path.abspath(place) in looked:
                                 continue  # (the working folder is the layer's, say)
                             looked.add(os.path.abspath(place))
@@ -292,8 +293,7 @@ def file_and_companions(path: str) -> list[str]:
                                     taken.add(name)
                                     queue.append(os.path.join(place, name))
                     elif isinstance(companion, SearchedName):
-                        for folder in (*companion.before, "", beside, *companion.after):
-                            place = os.path.join(folder, companion) if folder else str(companion)
+                        for place in _places(companion, beside):
                             queue.append(place)
                             if os.path.isfile(place):
                                 break
