@@ -61,7 +61,8 @@ import numpy as np
 from .animation import Animated
 from .cache import MISSING, PERSIST_SECONDS, DiskCache, MemoryCache, open_disk_cache, value_nbytes
 from .errors import ComputeError, GraphError
-from .hashing import code_digest, digest, file_and_companions, file_digest, file_signature, value_digest
+from .hashing import (FolderListing, code_digest, digest, file_and_companions, file_digest, file_signature,
+                      value_digest)
 from .node import Context, Deformer, Inputs, Node, unknown_name_message
 from .plugs import REQUIRED, is_file_path, is_integer_type, type_name, types_compatible
 from .registry import get_node_type
@@ -123,7 +124,8 @@ class _Entry:
 
     __slots__ = ("node", "cls", "values", "value_digests", "sources", "count", "seconds", "recipe", "output_names",
                  "digests", "varies", "input_digests", "input_varies", "node_digest", "type_digest",
-                 "passthrough", "states", "files", "reads", "memo_keys")
+                 "passthrough", "states", "files", "file_hashes", "file_state", "reads", "memo_keys",
+                 "file_memos")
 
     def __init__(self, node: Node):
         self.node = node
@@ -146,7 +148,13 @@ class _Entry:
         self.passthrough = None  # None, "always" (constant) or "check" (keyframed or connected switches)
         self.states: _States | None = None
         self.files: list[tuple[str, tuple | None]] = []
+        self.file_hashes: dict = {}  # each of those files -> the digest its bytes (or names) had when hashed
+        self.file_state = b""  # the digests of the file plugs' values and files, when last hashed
         self.memo_keys: dict = {}  # (memo name, plugs, shared) -> (its hash, whether it varies)
+        # The bind-time memo keys built from the file plugs since their files' digests last
+        # changed, across rehashes (memo_keys starts afresh at each): what leaves the cache
+        # when they change, or when the node is removed.
+        self.file_memos: dict = {}
 
 
 def split_plug(path: str) -> tuple[str, str]:
@@ -286,7 +294,7 @@ class Graph:
                         del target_entry.sources[plug]
                 self._stale.add(target)
             self._dag.remove_node(name)
-            del self._entries[name]
+            self._discard_file_memos(self._entries.pop(name))
             self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
@@ -615,7 +623,7 @@ class Graph:
         compute built (a parsed document) leave the cache, so that the file's old bytes, saved
         back, never find them; otherwise the memos worth keeping on disk go there now."""
         built = getattr(inputs, "_built", ())
-        if any(file_signature(path) != signature for path, signature in entry.files):
+        if self._files_changed(entry):
             self._stale.add(entry.node.name)
             for key, _ in built:
                 self.cache.discard(key)
@@ -627,6 +635,16 @@ class Graph:
                 if value is not MISSING:
                     self.persistent.put(key[0].hex(), value)
         return True
+
+    @staticmethod
+    def _files_changed(entry: _Entry) -> bool:
+        """Whether one of ``entry``'s files changed since it was hashed: a file's signature, or a
+        folder listing's names (a file written beside a template's clips is not a change)."""
+        for path, signature in entry.files:
+            if file_signature(path) != signature and not (
+                    type(path) is FolderListing and file_digest(path) == entry.file_hashes.get(path)):
+                return True
+        return False
 
     def _grant(self, entry: _Entry, plug: str, inputs: Inputs, context: Context, memo: dict):
         """The points of mesh input ``plug`` when the compute about to run may write into them
@@ -970,6 +988,8 @@ class Graph:
             known = entry.memo_keys[(name, plugs, shared)] = (
                 digest(b"memo", scope, name.encode(), *(entry.input_digests[p] for p in plugs)),
                 any(entry.input_varies[p] for p in plugs))
+            if entry.files and not known[1] and any(is_file_path(entry.cls.inputs[p].tp) for p in plugs):
+                entry.file_memos[known[0]] = None
         varies = known[1]
         key = (known[0], context.frame if varies else None)
         value = self.cache.get(key)
@@ -1067,13 +1087,8 @@ class Graph:
         """Bring hashes up to date with edits and with the files that file plugs name (under the
         write lock)."""
         for entry in self._changed_files():
-            self._stale.add(entry.node.name)
-            # What the node parsed of the files' old bytes leaves now rather than when it ages
-            # out: a parsed USD stage holds its layers in Sdf's registry, where a new parse of
-            # the same paths would find them, old bytes and all.
-            for memo_key, varies in entry.memo_keys.values():
-                if not varies:
-                    self.cache.discard((memo_key, None))
+            if not self._files_still_hash_alike(entry):
+                self._stale.add(entry.node.name)
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:
@@ -1101,9 +1116,36 @@ class Graph:
     def _file_entries(self):
         return self._file_list
 
+    def _files_still_hash_alike(self, entry: _Entry) -> bool:
+        """Whether each of ``entry``'s files whose signature changed still has the digest it was
+        hashed with (a file touched or saved unchanged; a file written beside a clip template's
+        clips, which its listing leaves out): their new signatures are then recorded and
+        nothing needs a rehash, so what the node parsed stays (a USD stage can take many
+        seconds). A rehash would find the same files and digests: the finders read nothing
+        else. Under the write lock."""
+        files, alike = [], True
+        for path, signature in entry.files:
+            now = file_signature(path)
+            if now != signature:
+                alike = alike and file_digest(path) == entry.file_hashes.get(path)
+                signature = now
+            files.append((path, signature))
+        if alike:
+            entry.files = files
+        return alike
+
+    def _discard_file_memos(self, entry: _Entry) -> None:
+        """Drop the bind-time memos built from ``entry``'s files (under the write lock): what a
+        node parsed of the files' old bytes leaves now rather than when it ages out, since a
+        parsed USD stage holds its layers in Sdf's registry, where a new parse of the same paths
+        would find them, old bytes and all."""
+        for memo_key in entry.file_memos:
+            self.cache.discard((memo_key, None))
+        entry.file_memos = {}
+
     def _rehash(self, entry: _Entry) -> None:
         cls = entry.cls
-        recipe, input_digests, input_varies, files = [], {}, {}, []
+        recipe, input_digests, input_varies, files, file_hashes, file_state = [], {}, {}, [], {}, []
         for plug, declaration in cls.inputs.items():
             if plug in entry.sources:
                 source_name, output = entry.sources[plug]
@@ -1130,13 +1172,23 @@ class Graph:
             else:
                 recipe.append((plug, _CONSTANT, value))
                 input_varies[plug] = False
-            if is_file_path(declaration.tp) and isinstance(value, str) and value:
-                read = file_and_companions(value)  # the file and what it reads (a .gltf's buffers)
-                files += [(path, file_signature(path)) for path in read]
-                value_hash = digest(b"file", value_hash, *(file_digest(path) for path in read))
+            if is_file_path(declaration.tp):
+                if isinstance(value, str) and value:
+                    read = file_and_companions(value)  # the file and what it reads (a .gltf's buffers)
+                    signatures = [file_signature(path) for path in read]
+                    hashed = [file_digest(path) for path in read]
+                    files += zip(read, signatures)
+                    file_hashes.update(zip(read, hashed))
+                    value_hash = digest(b"file", value_hash, *hashed)
+                file_state.append(value_hash)
             input_digests[plug] = value_hash
         entry.recipe, entry.input_digests, entry.input_varies, entry.files = recipe, input_digests, input_varies, files
+        entry.file_hashes = file_hashes
         entry.memo_keys = {}
+        file_state = digest(b"files", *file_state)
+        if file_state != entry.file_state:
+            self._discard_file_memos(entry)
+            entry.file_state = file_state
         node_varies = cls.time_dependent or cls.stateful
         fps = struct.pack("<d", self.fps)  # time = frame / fps: a frame means another time at another fps
         entry.node_digest = digest(b"node", entry.type_digest, fps,

@@ -289,6 +289,35 @@ def test_a_parsed_gltf_holds_the_bytes_of_every_buffer_its_accessors_read(tmp_pa
     assert all(np.array_equal(a.matrices, b.matrices) for a, b in zip(got[2:], expected[-5:]))
 
 
+def test_a_file_touched_or_saved_unchanged_keeps_what_was_read_from_it(tmp_path, monkeypatch):
+    """A save without a change (a touch, a checkout of the same bytes) changes a file's
+    signature, not its digest: nothing is rehashed, parsed or computed again, and the next real
+    edit is read."""
+    import nodes.kinematics
+
+    from .test_hostile_files import write_gltf
+
+    parses = []
+    real = nodes.kinematics.load_gltf
+    monkeypatch.setattr(nodes.kinematics, "load_gltf", lambda path: parses.append(path) or real(path))
+    path = write_gltf(tmp_path)
+    graph = Graph(persistent=False)
+    graph.add_node("body", "gltf_mesh", {"path": str(path)})
+    graph.add_node("anim", "gltf_animation", {"path": str(path)})
+    first = graph.pull("body.mesh").points
+    graph.pull("anim.pose", 1.0)
+    refreshes = graph.refreshes
+    for touched in (path, tmp_path / "strip.bin"):
+        os.utime(touched, ns=(2_000_000_000, 2_000_000_000))
+        graph.pull("anim.pose", 2.0 + len(parses))  # (a new frame: the animation asks for the document)
+        assert graph.pull("body.mesh").points is first
+    assert len(parses) == 1 and graph.refreshes == refreshes and graph.compute_counts()["body"] == 1
+    data = bytearray((tmp_path / "strip.bin").read_bytes())
+    data[0:4] = np.float32(10.0).tobytes()  # the first vertex's x
+    (tmp_path / "strip.bin").write_bytes(bytes(data))
+    assert graph.pull("body.mesh").points[0, 0] == 10.0 and len(parses) == 2
+
+
 def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):
     from tests.engine_nodes import TestFile
 

@@ -611,6 +611,92 @@ def test_a_file_written_beside_a_template_s_clips_keeps_the_hash_and_a_clip_adde
     assert graph.output_hash("anim.pose") != first
 
 
+def _character_with_clips(folder):
+    """root.usda: layers/character.usda (a.usda's character) as a sublayer and a clip template
+    with no clips yet (./clips/c.#.usda); the poses of a and b."""
+    import shutil
+
+    poses = two_usdskel_files(folder)
+    (folder / "layers").mkdir()
+    (folder / "clips").mkdir()
+    shutil.copyfile(folder / "a.usda", folder / "layers" / "character.usda")
+    root = folder / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\ndef "A" (\n clips = {\n'
+                    '  dictionary d = {\n   string templateAssetPath = "./clips/c.#.usda"\n   string primPath = "/A"\n'
+                    '  }\n }\n)\n{\n}\n')
+    return root, poses
+
+
+def _counting_usd_parses(monkeypatch, during=None) -> list:
+    import nodes.kinematics
+
+    parses, real = [], nodes.kinematics.load_usd_skel
+
+    def load(path):
+        parses.append(path)
+        if during is not None:
+            during(len(parses))
+        return real(path)
+
+    monkeypatch.setattr(nodes.kinematics, "load_usd_skel", load)
+    return parses
+
+
+@pytest.mark.parametrize("between", ["touched", "written beside the clips", "another node added", "node replaced",
+                                     "node replaced under another name"])
+def test_a_kept_stage_leaves_when_its_layers_change_whatever_came_between(tmp_path, monkeypatch, between):
+    """The stage a node parsed stays while its files hash alike (a touch, a farm's staging file
+    beside the clips, a rehash of the graph: no parse again) and leaves once a layer changes,
+    also when the node's frame comes from the cache in between, or the node is replaced. A
+    stage left behind would hold the layer's old bytes, and every later read would be refused
+    ("held in this process with other content")."""
+    import os
+    import shutil
+
+    from rigraph.graph import Graph
+
+    root, poses = _character_with_clips(tmp_path)
+    parses = _counting_usd_parses(monkeypatch)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    name = "anim"
+    if between == "touched":
+        os.utime(tmp_path / "layers" / "character.usda", ns=(2_000_000_000, 2_000_000_000))
+    elif between == "written beside the clips":
+        (tmp_path / "clips" / "notes.txt").write_text("staging")
+    graph.pull("anim.pose", 12.0)  # (cached: the node asks for no stage)
+    graph.pull("anim.pose", 13.0)
+    assert len(parses) == 1
+    if between == "another node added":
+        graph.add_node("other", "usd_animation", {"path": str(tmp_path / "a.usda")})
+        graph.output_hash("anim.pose")  # (every node rehashed, none pulled)
+    shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")  # the artist saves the sublayer
+    if between.startswith("node replaced"):
+        graph.remove_node("anim")
+        name = "anim" if between == "node replaced" else "anim2"
+        graph.add_node(name, "usd_animation", {"path": str(root)})
+    assert np.allclose(graph.pull(f"{name}.pose", 12.0).matrices, poses["b"])
+    assert len(parses) == 2
+
+
+def test_a_file_written_beside_the_clips_while_a_stage_is_parsed_keeps_the_stage(tmp_path, monkeypatch):
+    """A farm writing its staging files into the template's folder while the node parses: the
+    listing's names are what the hash covers, so the parse is not taken for one of changed
+    files, and the stage is kept for the next frames."""
+    from rigraph.graph import Graph
+
+    root, poses = _character_with_clips(tmp_path)
+    parses = _counting_usd_parses(monkeypatch, lambda count: (tmp_path / "clips" / f"swap{count}.tmp").write_text("x"))
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    first = graph.output_hash("anim.pose")
+    for frame in (12.0, 13.0, 14.0):
+        assert np.allclose(graph.pull("anim.pose", frame).matrices, graph.pull("anim.pose", frame).matrices)
+    assert len(parses) == 1 and graph.output_hash("anim.pose") == first
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+
+
 def test_a_file_that_reads_too_many_files_says_which_it_stops_watching(tmp_path, monkeypatch):
     import rigraph.hashing
 
