@@ -343,6 +343,39 @@ def test_a_layer_held_elsewhere_is_composed_when_it_holds_what_its_file_holds(tm
     assert np.allclose(pose(), poses["a"]) and opened_after.realPath == str(character)
 
 
+def test_a_layer_saved_while_a_stage_reads_it_is_compared_at_the_next_open(tmp_path, monkeypatch):
+    """A sublayer saved between its read and the reader's look at its file (a save racing a
+    parse): the layer holds the old bytes, the file the new ones. Its signature is not
+    recorded then, so the next open that finds the layer still held compares it with its file
+    and refuses, instead of composing the old bytes under the new bytes' hash."""
+    import shutil
+
+    from pxr import Usd
+
+    from nodes.io.usd import UsdError, load_usd_skel
+
+    poses = two_usdskel_files(tmp_path)
+    character = tmp_path / "character.usda"
+    shutil.copyfile(tmp_path / "a.usda", character)
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./character.usda@]\n)\n')
+    real = Usd.Stage.Open
+
+    def open_then_saved(*args, **kwargs):
+        stage = real(*args, **kwargs)
+        shutil.copyfile(tmp_path / "b.usda", character)
+        return stage
+
+    monkeypatch.setattr(Usd.Stage, "Open", staticmethod(open_then_saved))
+    first = load_usd_skel(root)  # (its stage holds the layer of a)
+    monkeypatch.setattr(Usd.Stage, "Open", real)
+    with pytest.raises(UsdError, match="character.usda is held in this process with other content"):
+        load_usd_skel(root)
+    del first
+    document = load_usd_skel(root)
+    assert np.allclose(document.pose(document.meshes[0].skel_path, 12 / document.fps).matrices, poses["b"])
+
+
 @pytest.mark.parametrize("composition", ["sublayer", "reference"])
 def test_a_usd_file_s_relative_layers_resolve_beside_it_from_any_working_folder(tmp_path, monkeypatch, composition):
     from nodes.io.usd import read_usd_mesh

@@ -27,6 +27,7 @@ import re
 import sys
 import tempfile
 import threading
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,6 +93,11 @@ def _pxr():
 _loaded_at: dict[str, tuple] = {}
 _loaded_lock = threading.Lock()
 
+#: A layer file modified this close to (or after) the start of the open that loaded it may
+#: have been replaced between its read and its stat (file times lag the clock by up to a
+#: scheduler tick): its signature is not recorded, so the next open that finds it held compares.
+_RECENT_NS = 50_000_000
+
 
 def _open_stage(path):
     """A stage of the file at ``path`` as its bytes are now, composed as ``Usd.Stage.Open``
@@ -124,6 +130,7 @@ def _open_stage(path):
         held = {loaded.identifier for loaded in Sdf.Layer.GetLoadedLayers()}
         for gone in [identifier for identifier in _loaded_at if identifier not in held]:
             del _loaded_at[gone]  # released since: loaded afresh next time
+        started = time.time_ns()
         stage = Usd.Stage.Open(layer)
         seen, suspects = {}, []
         for used in stage.GetUsedLayers():
@@ -132,8 +139,10 @@ def _open_stage(path):
             now = seen[used.identifier] = file_signature(used.realPath)
             if used.identifier in held and (used.dirty or _loaded_at.get(used.identifier) != now):
                 suspects.append(used)
-            else:
+            elif now is not None and now[1] < started - _RECENT_NS:
                 _loaded_at[used.identifier] = now
+            else:  # (perhaps replaced while this open read it: unknown)
+                _loaded_at.pop(used.identifier, None)
     # (outside the lock: the comparison parses the file again, seconds for a big binary layer)
     for used in suspects:
         if not _as_on_disk(used):
