@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import os
 import struct
 import sys
 import threading
@@ -124,8 +125,8 @@ class _Entry:
 
     __slots__ = ("node", "cls", "values", "value_digests", "sources", "count", "seconds", "recipe", "output_names",
                  "digests", "varies", "input_digests", "input_varies", "node_digest", "type_digest",
-                 "passthrough", "states", "files", "file_hashes", "file_state", "reads", "memo_keys",
-                 "file_memos")
+                 "passthrough", "states", "files", "file_hashes", "file_state", "file_folder", "reads",
+                 "memo_keys", "file_memos")
 
     def __init__(self, node: Node):
         self.node = node
@@ -150,6 +151,7 @@ class _Entry:
         self.files: list[tuple[str, tuple | None]] = []
         self.file_hashes: dict = {}  # each of those files -> the digest its bytes (or names) had when hashed
         self.file_state = b""  # the digests of the file plugs' values and files, when last hashed
+        self.file_folder = ""  # the working folder then (relative paths, and a searched name's place, are in it)
         self.memo_keys: dict = {}  # (memo name, plugs, shared) -> (its hash, whether it varies)
         # The bind-time memo keys built from the file plugs since their files' digests last
         # changed, across rehashes (memo_keys starts afresh at each): what leaves the cache
@@ -262,6 +264,9 @@ class Graph:
         self._consumers: dict[tuple[str, str], list[tuple[_Entry, str]]] = {}
         self._ancestors: dict[str, frozenset] = {}  # node -> the nodes upstream of it (per structure)
         self._grants: dict[int, np.ndarray] = {}  # id(inputs) -> the points its compute may write into
+        # bind-time memo key -> (files, digests, working folder) it was built from, for memos of
+        # files no node reads now (see _discard_file_memos)
+        self._parked: dict[bytes, tuple] = {}
         self.refreshes = 0
         self.buffers_reused = 0  # statistics: computes that wrote into their input's memory
 
@@ -294,7 +299,8 @@ class Graph:
                         del target_entry.sources[plug]
                 self._stale.add(target)
             self._dag.remove_node(name)
-            self._discard_file_memos(self._entries.pop(name))
+            entry = self._entries.pop(name)
+            self._discard_file_memos(entry, (entry.files, entry.file_hashes, entry.file_folder))
             self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
@@ -1081,14 +1087,33 @@ class Graph:
         return changed
 
     def _needs_refresh(self) -> bool:
-        return bool(self._stale or self._structure_stale or self._changed_files())
+        return bool(self._stale or self._structure_stale or self._changed_files()
+                    or (self._parked and self._parked_changed()))
+
+    def _parked_changed(self) -> bool:
+        """Whether a parked memo left the cache or one of its files' signatures changed."""
+        cache = self.cache
+        for key, (files, _, _) in self._parked.items():
+            if (key, None) not in cache or any(file_signature(path) != signature for path, signature in files):
+                return True
+        return False
 
     def _refresh(self) -> None:
         """Bring hashes up to date with edits and with the files that file plugs name (under the
         write lock)."""
         for entry in self._changed_files():
-            if not self._files_still_hash_alike(entry):
+            files = self._alike_now(entry.files, entry.file_hashes, entry.file_folder)
+            if files is None:
                 self._stale.add(entry.node.name)
+            else:  # (touched, or saved unchanged: what the node parsed stays)
+                entry.files = files
+        for key, (files, hashes, folder) in list(self._parked.items()):
+            now = self._alike_now(files, hashes, folder) if (key, None) in self.cache else None
+            if now is None:
+                self.cache.discard((key, None))
+                del self._parked[key]
+            else:
+                self._parked[key] = (now, hashes, folder)
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:
@@ -1116,31 +1141,46 @@ class Graph:
     def _file_entries(self):
         return self._file_list
 
-    def _files_still_hash_alike(self, entry: _Entry) -> bool:
-        """Whether each of ``entry``'s files whose signature changed still has the digest it was
-        hashed with (a file touched or saved unchanged; a file written beside a clip template's
-        clips, which its listing leaves out): their new signatures are then recorded and
-        nothing needs a rehash, so what the node parsed stays (a USD stage can take many
-        seconds). A rehash would find the same files and digests: the finders read nothing
-        else. Under the write lock."""
-        files, alike = [], True
-        for path, signature in entry.files:
+    @staticmethod
+    def _alike_now(files, file_hashes, folder) -> list | None:
+        """``files`` ((path, signature) as hashed) with their signatures now, when each file whose
+        signature changed still has the digest it was hashed with (a file touched or saved
+        unchanged; a file written beside a clip template's clips, which its listing leaves out)
+        and the working folder is ``folder``; None otherwise. A rehash would then find the same
+        files and digests: the finders read nothing but those files and the working folder
+        (where relative names are looked for)."""
+        if folder != os.getcwd():
+            return None
+        now_files = []
+        for path, signature in files:
             now = file_signature(path)
             if now != signature:
-                alike = alike and file_digest(path) == entry.file_hashes.get(path)
+                if file_digest(path) != file_hashes.get(path):
+                    return None
                 signature = now
-            files.append((path, signature))
-        if alike:
-            entry.files = files
-        return alike
+            now_files.append((path, signature))
+        return now_files
 
-    def _discard_file_memos(self, entry: _Entry) -> None:
+    def _discard_file_memos(self, entry: _Entry, files=None) -> None:
         """Drop the bind-time memos built from ``entry``'s files (under the write lock): what a
         node parsed of the files' old bytes leaves now rather than when it ages out, since a
         parsed USD stage holds its layers in Sdf's registry, where a new parse of the same paths
-        would find them, old bytes and all."""
-        for memo_key in entry.file_memos:
-            self.cache.discard((memo_key, None))
+        would find them, old bytes and all.
+
+        ``files``: (files, their digests, working folder) they were built from, when the node
+        leaves them (removed, or its path set to another file): if those still hash alike, the
+        memos are parked instead, watched with those files until they change or the memos leave
+        the cache: setting the path back (two versions compared) finds them, and so does
+        another node reading those files (the glTF and USD mesh and animation readers of one
+        file share its document)."""
+        if entry.file_memos:
+            now = self._alike_now(*files) if files is not None else None
+            for memo_key in entry.file_memos:
+                if now is not None and (memo_key, None) in self.cache:
+                    self._parked[memo_key] = (now, files[1], files[2])
+                else:
+                    self.cache.discard((memo_key, None))
+                    self._parked.pop(memo_key, None)
         entry.file_memos = {}
 
     def _rehash(self, entry: _Entry) -> None:
@@ -1174,21 +1214,29 @@ class Graph:
                 input_varies[plug] = False
             if is_file_path(declaration.tp):
                 if isinstance(value, str) and value:
-                    read = file_and_companions(value)  # the file and what it reads (a .gltf's buffers)
+                    read_at: dict = {}
+                    read = file_and_companions(value, read_at)  # the file and what it reads (a .gltf's buffers)
                     signatures = [file_signature(path) for path in read]
                     hashed = [file_digest(path) for path in read]
-                    files += zip(read, signatures)
-                    file_hashes.update(zip(read, hashed))
                     value_hash = digest(b"file", value_hash, *hashed)
+                    for path, signature, hashed_as in zip(read, signatures, hashed):
+                        if read_at.get(path, signature) != signature:
+                            # saved while its companions were listed: the next pull hashes it again
+                            signature, hashed_as = read_at[path], None
+                        files.append((path, signature))
+                        file_hashes[path] = hashed_as
                 file_state.append(value_hash)
             input_digests[plug] = value_hash
+        hashed_before = (entry.files, entry.file_hashes, entry.file_folder)
         entry.recipe, entry.input_digests, entry.input_varies, entry.files = recipe, input_digests, input_varies, files
-        entry.file_hashes = file_hashes
+        entry.file_hashes, entry.file_folder = file_hashes, os.getcwd()
         entry.memo_keys = {}
         file_state = digest(b"files", *file_state)
-        if file_state != entry.file_state:
-            self._discard_file_memos(entry)
+        if file_state != entry.file_state:  # (a file changed, or a file plug was set: parked if the files hold)
+            self._discard_file_memos(entry, hashed_before)
             entry.file_state = file_state
+        else:  # (a key that left the cache holds nothing: forgotten, so the record stays small)
+            entry.file_memos = {key: None for key in entry.file_memos if (key, None) in self.cache}
         node_varies = cls.time_dependent or cls.stateful
         fps = struct.pack("<d", self.fps)  # time = frame / fps: a frame means another time at another fps
         entry.node_digest = digest(b"node", entry.type_digest, fps,

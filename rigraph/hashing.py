@@ -261,8 +261,10 @@ def _places(name, beside: str) -> list[str]:
     return [os.path.join(folder, name) if folder else str(name) for folder in (*name.before, "", beside, *name.after)]
 
 
-def file_and_companions(path: str) -> list[str]:
-    """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`)."""
+def file_and_companions(path: str, read_at: dict | None = None) -> list[str]:
+    """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`).
+    ``read_at``, when given, receives each file's signature taken just before its finder read it
+    (a file saved meanwhile lists the companions of other bytes than it holds now)."""
     path = os.fspath(path)
     beside = os.path.dirname(os.path.abspath(path))
     found: dict[str, None] = {}
@@ -278,6 +280,8 @@ def file_and_companions(path: str) -> list[str]:
         found[current] = None
         find = _companions.get(os.path.splitext(current)[1].lower())
         if find is not None and os.path.isfile(current):
+            if read_at is not None:
+                read_at[current] = file_signature(current)
             try:
                 for companion in find(current):
                     if isinstance(companion, FolderListing):

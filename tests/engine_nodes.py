@@ -100,6 +100,22 @@ class TestFile(Node):
             return {"out": float(stream.read().split()[0])}
 
 
+@register_node("test_scaled_file")
+class TestScaledFile(Node):
+    """The first number of a text file times ``scale``, kept as a memo of both plugs (a parse
+    that depends on a setting)."""
+
+    path = In(FilePath, doc="A text file holding a number.")
+    scale = In(float, default=1.0, doc="The factor.")
+    out = Out(float, doc="The number times the factor.")
+
+    def compute(self, i):
+        def parse():
+            with open(i.path) as stream:
+                return float(stream.read().split()[0]) * i.scale
+        return {"out": i.memo("scaled", parse)}
+
+
 @register_node("test_slow_square")
 class TestSlowSquare(Node):
     """x squared, slowly (long enough for the persistent cache to keep it)."""

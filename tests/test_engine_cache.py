@@ -307,15 +307,31 @@ def test_a_file_touched_or_saved_unchanged_keeps_what_was_read_from_it(tmp_path,
     first = graph.pull("body.mesh").points
     graph.pull("anim.pose", 1.0)
     refreshes = graph.refreshes
-    for touched in (path, tmp_path / "strip.bin"):
+    for frame, touched in enumerate((path, tmp_path / "strip.bin"), 2):
         os.utime(touched, ns=(2_000_000_000, 2_000_000_000))
-        graph.pull("anim.pose", 2.0 + len(parses))  # (a new frame: the animation asks for the document)
+        graph.pull("anim.pose", float(frame))  # (a new frame: the animation asks for the document)
         assert graph.pull("body.mesh").points is first
     assert len(parses) == 1 and graph.refreshes == refreshes and graph.compute_counts()["body"] == 1
     data = bytearray((tmp_path / "strip.bin").read_bytes())
     data[0:4] = np.float32(10.0).tobytes()  # the first vertex's x
     (tmp_path / "strip.bin").write_bytes(bytes(data))
     assert graph.pull("body.mesh").points[0, 0] == 10.0 and len(parses) == 2
+
+
+def test_what_a_node_parsed_of_a_file_is_remembered_only_while_the_cache_holds_it(tmp_path):
+    """A slider dragged over a plug that a file's memo depends on makes a memo per value: the
+    engine's record of them (to drop when the file changes) keeps only those still cached, and
+    an edit of the file is read."""
+    path = tmp_path / "number.txt"
+    path.write_text("2")
+    graph = Graph(persistent=False, cache_bytes=1 << 16)
+    graph.add_node("read", "test_scaled_file", {"path": str(path)})
+    for k in range(3000):
+        graph.set("read.scale", float(k))
+        assert graph.pull("read.out") == 2.0 * k
+    assert 0 < len(graph._entries["read"].file_memos) < 1000  # (the cache holds about 120 of the 3,000)
+    path.write_text("3")
+    assert graph.pull("read.out") == 3.0 * 2999
 
 
 def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):

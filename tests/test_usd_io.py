@@ -724,10 +724,120 @@ def test_a_file_written_beside_the_clips_while_a_stage_is_parsed_keeps_the_stage
     graph = Graph(persistent=False)
     graph.add_node("anim", "usd_animation", {"path": str(root)})
     first = graph.output_hash("anim.pose")
-    for frame in (12.0, 13.0, 14.0):
-        assert np.allclose(graph.pull("anim.pose", frame).matrices, graph.pull("anim.pose", frame).matrices)
+    frames = (12.0, 13.0, 14.0)
+    computed = [graph.pull("anim.pose", frame) for frame in frames]
+    assert all(graph.pull("anim.pose", frame) is pose for frame, pose in zip(frames, computed))  # (kept)
     assert len(parses) == 1 and graph.output_hash("anim.pose") == first
+    assert np.allclose(computed[0].matrices, poses["a"])
+
+
+def test_a_relative_path_is_hashed_again_in_another_working_folder(tmp_path, monkeypatch):
+    """A relative path plug (a script's graph) and a move to another copy of the rig whose root
+    file has the same bytes but whose sublayer differs: the graph reads what a fresh one reads
+    there, and back in the first folder, the first folder's layers."""
+    import shutil
+
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    for version, pose in (("v1", "a"), ("v2", "b")):
+        (tmp_path / version / "layers").mkdir(parents=True)
+        shutil.copyfile(tmp_path / f"{pose}.usda", tmp_path / version / "layers" / "character.usda")
+        (tmp_path / version / "root.usda").write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    monkeypatch.chdir(tmp_path / "v1")
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": "root.usda"})
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    first = graph.output_hash("anim.pose")
+    monkeypatch.chdir(tmp_path / "v2")
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"]) and graph.output_hash("anim.pose") != first
+    monkeypatch.chdir(tmp_path / "v1")
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"]) and graph.output_hash("anim.pose") == first
+
+
+@pytest.mark.parametrize("left", ["mesh set to another file", "mesh removed", "path set away and back"])
+def test_a_stage_a_node_leaves_stays_for_its_other_readers_and_for_the_way_back(tmp_path, monkeypatch, left):
+    """A parsed stage is shared by the readers of one file and outlives a node that stops
+    reading it (set to another file, removed) while the files hold: the other reader, or the
+    node set back (two versions compared), parses nothing again."""
+    from rigraph.graph import Graph
+
+    two_usdskel_files(tmp_path)
+    a, b = str(tmp_path / "a.usda"), str(tmp_path / "b.usda")
+    parses = _counting_usd_parses(monkeypatch)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": a})
+    if left == "path set away and back":
+        for frame, path in enumerate((a, b, a, b, a), 1):
+            graph.set("anim.path", path)
+            graph.pull("anim.pose", float(frame))  # (a new frame each: the node asks for its stage)
+        assert parses == [a, b]
+        return
+    graph.add_node("mesh", "usd_mesh", {"path": a})
+    graph.pull("mesh.mesh")
+    graph.pull("anim.pose", 1.0)
+    if left == "mesh removed":
+        graph.remove_node("mesh")
+    else:
+        graph.set("mesh.path", b)
+        graph.pull("mesh.mesh")
+    graph.pull("anim.pose", 2.0)
+    assert parses.count(a) == 1
+
+
+def test_a_stage_of_a_file_no_node_reads_leaves_when_its_layers_change(tmp_path):
+    """A stage kept for a path set away leaves when its sublayer is edited meanwhile: set back,
+    the node reads the edit (a stage left behind would hold the old layer, refused)."""
+    import shutil
+
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
+    graph.set("anim.path", str(tmp_path / "b.usda"))
+    graph.pull("anim.pose", 12.0)
+    shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
+    graph.pull("anim.pose", 13.0)
+    graph.set("anim.path", str(root))
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
+
+
+def test_a_file_saved_while_its_layers_are_listed_is_listed_again(tmp_path, monkeypatch):
+    """The root saved between the finder's read of it and the hash of its bytes: the companions
+    listed are the old bytes', so the next pull lists them again, and a sublayer only the new
+    bytes name is watched."""
+    import os
+    import shutil
+
+    import rigraph.hashing
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
+    root = tmp_path / "root.usda"
+    shutil.copyfile(tmp_path / "a.usda", root)  # self-contained at first
+    real, saved = rigraph.hashing._companions[".usda"], []
+
+    def find(path):
+        found = real(path)
+        if os.path.samefile(path, root) and not saved:  # the artist's save lands now
+            saved.append(path)
+            root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+        return found
+
+    monkeypatch.setitem(rigraph.hashing._companions, ".usda", find)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"]) and saved
+    shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
 
 
 def test_a_file_that_reads_too_many_files_says_which_it_stops_watching(tmp_path, monkeypatch):
