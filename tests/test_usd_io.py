@@ -1,5 +1,7 @@
 """USD: meshes written by the rig writer read back through usd-core, and a UsdSkel character
 built here from a glTF model skins through usd_mesh/usd_animation like the glTF path."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -341,6 +343,35 @@ def test_a_layer_held_elsewhere_is_composed_when_it_holds_what_its_file_holds(tm
     shutil.copyfile(tmp_path / "a.usda", character)
     opened_after = Sdf.Layer.FindOrOpen(str(character))  # your code's layer of the new bytes
     assert np.allclose(pose(), poses["a"]) and opened_after.realPath == str(character)
+
+
+def test_the_dependency_finder_and_the_held_layer_check_never_map_the_user_s_files(tmp_path, monkeypatch):
+    """Sdf maps the files it reads into memory, and a file an editor saves in place (truncated,
+    then written) while mapped kills the process with SIGBUS: two threads pulling while a
+    sublayer was saved so crashed in the finder's read. The finder and the check of a held
+    layer read plain bytes and let Sdf parse a private copy; what they find is unchanged."""
+    import shutil
+
+    from pxr import Sdf
+
+    from nodes.io.dependencies import usd_dependencies
+    from nodes.io.usd import _as_on_disk
+
+    two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    character = tmp_path / "layers" / "character.usda"
+    shutil.copyfile(tmp_path / "a.usda", character)
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\ndef "A" (\n clips = {\n'
+                    '  dictionary d = {\n   asset[] assetPaths = [@./clips/c.1.usda@]\n   string primPath = "/A"\n'
+                    '  }\n }\n)\n{\n}\n')
+    held = Sdf.Layer.FindOrOpen(str(character))
+    opened, real = [], Sdf.Layer.OpenAsAnonymous
+    monkeypatch.setattr(Sdf.Layer, "OpenAsAnonymous", staticmethod(lambda path, *rest: opened.append(path) or
+                                                                   real(path, *rest)))
+    assert usd_dependencies(root) == [str(character), str(tmp_path / "clips" / "c.1.usda")]
+    assert _as_on_disk(held)
+    assert len(opened) == 2 and not {str(root), str(character)} & {str(Path(path).resolve()) for path in opened}
 
 
 def test_a_layer_saved_while_a_stage_reads_it_is_compared_at_the_next_open(tmp_path, monkeypatch):

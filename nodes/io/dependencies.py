@@ -9,9 +9,11 @@ never fails: a file it cannot read is hashed as it is, and its reader reports th
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
+import tempfile
 import urllib.parse
 from pathlib import Path
 
@@ -57,15 +59,15 @@ def usd_dependencies(path) -> list[str]:
     anchored at the layer (absolute), but for a bare name that is not beside it: that one is a
     :class:`rigraph.hashing.SearchedName`, looked up as Ar's default resolver does (beside the
     layer, in the working folder, the root file's folder, then ``PXR_AR_DEFAULT_SEARCH_PATH``)."""
-    from pxr import Ar, Sdf
+    from pxr import Ar
 
     path = os.fspath(path)
-    layer = Sdf.Layer.OpenAsAnonymous(path)
-    if layer is None:
-        return []
+    with layer_of_bytes_now(path) as (layer, data):
+        if layer is None:
+            return []
+        named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer, data, path)
     resolver = Ar.GetResolver()
     anchor = Ar.ResolvedPath(os.path.abspath(path))
-    named = list(layer.GetCompositionAssetDependencies()) + _clip_assets(layer, path)
     found: dict[str, None] = {}  # (ordered, and a set: a template names thousands of files)
     beside = os.path.dirname(os.path.abspath(path))
     for asset in named:
@@ -84,17 +86,40 @@ def _default_search_path() -> list[str]:
     return [folder for folder in os.environ.get("PXR_AR_DEFAULT_SEARCH_PATH", "").split(os.pathsep) if folder]
 
 
-def _clip_assets(layer, path) -> list[str]:
-    """The asset paths of the value clips that ``layer``'s prims (variants' included) name, as
-    authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and what its
-    ``templateAssetPath`` names (:func:`_template_clip_paths`). A text
-    layer (``path``, its file) without the word is not walked: the walk visits every spec in
-    Python (0.45 s for 100k prims)."""
+@contextlib.contextmanager
+def layer_of_bytes_now(path):
+    """``(layer, data)``: an anonymous layer of the bytes of the USD file at ``path`` now, and
+    those bytes; ``(None, None)`` where it cannot be read. The layer is read from a private
+    copy: Sdf maps the files it reads into memory, and a file saved in place (truncated, then
+    written, as many editors save) while it is mapped kills the process with SIGBUS; plain
+    reads of it only see short or new bytes."""
     from pxr import Sdf
 
-    with open(path, "rb") as stream:
-        head = stream.read(6)
-    if head == b"#usda " and b"clips" not in Path(path).read_bytes():
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        yield None, None
+        return
+    with tempfile.TemporaryDirectory(prefix="rigraph-usd-") as folder:
+        copy = os.path.join(folder, os.path.basename(path))  # (the same suffix: the same format)
+        with open(copy, "wb") as stream:
+            stream.write(data)
+        try:
+            layer = Sdf.Layer.OpenAsAnonymous(copy)
+        except Exception:
+            layer = None
+        yield layer, data
+
+
+def _clip_assets(layer, data: bytes, path) -> list[str]:
+    """The asset paths of the value clips that ``layer``'s prims (variants' included) name, as
+    authored: each clip set's ``assetPaths`` and ``manifestAssetPath``, and what its
+    ``templateAssetPath`` names (:func:`_template_clip_paths`, beside ``path``, the layer's
+    file). A text layer (``data``, its bytes) without the word is not walked: the walk visits
+    every spec in Python (0.45 s for 100k prims)."""
+    from pxr import Sdf
+
+    if data.startswith(b"#usda ") and b"clips" not in data:
         return []
     named = []
 

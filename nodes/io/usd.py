@@ -160,12 +160,10 @@ def _open_stage(path):
 def _as_on_disk(layer) -> bool:
     """Whether ``layer`` (held by another holder, loaded at an unknown signature of its file)
     holds what its file holds now: compared with a fresh read, both exported as text."""
-    _, Sdf, _, _, _, _ = _pxr()
-    try:
-        fresh = Sdf.Layer.OpenAsAnonymous(layer.realPath)
-    except Exception:
-        return False
-    return fresh is not None and fresh.ExportToString() == layer.ExportToString()
+    from .dependencies import layer_of_bytes_now
+
+    with layer_of_bytes_now(layer.realPath) as (fresh, _):
+        return fresh is not None and fresh.ExportToString() == layer.ExportToString()
 
 
 def _columns(rows) -> np.ndarray:
