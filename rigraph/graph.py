@@ -75,6 +75,10 @@ CHECKPOINT_EVERY = 16
 MAX_CHECKPOINTS = 4096
 
 _CONSTANT, _ANIMATED, _CONNECTED = 0, 1, 2
+
+#: At most this many memos of files no node reads now are kept (parked) for a file plug set
+#: back (see Graph._discard_file_memos); each costs a stat of each of its files at every pull.
+PARKED = 2
 #: The key of a pull's memo under which it keeps the (entry, output) pairs it was asked for.
 _TARGETS = object()
 #: The key of a pull's memo under which it keeps the keys of the per-frame values it computed.
@@ -299,8 +303,7 @@ class Graph:
                         del target_entry.sources[plug]
                 self._stale.add(target)
             self._dag.remove_node(name)
-            entry = self._entries.pop(name)
-            self._discard_file_memos(entry, (entry.files, entry.file_hashes, entry.file_folder))
+            self._discard_file_memos(self._entries.pop(name))  # (not parked: nothing sets it back)
             self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
@@ -1073,8 +1076,9 @@ class Graph:
             with lock.writing():
                 self._refresh()
 
-    def _changed_files(self) -> list[_Entry]:
-        seen: dict = {}  # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)
+    def _changed_files(self, seen: dict | None = None) -> list[_Entry]:
+        # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)
+        seen = {} if seen is None else seen
         changed = []
         for entry in self._file_entries():
             for path, signature in entry.files:
@@ -1087,15 +1091,24 @@ class Graph:
         return changed
 
     def _needs_refresh(self) -> bool:
-        return bool(self._stale or self._structure_stale or self._changed_files()
-                    or (self._parked and self._parked_changed()))
+        if self._stale or self._structure_stale:
+            return True
+        seen: dict = {}
+        return bool(self._changed_files(seen) or (self._parked and self._parked_changed(seen)))
 
-    def _parked_changed(self) -> bool:
-        """Whether a parked memo left the cache or one of its files' signatures changed."""
+    def _parked_changed(self, seen: dict) -> bool:
+        """Whether a parked memo left the cache or one of its files' signatures changed (``seen``:
+        the signatures this pull took already)."""
         cache = self.cache
         for key, (files, _, _) in self._parked.items():
-            if (key, None) not in cache or any(file_signature(path) != signature for path, signature in files):
+            if (key, None) not in cache:
                 return True
+            for path, signature in files:
+                now = seen.get(path, MISSING)
+                if now is MISSING:
+                    now = seen[path] = file_signature(path)
+                if now != signature:
+                    return True
         return False
 
     def _refresh(self) -> None:
@@ -1107,13 +1120,18 @@ class Graph:
                 self._stale.add(entry.node.name)
             else:  # (touched, or saved unchanged: what the node parsed stays)
                 entry.files = files
-        for key, (files, hashes, folder) in list(self._parked.items()):
-            now = self._alike_now(files, hashes, folder) if (key, None) in self.cache else None
-            if now is None:
-                self.cache.discard((key, None))
-                del self._parked[key]
-            else:
-                self._parked[key] = (now, hashes, folder)
+        if self._parked:
+            listed = self._listed_memos()
+            for key, (files, hashes, folder) in list(self._parked.items()):
+                if key in listed:  # (a node reads those files again: it watches them)
+                    del self._parked[key]
+                    continue
+                now = self._alike_now(files, hashes, folder) if (key, None) in self.cache else None
+                if now is None:
+                    self.cache.discard((key, None))
+                    del self._parked[key]
+                else:
+                    self._parked[key] = (now, hashes, folder)
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:
@@ -1161,26 +1179,38 @@ class Graph:
             now_files.append((path, signature))
         return now_files
 
+    def _listed_memos(self, but: _Entry | None = None) -> set:
+        """The file memo keys the nodes (but ``but``) list."""
+        return {key for other in self._entries.values() if other is not but for key in other.file_memos}
+
     def _discard_file_memos(self, entry: _Entry, files=None) -> None:
         """Drop the bind-time memos built from ``entry``'s files (under the write lock): what a
         node parsed of the files' old bytes leaves now rather than when it ages out, since a
         parsed USD stage holds its layers in Sdf's registry, where a new parse of the same paths
-        would find them, old bytes and all.
+        would find them, old bytes and all (and another graph's read of the edited file would be
+        refused while this one holds them). A memo another node lists stays: the glTF and USD
+        mesh and animation readers of one file share its document, and that node drops it when
+        the files change.
 
-        ``files``: (files, their digests, working folder) they were built from, when the node
-        leaves them (removed, or its path set to another file): if those still hash alike, the
-        memos are parked instead, watched with those files until they change or the memos leave
-        the cache: setting the path back (two versions compared) finds them, and so does
-        another node reading those files (the glTF and USD mesh and animation readers of one
-        file share its document)."""
+        ``files``: (files, their digests, working folder) the memos were built from, when the
+        node's file plug was set to another file: if those still hash alike, the memos are
+        parked instead (the last :data:`PARKED` of them), watched with those files at each pull
+        until they change or the memos leave the cache, so that setting the path back (two
+        versions compared) parses nothing again."""
         if entry.file_memos:
+            listed = self._listed_memos(but=entry)
             now = self._alike_now(*files) if files is not None else None
             for memo_key in entry.file_memos:
+                if memo_key in listed:
+                    continue
+                self._parked.pop(memo_key, None)
                 if now is not None and (memo_key, None) in self.cache:
                     self._parked[memo_key] = (now, files[1], files[2])
                 else:
                     self.cache.discard((memo_key, None))
-                    self._parked.pop(memo_key, None)
+            while len(self._parked) > PARKED:
+                self.cache.discard((next(iter(self._parked)), None))
+                del self._parked[next(iter(self._parked))]
         entry.file_memos = {}
 
     def _rehash(self, entry: _Entry) -> None:
@@ -1220,8 +1250,8 @@ class Graph:
                     hashed = [file_digest(path) for path in read]
                     value_hash = digest(b"file", value_hash, *hashed)
                     for path, signature, hashed_as in zip(read, signatures, hashed):
-                        if read_at.get(path, signature) != signature:
-                            # saved while its companions were listed: the next pull hashes it again
+                        if path in read_at and read_at[path] != file_signature(path):
+                            # saved since its companions were listed: the next pull hashes it again
                             signature, hashed_as = read_at[path], None
                         files.append((path, signature))
                         file_hashes[path] = hashed_as

@@ -263,8 +263,9 @@ def _places(name, beside: str) -> list[str]:
 
 def file_and_companions(path: str, read_at: dict | None = None) -> list[str]:
     """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`).
-    ``read_at``, when given, receives each file's signature taken just before its finder read it
-    (a file saved meanwhile lists the companions of other bytes than it holds now)."""
+    ``read_at``, when given, receives each file's signature taken just before its finder read it,
+    and each folder listing's before it was listed (a file saved since lists the companions of
+    other bytes than it holds now)."""
     path = os.fspath(path)
     beside = os.path.dirname(os.path.abspath(path))
     found: dict[str, None] = {}
@@ -291,6 +292,8 @@ def file_and_companions(path: str, read_at: dict | None = None) -> list[str]:
                                 continue  # (the working folder is the layer's, say)
                             looked.add(os.path.abspath(place))
                             listing = companion.at(place)
+                            if read_at is not None:  # (a clip written while listed: listed again)
+                                read_at[listing] = file_signature(listing)
                             queue.append(listing)
                             for name in listing.names():
                                 if name not in taken:  # (found in an earlier place: read from there)

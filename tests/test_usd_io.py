@@ -839,13 +839,15 @@ def test_a_stage_of_a_file_no_node_reads_leaves_when_its_layers_change(tmp_path)
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
 
 
-def test_a_file_saved_while_its_layers_are_listed_is_listed_again(tmp_path, monkeypatch):
-    """The root saved between the finder's read of it and the hash of its bytes: the companions
-    listed are the old bytes', so the next pull lists them again, and a sublayer only the new
-    bytes name is watched."""
+@pytest.mark.parametrize("saved", ["while its layers are listed", "while its bytes are hashed"])
+def test_a_file_saved_while_its_layers_are_listed_is_listed_again(tmp_path, monkeypatch, saved):
+    """The root saved after the finder's read of it, before or while its bytes are hashed: the
+    companions listed are the old bytes', so the next pull lists them again, and a sublayer
+    only the new bytes name is watched."""
     import os
     import shutil
 
+    import rigraph.graph
     import rigraph.hashing
     from rigraph.graph import Graph
 
@@ -854,21 +856,88 @@ def test_a_file_saved_while_its_layers_are_listed_is_listed_again(tmp_path, monk
     shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
     root = tmp_path / "root.usda"
     shutil.copyfile(tmp_path / "a.usda", root)  # self-contained at first
-    real, saved = rigraph.hashing._companions[".usda"], []
+    done = []
 
-    def find(path):
-        found = real(path)
-        if os.path.samefile(path, root) and not saved:  # the artist's save lands now
-            saved.append(path)
+    def save_once(path):
+        if not done and os.path.basename(str(path)) == "root.usda":  # the artist's save lands now
+            done.append(path)
             root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
-        return found
 
-    monkeypatch.setitem(rigraph.hashing._companions, ".usda", find)
+    if saved == "while its layers are listed":
+        real = rigraph.hashing._companions[".usda"]
+        monkeypatch.setitem(rigraph.hashing._companions, ".usda", lambda path: (real(path), save_once(path))[0])
+    else:
+        real = rigraph.graph.file_digest
+        monkeypatch.setattr(rigraph.graph, "file_digest", lambda path: (save_once(path), real(path))[1])
     graph = Graph(persistent=False)
     graph.add_node("anim", "usd_animation", {"path": str(root)})
-    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"]) and saved
+    assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"]) and done
     shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["b"])
+
+
+def test_a_clip_written_while_its_folder_is_listed_is_watched(tmp_path, monkeypatch):
+    """A farm writes the first clip of a template while the engine lists the folder: the next
+    pull lists it again, so the clip is watched and its edit misses, as in a fresh graph."""
+    import rigraph.hashing
+    from rigraph.graph import Graph
+
+    root, _ = _character_with_clips(tmp_path)
+    clip = tmp_path / "clips" / "c.1.usda"
+    real = rigraph.hashing.FolderListing.names
+
+    def names(listing):
+        found = real(listing)
+        if not clip.exists() and str(listing).endswith("clips"):
+            clip.write_text('#usda 1.0\ndef "A" {\n}\n')
+        return found
+
+    monkeypatch.setattr(rigraph.hashing.FolderListing, "names", names)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    graph.pull("anim.pose", 12.0)
+    monkeypatch.setattr(rigraph.hashing.FolderListing, "names", real)
+    graph.pull("anim.pose", 13.0)
+
+    def fresh_hash():
+        fresh = Graph(persistent=False)
+        fresh.add_node("anim", "usd_animation", {"path": str(root)})
+        return fresh.output_hash("anim.pose")
+
+    assert graph.output_hash("anim.pose") == fresh_hash()
+    clip.write_text('#usda 1.0\ndef "A" {\n    def "B" {\n    }\n}\n')
+    graph.pull("anim.pose", 14.0)
+    assert graph.output_hash("anim.pose") == fresh_hash()
+
+
+@pytest.mark.parametrize("left", ["node removed", "path set away, then this graph pulled"])
+def test_another_graph_reads_an_edit_once_this_one_let_go_of_the_file(tmp_path, left):
+    """A stage this graph no longer reads leaves when the node is removed, or, kept for the path
+    set back, at this graph's next pull after an edit of its layers: another graph in the
+    process then reads the edit instead of being refused."""
+    import shutil
+
+    from rigraph.graph import Graph
+
+    poses = two_usdskel_files(tmp_path)
+    (tmp_path / "layers").mkdir()
+    shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    first = Graph(persistent=False)
+    first.add_node("anim", "usd_animation", {"path": str(root)})
+    first.pull("anim.pose", 12.0)
+    if left == "node removed":
+        first.remove_node("anim")
+        shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
+    else:
+        first.set("anim.path", str(tmp_path / "b.usda"))
+        first.pull("anim.pose", 12.0)
+        shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
+        first.pull("anim.pose", 13.0)
+    second = Graph(persistent=False)
+    second.add_node("anim", "usd_animation", {"path": str(root)})
+    assert np.allclose(second.pull("anim.pose", 12.0).matrices, poses["b"])
 
 
 def test_a_file_that_reads_too_many_files_says_which_it_stops_watching(tmp_path, monkeypatch):

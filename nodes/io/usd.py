@@ -95,8 +95,11 @@ _loaded_lock = threading.Lock()
 
 #: A layer file modified this close to (or after) the start of the open that loaded it may
 #: have been replaced between its read and its stat (file times lag the clock by up to a
-#: scheduler tick): its signature is not recorded, so the next open that finds it held compares.
+#: scheduler tick): its signature is not recorded, so the next open that finds it held
+#: compares. A whole-second time is taken for a file system of coarse times (ext3, HFS+,
+#: FAT's two seconds). A file server whose clock runs behind this machine's by more defeats it.
 _RECENT_NS = 50_000_000
+_COARSE_NS = 2_000_000_000
 
 
 def _open_stage(path):
@@ -137,9 +140,10 @@ def _open_stage(path):
             if used.anonymous or not used.realPath or used.identifier == layer.identifier:
                 continue
             now = seen[used.identifier] = file_signature(used.realPath)
-            if used.identifier in held and (used.dirty or _loaded_at.get(used.identifier) != now):
-                suspects.append(used)
-            elif now is not None and now[1] < started - _RECENT_NS:
+            if used.identifier in held:
+                if used.dirty or _loaded_at.get(used.identifier) != now:
+                    suspects.append(used)  # (else recorded at this signature, and not read by this open)
+            elif now is not None and now[1] < started - (_RECENT_NS if now[1] % 1_000_000_000 else _COARSE_NS):
                 _loaded_at[used.identifier] = now
             else:  # (perhaps replaced while this open read it: unknown)
                 _loaded_at.pop(used.identifier, None)
