@@ -76,6 +76,10 @@ MAX_CHECKPOINTS = 4096
 
 _CONSTANT, _ANIMATED, _CONNECTED = 0, 1, 2
 
+#: The signature a file is recorded at when it changed while the engine listed what it reads:
+#: no file has it, so the next pull hashes the file again.
+_LISTED_AGAIN = ("listed again",)
+
 #: At most this many memos of files no node reads now are kept (parked) for a file plug set
 #: back (see Graph._discard_file_memos); each costs a stat of each of its files at every pull.
 PARKED = 2
@@ -270,7 +274,8 @@ class Graph:
         self._grants: dict[int, np.ndarray] = {}  # id(inputs) -> the points its compute may write into
         # bind-time memo key -> (files, digests, working folder) it was built from, for memos of
         # files no node reads now (see _discard_file_memos)
-        self._parked: dict[bytes, tuple] = {}
+        self._parked: dict[bytes, tuple] = {}  # (files, digests, working folder, the node that left them)
+        self._readers: dict | None = None  # (see _memo_readers)
         self.refreshes = 0
         self.buffers_reused = 0  # statistics: computes that wrote into their input's memory
 
@@ -303,7 +308,14 @@ class Graph:
                         del target_entry.sources[plug]
                 self._stale.add(target)
             self._dag.remove_node(name)
-            self._discard_file_memos(self._entries.pop(name))  # (not parked: nothing sets it back)
+            self._readers = None
+            entry = self._entries[name]
+            self._discard_file_memos(entry)  # (not parked: nothing sets it back)
+            for key in [key for key, record in self._parked.items() if record[3] == name]:
+                self.cache.discard((key, None))  # (kept for this node's path set back)
+                del self._parked[key]
+            del self._entries[name]
+            self._readers = None
             self._structure_changed()
 
     def connect(self, source: str, target: str) -> None:
@@ -1063,10 +1075,16 @@ class Graph:
         """Take the read lock with hashes up to date (:meth:`_fresh` without a generator, for
         the pulls); its token for ``release_read``."""
         lock = self._lock
+        refreshed = 0
         while True:
             token = lock.acquire_read()
             try:
-                stale = self._needs_refresh()
+                # Files that keep changing (a cache being written) would keep a pull refreshing:
+                # after two refreshes it goes on with the hashes it has. What it computes from a
+                # file changed since is then not kept (_files_read_intact), and the next pull
+                # hashes the file again.
+                settled = refreshed >= 2 and not (self._stale or self._structure_stale)
+                stale = not settled and self._needs_refresh()
             except BaseException:
                 lock.release_read(token)
                 raise
@@ -1075,6 +1093,7 @@ class Graph:
             lock.release_read(token)
             with lock.writing():
                 self._refresh()
+            refreshed += 1
 
     def _changed_files(self, seen: dict | None = None) -> list[_Entry]:
         # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)
@@ -1100,7 +1119,7 @@ class Graph:
         """Whether a parked memo left the cache or one of its files' signatures changed (``seen``:
         the signatures this pull took already)."""
         cache = self.cache
-        for key, (files, _, _) in self._parked.items():
+        for key, (files, _, _, _) in self._parked.items():
             if (key, None) not in cache:
                 return True
             for path, signature in files:
@@ -1120,10 +1139,11 @@ class Graph:
                 self._stale.add(entry.node.name)
             else:  # (touched, or saved unchanged: what the node parsed stays)
                 entry.files = files
+        self._readers = None
         if self._parked:
-            listed = self._listed_memos()
-            for key, (files, hashes, folder) in list(self._parked.items()):
-                if key in listed:  # (a node reads those files again: it watches them)
+            readers = self._memo_readers()
+            for key, (files, hashes, folder, owner) in list(self._parked.items()):
+                if readers.get(key):  # (a node reads those files again: it watches them)
                     del self._parked[key]
                     continue
                 now = self._alike_now(files, hashes, folder) if (key, None) in self.cache else None
@@ -1131,7 +1151,7 @@ class Graph:
                     self.cache.discard((key, None))
                     del self._parked[key]
                 else:
-                    self._parked[key] = (now, hashes, folder)
+                    self._parked[key] = (now, hashes, folder, owner)
         if not self._stale and not self._structure_stale:
             return
         if self._structure_stale:
@@ -1179,9 +1199,29 @@ class Graph:
             now_files.append((path, signature))
         return now_files
 
-    def _listed_memos(self, but: _Entry | None = None) -> set:
-        """The file memo keys the nodes (but ``but``) list."""
-        return {key for other in self._entries.values() if other is not but for key in other.file_memos}
+    def _memo_readers(self) -> dict:
+        """file memo key -> the names of the nodes that list it, built once per refresh or
+        removal (under the write lock) and kept up to date by :meth:`_set_file_memos` meanwhile
+        (a scan per node would make a refresh of many readers of one file quadratic)."""
+        if self._readers is None:
+            readers: dict = {}
+            for name, other in self._entries.items():
+                for key in other.file_memos:
+                    readers.setdefault(key, set()).add(name)
+            self._readers = readers
+        return self._readers
+
+    def _set_file_memos(self, entry: _Entry, memos: dict) -> None:
+        if self._readers is not None:
+            name = entry.node.name
+            for key in entry.file_memos:
+                if key not in memos and key in self._readers:
+                    self._readers[key].discard(name)
+        entry.file_memos = memos
+
+    def _listed_by_others(self, key, entry: _Entry) -> bool:
+        names = self._memo_readers().get(key, ())
+        return any(name != entry.node.name for name in names)
 
     def _discard_file_memos(self, entry: _Entry, files=None) -> None:
         """Drop the bind-time memos built from ``entry``'s files (under the write lock): what a
@@ -1198,20 +1238,19 @@ class Graph:
         until they change or the memos leave the cache, so that setting the path back (two
         versions compared) parses nothing again."""
         if entry.file_memos:
-            listed = self._listed_memos(but=entry)
             now = self._alike_now(*files) if files is not None else None
             for memo_key in entry.file_memos:
-                if memo_key in listed:
+                if self._listed_by_others(memo_key, entry):
                     continue
                 self._parked.pop(memo_key, None)
                 if now is not None and (memo_key, None) in self.cache:
-                    self._parked[memo_key] = (now, files[1], files[2])
+                    self._parked[memo_key] = (now, files[1], files[2], entry.node.name)
                 else:
                     self.cache.discard((memo_key, None))
             while len(self._parked) > PARKED:
                 self.cache.discard((next(iter(self._parked)), None))
                 del self._parked[next(iter(self._parked))]
-        entry.file_memos = {}
+        self._set_file_memos(entry, {})
 
     def _rehash(self, entry: _Entry) -> None:
         cls = entry.cls
@@ -1250,9 +1289,11 @@ class Graph:
                     hashed = [file_digest(path) for path in read]
                     value_hash = digest(b"file", value_hash, *hashed)
                     for path, signature, hashed_as in zip(read, signatures, hashed):
-                        if path in read_at and read_at[path] != file_signature(path):
-                            # saved since its companions were listed: the next pull hashes it again
-                            signature, hashed_as = read_at[path], None
+                        if path in read_at and read_at[path] != (
+                                path.names() if type(path) is FolderListing else file_signature(path)):
+                            # saved (or a clip written) since its companions were listed: the next
+                            # pull hashes it again
+                            signature, hashed_as = _LISTED_AGAIN, None
                         files.append((path, signature))
                         file_hashes[path] = hashed_as
                 file_state.append(value_hash)
@@ -1266,7 +1307,7 @@ class Graph:
             self._discard_file_memos(entry, hashed_before)
             entry.file_state = file_state
         else:  # (a key that left the cache holds nothing: forgotten, so the record stays small)
-            entry.file_memos = {key: None for key in entry.file_memos if (key, None) in self.cache}
+            self._set_file_memos(entry, {key: None for key in entry.file_memos if (key, None) in self.cache})
         node_varies = cls.time_dependent or cls.stateful
         fps = struct.pack("<d", self.fps)  # time = frame / fps: a frame means another time at another fps
         entry.node_digest = digest(b"node", entry.type_digest, fps,

@@ -264,8 +264,8 @@ def _places(name, beside: str) -> list[str]:
 def file_and_companions(path: str, read_at: dict | None = None) -> list[str]:
     """``path`` and, recursively, the files it reads (see :func:`register_file_dependencies`).
     ``read_at``, when given, receives each file's signature taken just before its finder read it,
-    and each folder listing's before it was listed (a file saved since lists the companions of
-    other bytes than it holds now)."""
+    and each folder listing's names as listed (a file saved since, or a clip written, lists
+    other companions than the files hold now)."""
     path = os.fspath(path)
     beside = os.path.dirname(os.path.abspath(path))
     found: dict[str, None] = {}
@@ -292,10 +292,11 @@ def file_and_companions(path: str, read_at: dict | None = None) -> list[str]:
                                 continue  # (the working folder is the layer's, say)
                             looked.add(os.path.abspath(place))
                             listing = companion.at(place)
-                            if read_at is not None:  # (a clip written while listed: listed again)
-                                read_at[listing] = file_signature(listing)
                             queue.append(listing)
-                            for name in listing.names():
+                            names = listing.names()
+                            if read_at is not None:  # (a clip written since: listed again)
+                                read_at[listing] = names
+                            for name in names:
                                 if name not in taken:  # (found in an earlier place: read from there)
                                     taken.add(name)
                                     queue.append(os.path.join(place, name))

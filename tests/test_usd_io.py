@@ -349,7 +349,9 @@ def test_the_dependency_finder_and_the_held_layer_check_never_map_the_user_s_fil
     """Sdf maps the files it reads into memory, and a file an editor saves in place (truncated,
     then written) while mapped kills the process with SIGBUS: two threads pulling while a
     sublayer was saved so crashed in the finder's read. The finder and the check of a held
-    layer read plain bytes and let Sdf parse a private copy; what they find is unchanged."""
+    layer parse a text layer from bytes read plainly (Sdf opens none of the user's files);
+    binary layers are read with pread (USDC_USE_PREAD). What they find is unchanged."""
+    import os
     import shutil
 
     from pxr import Sdf
@@ -371,7 +373,9 @@ def test_the_dependency_finder_and_the_held_layer_check_never_map_the_user_s_fil
                                                                    real(path, *rest)))
     assert usd_dependencies(root) == [str(character), str(tmp_path / "clips" / "c.1.usda")]
     assert _as_on_disk(held)
-    assert len(opened) == 2 and not {str(root), str(character)} & {str(Path(path).resolve()) for path in opened}
+    character.write_text(character.read_text().replace("Character", "Renamed"))
+    assert not _as_on_disk(held)
+    assert opened == [] and os.environ.get("USDC_USE_PREAD") == "1"
 
 
 def test_a_layer_saved_while_a_stage_reads_it_is_compared_at_the_next_open(tmp_path, monkeypatch):
@@ -786,11 +790,14 @@ def test_a_relative_path_is_hashed_again_in_another_working_folder(tmp_path, mon
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"]) and graph.output_hash("anim.pose") == first
 
 
-@pytest.mark.parametrize("left", ["mesh set to another file", "mesh removed", "path set away and back"])
+@pytest.mark.parametrize("left", ["mesh set to another file", "mesh removed", "path set away and back",
+                                  "path set over four files and back"])
 def test_a_stage_a_node_leaves_stays_for_its_other_readers_and_for_the_way_back(tmp_path, monkeypatch, left):
     """A parsed stage is shared by the readers of one file and outlives a node that stops
     reading it (set to another file, removed) while the files hold: the other reader, or the
     node set back (two versions compared), parses nothing again."""
+    import shutil
+
     from rigraph.graph import Graph
 
     two_usdskel_files(tmp_path)
@@ -803,6 +810,15 @@ def test_a_stage_a_node_leaves_stays_for_its_other_readers_and_for_the_way_back(
             graph.set("anim.path", path)
             graph.pull("anim.pose", float(frame))  # (a new frame each: the node asks for its stage)
         assert parses == [a, b]
+        return
+    if left == "path set over four files and back":  # (the last two left are kept, no more)
+        others = [str(tmp_path / f"{name}.usda") for name in "cd"]
+        for other in others:
+            shutil.copyfile(tmp_path / "a.usda", other)
+        for frame, path in enumerate((a, b, *others, others[0], a), 1):
+            graph.set("anim.path", path)
+            graph.pull("anim.pose", float(frame))
+        assert parses == [a, b, *others, a]
         return
     graph.add_node("mesh", "usd_mesh", {"path": a})
     graph.pull("mesh.mesh")
@@ -910,7 +926,34 @@ def test_a_clip_written_while_its_folder_is_listed_is_watched(tmp_path, monkeypa
     assert graph.output_hash("anim.pose") == fresh_hash()
 
 
-@pytest.mark.parametrize("left", ["node removed", "path set away, then this graph pulled"])
+def test_files_the_template_leaves_out_written_while_its_folder_is_listed_need_no_new_listing(tmp_path, monkeypatch):
+    """A farm writing staging files into the clip folder, one each time the engine lists it:
+    the names the template matches are the same, so no pull lists the folder again."""
+    import itertools
+
+    import rigraph.hashing
+    from rigraph.graph import Graph
+
+    root, _ = _character_with_clips(tmp_path)
+    real, count = rigraph.hashing.FolderListing.names, itertools.count()
+
+    def names(listing):
+        found = real(listing)
+        (tmp_path / "clips" / f"staging{next(count)}.tmp").write_text("x")
+        return found
+
+    monkeypatch.setattr(rigraph.hashing.FolderListing, "names", names)
+    graph = Graph(persistent=False)
+    graph.add_node("anim", "usd_animation", {"path": str(root)})
+    graph.pull("anim.pose", 12.0)
+    graph.pull("anim.pose", 13.0)  # (the folder's signature changed once more: noticed, alike)
+    refreshes = graph.refreshes
+    graph.pull("anim.pose", 14.0)
+    assert graph.refreshes == refreshes
+
+
+@pytest.mark.parametrize("left", ["node removed", "path set away, then this graph pulled",
+                                  "path set away, then the node removed"])
 def test_another_graph_reads_an_edit_once_this_one_let_go_of_the_file(tmp_path, left):
     """A stage this graph no longer reads leaves when the node is removed, or, kept for the path
     set back, at this graph's next pull after an edit of its layers: another graph in the
@@ -928,6 +971,11 @@ def test_another_graph_reads_an_edit_once_this_one_let_go_of_the_file(tmp_path, 
     first.add_node("anim", "usd_animation", {"path": str(root)})
     first.pull("anim.pose", 12.0)
     if left == "node removed":
+        first.remove_node("anim")
+        shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
+    elif left == "path set away, then the node removed":
+        first.set("anim.path", str(tmp_path / "b.usda"))
+        first.pull("anim.pose", 12.0)
         first.remove_node("anim")
         shutil.copyfile(tmp_path / "b.usda", tmp_path / "layers" / "character.usda")
     else:

@@ -13,7 +13,6 @@ import contextlib
 import json
 import os
 import struct
-import tempfile
 import urllib.parse
 from pathlib import Path
 
@@ -89,10 +88,11 @@ def _default_search_path() -> list[str]:
 @contextlib.contextmanager
 def layer_of_bytes_now(path):
     """``(layer, data)``: an anonymous layer of the bytes of the USD file at ``path`` now, and
-    those bytes; ``(None, None)`` where it cannot be read. The layer is read from a private
-    copy: Sdf maps the files it reads into memory, and a file saved in place (truncated, then
-    written, as many editors save) while it is mapped kills the process with SIGBUS; plain
-    reads of it only see short or new bytes."""
+    those bytes; ``(None, None)`` where it cannot be read or parsed. A text layer is parsed
+    from the bytes read: Sdf maps the files it reads into memory, and a file saved in place
+    (truncated, then written, as many editors save) while mapped kills the process with
+    SIGBUS, while plain reads only see short or new bytes. A binary one is opened from the
+    file, read with pread (``USDC_USE_PREAD``, set by :mod:`nodes.io`), which fails the same way."""
     from pxr import Sdf
 
     try:
@@ -100,15 +100,17 @@ def layer_of_bytes_now(path):
     except OSError:
         yield None, None
         return
-    with tempfile.TemporaryDirectory(prefix="rigraph-usd-") as folder:
-        copy = os.path.join(folder, os.path.basename(path))  # (the same suffix: the same format)
-        with open(copy, "wb") as stream:
-            stream.write(data)
-        try:
-            layer = Sdf.Layer.OpenAsAnonymous(copy)
-        except Exception:
-            layer = None
-        yield layer, data
+    layer = None
+    try:
+        if data.startswith(b"#usda"):
+            layer = Sdf.Layer.CreateAnonymous(".usda")
+            if not layer.ImportFromString(data.decode("utf-8", "surrogateescape")):
+                layer = None
+        else:
+            layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path))
+    except Exception:
+        layer = None
+    yield layer, data
 
 
 def _clip_assets(layer, data: bytes, path) -> list[str]:
