@@ -312,7 +312,8 @@ class Graph:
             entry = self._entries[name]
             self._discard_file_memos(entry)  # (not parked: nothing sets it back)
             for key in [key for key, record in self._parked.items() if record[3] == name]:
-                self.cache.discard((key, None))  # (kept for this node's path set back)
+                if not self._listed_by_others(key, entry):  # (kept for this node's path set back)
+                    self.cache.discard((key, None))
                 del self._parked[key]
             del self._entries[name]
             self._readers = None
@@ -1075,16 +1076,10 @@ class Graph:
         """Take the read lock with hashes up to date (:meth:`_fresh` without a generator, for
         the pulls); its token for ``release_read``."""
         lock = self._lock
-        refreshed = 0
         while True:
             token = lock.acquire_read()
             try:
-                # Files that keep changing (a cache being written) would keep a pull refreshing:
-                # after two refreshes it goes on with the hashes it has. What it computes from a
-                # file changed since is then not kept (_files_read_intact), and the next pull
-                # hashes the file again.
-                settled = refreshed >= 2 and not (self._stale or self._structure_stale)
-                stale = not settled and self._needs_refresh()
+                stale = self._needs_refresh()
             except BaseException:
                 lock.release_read(token)
                 raise
@@ -1093,7 +1088,6 @@ class Graph:
             lock.release_read(token)
             with lock.writing():
                 self._refresh()
-            refreshed += 1
 
     def _changed_files(self, seen: dict | None = None) -> list[_Entry]:
         # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)

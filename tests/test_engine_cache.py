@@ -334,33 +334,6 @@ def test_what_a_node_parsed_of_a_file_is_remembered_only_while_the_cache_holds_i
     assert graph.pull("read.out") == 3.0 * 2999
 
 
-def test_a_pull_does_not_wait_for_a_file_that_keeps_changing(tmp_path, monkeypatch):
-    """A file whose signature changes at every look (a cache being written, staging files coming
-    and going in a clip folder): a pull refreshes twice at most, then goes on with the hashes it
-    has (what it computes from a file changed since is not kept)."""
-    import rigraph.graph
-
-    path = tmp_path / "number.txt"
-    path.write_text("2.5")
-    graph = Graph(persistent=False)
-    graph.add_node("read", "test_file", {"path": str(path)})
-    assert graph.pull("read.out") == 2.5
-    real, looks = rigraph.graph.file_signature, []
-
-    def always_new(looked):
-        if looked == str(path):
-            looks.append(looked)
-            assert len(looks) < 100, "the pull keeps refreshing"
-            return (len(looks),) + real(looked)[1:]
-        return real(looked)
-
-    monkeypatch.setattr(rigraph.graph, "file_signature", always_new)
-    refreshes = graph.refreshes
-    assert graph.pull("read.out") == 2.5 and graph.refreshes - refreshes <= 2
-    path.write_text("7.5")  # (and an edit is still read)
-    assert graph.pull("read.out") == 7.5
-
-
 def test_a_file_changed_while_it_is_read_is_not_cached_under_its_old_hash(tmp_path, monkeypatch):
     from tests.engine_nodes import TestFile
 

@@ -926,32 +926,6 @@ def test_a_clip_written_while_its_folder_is_listed_is_watched(tmp_path, monkeypa
     assert graph.output_hash("anim.pose") == fresh_hash()
 
 
-def test_files_the_template_leaves_out_written_while_its_folder_is_listed_need_no_new_listing(tmp_path, monkeypatch):
-    """A farm writing staging files into the clip folder, one each time the engine lists it:
-    the names the template matches are the same, so no pull lists the folder again."""
-    import itertools
-
-    import rigraph.hashing
-    from rigraph.graph import Graph
-
-    root, _ = _character_with_clips(tmp_path)
-    real, count = rigraph.hashing.FolderListing.names, itertools.count()
-
-    def names(listing):
-        found = real(listing)
-        (tmp_path / "clips" / f"staging{next(count)}.tmp").write_text("x")
-        return found
-
-    monkeypatch.setattr(rigraph.hashing.FolderListing, "names", names)
-    graph = Graph(persistent=False)
-    graph.add_node("anim", "usd_animation", {"path": str(root)})
-    graph.pull("anim.pose", 12.0)
-    graph.pull("anim.pose", 13.0)  # (the folder's signature changed once more: noticed, alike)
-    refreshes = graph.refreshes
-    graph.pull("anim.pose", 14.0)
-    assert graph.refreshes == refreshes
-
-
 @pytest.mark.parametrize("left", ["node removed", "path set away, then this graph pulled",
                                   "path set away, then the node removed"])
 def test_another_graph_reads_an_edit_once_this_one_let_go_of_the_file(tmp_path, left):
