@@ -679,6 +679,19 @@ def test_a_file_written_beside_a_template_s_clips_keeps_the_hash_and_a_clip_adde
     assert graph.output_hash("anim.pose") != first
 
 
+def _character_in_a_sublayer(folder):
+    """root.usda with layers/character.usda (a.usda's character) as its sublayer; the poses of
+    a and b (two_usdskel_files)."""
+    import shutil
+
+    poses = two_usdskel_files(folder)
+    (folder / "layers").mkdir()
+    shutil.copyfile(folder / "a.usda", folder / "layers" / "character.usda")
+    root = folder / "root.usda"
+    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    return root, poses
+
+
 def _character_with_clips(folder):
     """root.usda: layers/character.usda (a.usda's character) as a sublayer and a clip template
     with no clips yet (./clips/c.#.usda); the poses of a and b."""
@@ -839,11 +852,7 @@ def test_a_stage_of_a_file_no_node_reads_leaves_when_its_layers_change(tmp_path)
 
     from rigraph.graph import Graph
 
-    poses = two_usdskel_files(tmp_path)
-    (tmp_path / "layers").mkdir()
-    shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
-    root = tmp_path / "root.usda"
-    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    root, poses = _character_in_a_sublayer(tmp_path)
     graph = Graph(persistent=False)
     graph.add_node("anim", "usd_animation", {"path": str(root)})
     assert np.allclose(graph.pull("anim.pose", 12.0).matrices, poses["a"])
@@ -936,11 +945,7 @@ def test_another_graph_reads_an_edit_once_this_one_let_go_of_the_file(tmp_path, 
 
     from rigraph.graph import Graph
 
-    poses = two_usdskel_files(tmp_path)
-    (tmp_path / "layers").mkdir()
-    shutil.copyfile(tmp_path / "a.usda", tmp_path / "layers" / "character.usda")
-    root = tmp_path / "root.usda"
-    root.write_text('#usda 1.0\n(\n    subLayers = [@./layers/character.usda@]\n)\n')
+    root, poses = _character_in_a_sublayer(tmp_path)
     first = Graph(persistent=False)
     first.add_node("anim", "usd_animation", {"path": str(root)})
     first.pull("anim.pose", 12.0)
