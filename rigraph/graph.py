@@ -272,9 +272,9 @@ class Graph:
         self._consumers: dict[tuple[str, str], list[tuple[_Entry, str]]] = {}
         self._ancestors: dict[str, frozenset] = {}  # node -> the nodes upstream of it (per structure)
         self._grants: dict[int, np.ndarray] = {}  # id(inputs) -> the points its compute may write into
-        # bind-time memo key -> (files, digests, working folder) it was built from, for memos of
-        # files no node reads now (see _discard_file_memos)
-        self._parked: dict[bytes, tuple] = {}  # (files, digests, working folder, the node that left them)
+        # bind-time memo key -> (files, digests, working folder) it was built from and the node
+        # that left them, for memos of files no node reads now (see _discard_file_memos)
+        self._parked: dict[bytes, tuple] = {}
         self._readers: dict | None = None  # (see _memo_readers)
         self.refreshes = 0
         self.buffers_reused = 0  # statistics: computes that wrote into their input's memory
