@@ -1092,16 +1092,7 @@ class Graph:
     def _changed_files(self, seen: dict | None = None) -> list[_Entry]:
         # each file stat-ed once a pull, however many nodes read it (a glTF's mesh and animation)
         seen = {} if seen is None else seen
-        changed = []
-        for entry in self._file_entries():
-            for path, signature in entry.files:
-                now = seen.get(path, MISSING)
-                if now is MISSING:
-                    now = seen[path] = file_signature(path)
-                if now != signature:
-                    changed.append(entry)
-                    break
-        return changed
+        return [entry for entry in self._file_entries() if _moved(entry.files, seen)]
 
     def _needs_refresh(self) -> bool:
         if self._stale or self._structure_stale:
@@ -1113,16 +1104,7 @@ class Graph:
         """Whether a parked memo left the cache or one of its files' signatures changed (``seen``:
         the signatures this pull took already)."""
         cache = self.cache
-        for key, (files, _, _, _) in self._parked.items():
-            if (key, None) not in cache:
-                return True
-            for path, signature in files:
-                now = seen.get(path, MISSING)
-                if now is MISSING:
-                    now = seen[path] = file_signature(path)
-                if now != signature:
-                    return True
-        return False
+        return any((key, None) not in cache or _moved(files, seen) for key, (files, _, _, _) in self._parked.items())
 
     def _refresh(self) -> None:
         """Bring hashes up to date with edits and with the files that file plugs name (under the
@@ -1357,6 +1339,18 @@ def working_points(inputs: Inputs, plug: str = "mesh", copy=None) -> np.ndarray:
     if copy is not None:
         return copy(mesh.points)
     return np.array(mesh.points, dtype=np.float64, order="C")
+
+
+def _moved(files, seen: dict) -> bool:
+    """Whether one of ``files`` ((path, signature) as hashed) has another signature now; ``seen``
+    keeps the signatures taken, so a pull stats each file once however many nodes read it."""
+    for path, signature in files:
+        now = seen.get(path, MISSING)
+        if now is MISSING:
+            now = seen[path] = file_signature(path)
+        if now != signature:
+            return True
+    return False
 
 
 def _handed_out(value):
